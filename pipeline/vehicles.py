@@ -1,0 +1,638 @@
+"""The signal map of a vehicle (`dbc/<vehicle>.yaml`): canonical channel <- DBC signal, unit, range, rules.
+
+A vehicle is a DBC plus this map (contract: docs/vehicle-map.md). `load_vehicle` parses the YAML and
+reports every structural problem at once; `check_vehicle` validates the map against the DBC(s) and
+returns human-readable problems; `vehicle_check_main` is what `n2c vehicle check` runs.
+
+`Channel.to_si`, `from_si`, `clip`, `normalise` and `denormalise` accept numpy arrays (and scalars),
+polars Series and polars Expr alike and return the same kind, so they work inside lazy queries.
+"""
+
+from __future__ import annotations
+
+import difflib
+import functools
+import math
+import sys
+import textwrap
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, TypeVar
+
+import cantools
+import numpy as np
+import polars as pl
+import yaml
+
+# ----------------------------------------------------------------------------------------------------
+# Vocabulary
+# ----------------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class CanonicalChannel:
+    """One entry of the fixed channel vocabulary every stage relies on."""
+
+    si_unit: str
+    core: bool  # every vehicle map must provide it
+    meaning: str
+
+
+CANONICAL_CHANNELS: dict[str, CanonicalChannel] = {
+    "wheel_speed_fl": CanonicalChannel("m/s", True, "front-left wheel speed"),
+    "wheel_speed_fr": CanonicalChannel("m/s", True, "front-right wheel speed"),
+    "wheel_speed_rl": CanonicalChannel("m/s", True, "rear-left wheel speed"),
+    "wheel_speed_rr": CanonicalChannel("m/s", True, "rear-right wheel speed"),
+    "steering_wheel_angle": CanonicalChannel("rad", True, "steering wheel angle, ISO 8855: positive = left"),
+    "throttle": CanonicalChannel("1", True, "accelerator pedal position 0..1"),
+    "brake": CanonicalChannel("Pa", True, "brake (master-cylinder) pressure"),
+    "steering_torque": CanonicalChannel("N.m", True, "driver steering column torque, positive = left"),
+    "yaw_rate": CanonicalChannel("rad/s", False, "yaw rate, positive = counter-clockwise"),
+    "accel_lon": CanonicalChannel("m/s^2", False, "longitudinal acceleration, positive = forward"),
+    "accel_lat": CanonicalChannel("m/s^2", False, "lateral acceleration, positive = left"),
+    "steering_rate": CanonicalChannel("rad/s", False, "steering wheel angular rate, positive = left"),
+}
+CORE_CHANNELS: tuple[str, ...] = tuple(n for n, c in CANONICAL_CHANNELS.items() if c.core)
+CUSTOM_CHANNEL_PREFIX = "x_"  # vehicle-specific extra channels must carry this prefix
+
+RESAMPLE_RULES: dict[str, str] = {
+    "linear": "linear interpolation between samples (continuous signals)",
+    "hold": "zero-order hold of the last sample (discrete signals)",
+}
+NORMALISE_MODES: dict[str, str] = {
+    "none": "values unchanged",
+    "unit": "[lo, hi] -> [0, 1], clipped",
+    "symmetric": "x / max(|lo|, |hi|) -> [-1, 1], 0 stays 0, clipped",
+}
+
+REQUIRED_CONSTANTS: tuple[str, ...] = (
+    "mass_kg",
+    "wheelbase_m",
+    "steering_ratio",
+    "wheel_radius_m",
+    "max_steering_wheel_angle_rad",
+)
+
+_TOP_KEYS = ("name", "description", "buses", "constants", "channels")
+_CHANNEL_REQUIRED_KEYS = ("signal", "unit", "si_unit", "range", "resample", "stale_s")
+_CHANNEL_OPTIONAL_KEYS = ("bus", "scale", "offset", "required", "normalise")
+
+# Unit spellings that mean the same thing (compared case-insensitively).
+_UNIT_ALIASES: dict[str, str] = {
+    "kph": "km/h",
+    "km/hr": "km/h",
+    "kmh": "km/h",
+    "nm": "n.m",
+    "n·m": "n.m",
+    "n*m": "n.m",
+    "n m": "n.m",
+    "n-m": "n.m",
+    "degree": "deg",
+    "degrees": "deg",
+    "°": "deg",
+    "deg/sec": "deg/s",
+    "°/s": "deg/s",
+    "rad/sec": "rad/s",
+    "m/s2": "m/s^2",
+    "m/s²": "m/s^2",
+    "m/s/s": "m/s^2",
+    "mps": "m/s",
+    "": "",
+}
+
+# Exact factors between decoded and SI units: |scale| of a channel converting `unit` -> `si_unit` must match.
+_UNIT_FACTORS: dict[tuple[str, str], float] = {
+    ("km/h", "m/s"): 1 / 3.6,
+    ("mph", "m/s"): 0.44704,
+    ("m/s", "m/s"): 1.0,
+    ("deg", "rad"): math.pi / 180,
+    ("rad", "rad"): 1.0,
+    ("deg/s", "rad/s"): math.pi / 180,
+    ("rad/s", "rad/s"): 1.0,
+    ("bar", "pa"): 1e5,
+    ("mbar", "pa"): 100.0,
+    ("hpa", "pa"): 100.0,
+    ("kpa", "pa"): 1e3,
+    ("psi", "pa"): 6894.757293168361,
+    ("pa", "pa"): 1.0,
+    ("g", "m/s^2"): 9.80665,
+    ("m/s^2", "m/s^2"): 1.0,
+    ("n.m", "n.m"): 1.0,
+    ("%", "1"): 0.01,
+    ("1", "1"): 1.0,
+}
+
+
+def normalise_unit(unit: str) -> str:
+    """Canonical spelling of a unit for comparison ('Deg' == 'deg', 'Nm' == 'N.m', 'kph' == 'km/h')."""
+    u = unit.strip().lower()
+    return _UNIT_ALIASES.get(u, u)
+
+
+# ----------------------------------------------------------------------------------------------------
+# Channel and Vehicle
+# ----------------------------------------------------------------------------------------------------
+
+Values = TypeVar("Values", np.ndarray, pl.Series, pl.Expr, float)
+
+
+def _as_float(values: Any) -> Any:
+    if isinstance(values, (pl.Series, pl.Expr)):
+        return values.cast(pl.Float64)
+    return np.asarray(values, dtype=np.float64)
+
+
+def _clip(values: Any, lo: float, hi: float) -> Any:
+    if isinstance(values, (pl.Series, pl.Expr)):
+        return values.clip(lo, hi)
+    return np.clip(values, lo, hi)
+
+
+@dataclass(frozen=True)
+class Channel:
+    """One canonical channel: where it comes from in the DBC and how it becomes SI and normalised."""
+
+    name: str
+    message: str
+    signal: str
+    bus: str | None
+    unit: str
+    si_unit: str
+    scale: float
+    offset: float
+    range: tuple[float, float]
+    resample: str
+    stale_s: float
+    required: bool
+    normalisation: str  # YAML key `normalise`; named apart from the `normalise()` method
+
+    @property
+    def dbc_signal(self) -> str:
+        """The source as written in the map: MESSAGE.SIGNAL."""
+        return f"{self.message}.{self.signal}"
+
+    def to_si(self, values: Values) -> Values:
+        """Decoded DBC value -> SI: `values * scale + offset` (float64)."""
+        return _as_float(values) * self.scale + self.offset
+
+    def from_si(self, values_si: Values) -> Values:
+        """SI -> decoded DBC value, the inverse of `to_si` (the simulator encodes with it)."""
+        return (_as_float(values_si) - self.offset) / self.scale
+
+    def clip(self, values_si: Values) -> Values:
+        """Clip SI values to `range` (NaN/null stay NaN/null)."""
+        lo, hi = self.range
+        return _clip(_as_float(values_si), lo, hi)
+
+    def count_out_of_range(self, values_si: np.ndarray | pl.Series) -> int:
+        """How many SI values lie outside `range` (NaN/null are not counted)."""
+        lo, hi = self.range
+        if isinstance(values_si, pl.Series):
+            s = values_si.cast(pl.Float64)
+            return int((((s < lo) | (s > hi)) & s.is_not_nan()).sum() or 0)  # polars orders NaN above all
+        a = np.asarray(values_si, dtype=np.float64)
+        return int(np.count_nonzero((a < lo) | (a > hi)))
+
+    def _half_span(self) -> float:
+        return max(abs(self.range[0]), abs(self.range[1]))
+
+    def normalise(self, values_si: Values) -> Values:
+        """SI -> normalised per `normalisation`: unit [lo,hi]->[0,1], symmetric x/max|range| -> [-1,1], both clipped;
+        `none` returns the values unchanged (as float64)."""
+        lo, hi = self.range
+        x = _as_float(values_si)
+        if self.normalisation == "unit":
+            return (_clip(x, lo, hi) - lo) / (hi - lo)
+        if self.normalisation == "symmetric":
+            return _clip(x, lo, hi) / self._half_span()
+        if self.normalisation == "none":
+            return x
+        raise ValueError(f"channel {self.name}: unknown normalise mode {self.normalisation!r}")
+
+    def denormalise(self, values_norm: Values) -> Values:
+        """Normalised -> SI, the inverse of `normalise` (model outputs back to physical commands)."""
+        lo, hi = self.range
+        y = _as_float(values_norm)
+        if self.normalisation == "unit":
+            return y * (hi - lo) + lo
+        if self.normalisation == "symmetric":
+            return y * self._half_span()
+        if self.normalisation == "none":
+            return y
+        raise ValueError(f"channel {self.name}: unknown normalise mode {self.normalisation!r}")
+
+
+@dataclass(frozen=True)
+class Vehicle:
+    """A vehicle: its DBC per bus, its constants (SI) and its canonical channels."""
+
+    name: str
+    description: str
+    path: Path
+    bus_dbcs: dict[str, Path]
+    constants: dict[str, float]
+    channels: dict[str, Channel] = field(default_factory=dict)
+
+    @property
+    def required_channels(self) -> list[str]:
+        """Channels whose gaps split the timeline into segments."""
+        return [n for n, c in self.channels.items() if c.required]
+
+    def databases(self) -> dict[str, cantools.database.Database]:
+        """The loaded (cached, strict) cantools database of every bus."""
+        return {bus: _load_dbc(p) for bus, p in self.bus_dbcs.items()}
+
+    def channels_by_message(self) -> dict[tuple[str | None, str], list[Channel]]:
+        """Channels grouped by (bus or None, message): what a decoder must decode to fill the timeline."""
+        out: dict[tuple[str | None, str], list[Channel]] = {}
+        for ch in self.channels.values():
+            out.setdefault((ch.bus, ch.message), []).append(ch)
+        return out
+
+
+class VehicleMapError(ValueError):
+    """A vehicle map that cannot be read into a `Vehicle`; `problems` lists every reason."""
+
+    def __init__(self, path: str | Path, problems: list[str]):
+        self.path = Path(path)
+        self.problems = list(problems)
+        lines = "\n".join(f"  - {p}" for p in self.problems)
+        super().__init__(f"{self.path}: invalid vehicle map ({len(self.problems)} problem(s)):\n{lines}")
+
+
+@functools.lru_cache(maxsize=32)
+def _load_dbc_cached(path: str, mtime_ns: int, size: int) -> cantools.database.Database:
+    return cantools.database.load_file(path, strict=True)
+
+
+def _load_dbc(path: str | Path) -> cantools.database.Database:
+    """Load a DBC with cantools (strict), cached per file content stamp (path, mtime, size)."""
+    p = Path(path).resolve()
+    st = p.stat()
+    return _load_dbc_cached(str(p), st.st_mtime_ns, st.st_size)
+
+
+# ----------------------------------------------------------------------------------------------------
+# Loading
+# ----------------------------------------------------------------------------------------------------
+
+
+def _suggest(word: str, candidates: Any, n: int = 3) -> str:
+    close = difflib.get_close_matches(word, list(candidates), n=n, cutoff=0.6)
+    return f" (did you mean {', '.join(repr(c) for c in close)}?)" if close else ""
+
+
+def _number(value: Any) -> float | None:
+    """A YAML number, also accepting strings like '1e5' that PyYAML (YAML 1.1) leaves as text."""
+    if isinstance(value, bool):
+        return None
+    if isinstance(value, (int, float)):
+        return float(value)
+    if isinstance(value, str):
+        try:
+            return float(value)
+        except ValueError:
+            return None
+    return None
+
+
+def _parse_channel(name: str, raw: Any, problems: list[str]) -> Channel | None:
+    where = f"channel {name!r}"
+    if not isinstance(raw, Mapping):
+        problems.append(f"{where}: expected a mapping of keys (signal, unit, ...), got {type(raw).__name__}")
+        return None
+    n_before = len(problems)
+    known = _CHANNEL_REQUIRED_KEYS + _CHANNEL_OPTIONAL_KEYS
+    for key in raw:
+        if key not in known:
+            problems.append(f"{where}: unknown key {key!r}{_suggest(str(key), known)}")
+    for key in _CHANNEL_REQUIRED_KEYS:
+        if key not in raw:
+            problems.append(f"{where}: missing required key {key!r}")
+    if len(problems) > n_before and any("missing required key" in p for p in problems[n_before:]):
+        return None
+
+    signal_ref = raw["signal"]
+    message = signal = ""
+    if not isinstance(signal_ref, str) or signal_ref.count(".") != 1 or "" in signal_ref.split("."):
+        problems.append(f"{where}: signal must be 'MESSAGE.SIGNAL' as in the DBC, got {signal_ref!r}")
+    else:
+        message, signal = signal_ref.split(".")
+
+    def num(key: str, default: float | None = None) -> float:
+        if key not in raw:
+            return float(default) if default is not None else math.nan
+        v = _number(raw[key])
+        if v is None:
+            problems.append(f"{where}: {key} must be a number, got {raw[key]!r}")
+            return math.nan
+        return v
+
+    scale = num("scale", 1.0)
+    offset = num("offset", 0.0)
+    stale_s = num("stale_s")
+    rng_raw = raw["range"]
+    rng = (math.nan, math.nan)
+    if not isinstance(rng_raw, (list, tuple)) or len(rng_raw) != 2:
+        problems.append(f"{where}: range must be a list [lo, hi] in SI units, got {rng_raw!r}")
+    else:
+        lo, hi = _number(rng_raw[0]), _number(rng_raw[1])
+        if lo is None or hi is None:
+            problems.append(f"{where}: range must hold two numbers, got {rng_raw!r}")
+        else:
+            rng = (lo, hi)
+    bus = raw.get("bus")
+    if bus is not None and not isinstance(bus, str):
+        problems.append(f"{where}: bus must be an interface name such as 'can0', got {bus!r}")
+        bus = str(bus)
+    required = raw.get("required", False)
+    if not isinstance(required, bool):
+        problems.append(f"{where}: required must be true or false, got {required!r}")
+        required = bool(required)
+    return Channel(
+        name=name,
+        message=message,
+        signal=signal,
+        bus=bus,
+        unit=str(raw["unit"]),
+        si_unit=str(raw["si_unit"]),
+        scale=scale,
+        offset=offset,
+        range=rng,
+        resample=str(raw["resample"]),
+        stale_s=stale_s,
+        required=required,
+        normalisation=str(raw.get("normalise", "none")),
+    )
+
+
+def load_vehicle(path: str | Path) -> Vehicle:
+    """Read a vehicle map YAML into a `Vehicle`; raise `VehicleMapError` listing every structural problem.
+
+    DBC paths are resolved relative to the YAML file. Semantic checks against the DBC are in
+    `check_vehicle`, so a map that loads may still have problems.
+    """
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise VehicleMapError(p, [f"file {p} does not exist"]) from None
+    except OSError as e:
+        raise VehicleMapError(p, [f"file {p} cannot be read: {e}"]) from None
+    try:
+        doc = yaml.safe_load(text)
+    except yaml.YAMLError as e:
+        mark = getattr(e, "problem_mark", None)
+        at = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
+        raise VehicleMapError(p, [f"not valid YAML{at}: {getattr(e, 'problem', None) or e}"]) from None
+
+    problems: list[str] = []
+    if not isinstance(doc, Mapping):
+        raise VehicleMapError(p, [f"expected a mapping with keys {', '.join(_TOP_KEYS)}, got {type(doc).__name__}"])
+    for key in doc:
+        if key not in _TOP_KEYS:
+            problems.append(f"unknown top-level key {key!r}{_suggest(str(key), _TOP_KEYS)}")
+    for key in ("name", "buses", "channels"):
+        if key not in doc:
+            problems.append(f"missing top-level key {key!r}")
+
+    name = doc.get("name")
+    if "name" in doc and (not isinstance(name, str) or not name):
+        problems.append(f"name must be a non-empty string, got {name!r}")
+
+    bus_dbcs: dict[str, Path] = {}
+    buses = doc.get("buses", {})
+    if not isinstance(buses, Mapping) or not buses:
+        problems.append("buses must map each log interface name (e.g. can0) to a DBC file")
+    else:
+        for bus, dbc in buses.items():
+            if not isinstance(dbc, str) or not dbc:
+                problems.append(f"bus {bus!r}: expected a DBC file name, got {dbc!r}")
+                continue
+            dbc_path = Path(dbc)
+            bus_dbcs[str(bus)] = dbc_path if dbc_path.is_absolute() else p.parent / dbc_path
+
+    constants: dict[str, float] = {}
+    raw_constants = doc.get("constants", {}) or {}
+    if not isinstance(raw_constants, Mapping):
+        problems.append("constants must be a mapping name_unit: number")
+    else:
+        for key, value in raw_constants.items():
+            v = _number(value)
+            if v is None:
+                problems.append(f"constant {key!r} must be a number, got {value!r}")
+            else:
+                constants[str(key)] = v
+
+    channels: dict[str, Channel] = {}
+    raw_channels = doc.get("channels", {})
+    if not isinstance(raw_channels, Mapping):
+        problems.append("channels must be a mapping canonical_name: {signal, unit, ...}")
+    else:
+        for ch_name, raw in raw_channels.items():
+            ch = _parse_channel(str(ch_name), raw, problems)
+            if ch is not None:
+                channels[ch.name] = ch
+
+    if problems:
+        raise VehicleMapError(p, problems)
+    return Vehicle(
+        name=str(name),
+        description=str(doc.get("description", "") or ""),
+        path=p,
+        bus_dbcs=bus_dbcs,
+        constants=constants,
+        channels=channels,
+    )
+
+
+# ----------------------------------------------------------------------------------------------------
+# Checking
+# ----------------------------------------------------------------------------------------------------
+
+
+def _signal_si_span(sig: Any, ch: Channel) -> tuple[float, float]:
+    """The SI interval a DBC signal can carry: its [min|max] if given, else what its bits can hold."""
+    lo, hi = sig.minimum, sig.maximum
+    if lo is None or hi is None or lo == hi:
+        if sig.is_float:
+            return (-math.inf, math.inf)
+        n = sig.length
+        raw_lo, raw_hi = (-(2 ** (n - 1)), 2 ** (n - 1) - 1) if sig.is_signed else (0, 2**n - 1)
+        lo, hi = sorted((raw_lo * sig.scale + sig.offset, raw_hi * sig.scale + sig.offset))
+    a, b = lo * ch.scale + ch.offset, hi * ch.scale + ch.offset
+    return (min(a, b), max(a, b))
+
+
+def _check_constants(vehicle: Vehicle, problems: list[str]) -> None:
+    for key in REQUIRED_CONSTANTS:
+        if key not in vehicle.constants:
+            problems.append(f"constant {key!r} is missing (the simulator, models and baselines need it)")
+    for key, value in vehicle.constants.items():
+        if not math.isfinite(value):
+            problems.append(f"constant {key!r} is {value}, expected a finite number")
+        elif key in REQUIRED_CONSTANTS and value <= 0:
+            problems.append(f"constant {key!r} is {value:g}, expected a positive value")
+
+
+def _check_channel_rules(ch: Channel, problems: list[str]) -> None:
+    where = f"channel {ch.name!r}"
+    canon = CANONICAL_CHANNELS.get(ch.name)
+    if canon is None and not ch.name.startswith(CUSTOM_CHANNEL_PREFIX):
+        problems.append(
+            f"{where} is not a canonical channel{_suggest(ch.name, CANONICAL_CHANNELS)}; "
+            f"vehicle-specific channels must start with {CUSTOM_CHANNEL_PREFIX!r}"
+        )
+    if canon is not None and normalise_unit(ch.si_unit) != normalise_unit(canon.si_unit):
+        problems.append(f"{where} has si_unit {ch.si_unit!r} but the canonical unit is {canon.si_unit!r}")
+    if ch.resample not in RESAMPLE_RULES:
+        problems.append(
+            f"{where}: unknown resample rule {ch.resample!r}{_suggest(ch.resample, RESAMPLE_RULES)}; "
+            f"expected one of {', '.join(RESAMPLE_RULES)}"
+        )
+    if ch.normalisation not in NORMALISE_MODES:
+        problems.append(
+            f"{where}: unknown normalise mode {ch.normalisation!r}{_suggest(ch.normalisation, NORMALISE_MODES)}; "
+            f"expected one of {', '.join(NORMALISE_MODES)}"
+        )
+    if not (math.isfinite(ch.stale_s) and ch.stale_s > 0):
+        problems.append(f"{where}: stale_s must be a positive number of seconds, got {ch.stale_s}")
+    if not (math.isfinite(ch.scale) and ch.scale != 0):
+        problems.append(f"{where}: scale must be a finite non-zero number, got {ch.scale}")
+    if not math.isfinite(ch.offset):
+        problems.append(f"{where}: offset must be a finite number, got {ch.offset}")
+    lo, hi = ch.range
+    if not (math.isfinite(lo) and math.isfinite(hi)):
+        problems.append(f"{where}: range must hold two finite numbers, got [{lo}, {hi}]")
+    elif lo >= hi:
+        problems.append(f"{where}: range [{lo:g}, {hi:g}] is empty or reversed, expected lo < hi")
+    elif ch.normalisation == "symmetric" and not (lo < 0 < hi):
+        problems.append(f"{where}: normalise symmetric needs a range that contains 0, got [{lo:g}, {hi:g}]")
+    factor = _UNIT_FACTORS.get((normalise_unit(ch.unit), normalise_unit(ch.si_unit)))
+    if factor is not None and math.isfinite(ch.scale) and not math.isclose(abs(ch.scale), factor, rel_tol=1e-6):
+        problems.append(
+            f"{where}: scale {ch.scale:g} does not convert {ch.unit} to {ch.si_unit}; "
+            f"1 {ch.unit} = {factor:.12g} {ch.si_unit} (use a negative scale only to flip a sign convention)"
+        )
+
+
+def _check_channel_source(
+    ch: Channel, vehicle: Vehicle, dbs: dict[str, cantools.database.Database], problems: list[str]
+) -> None:
+    where = f"channel {ch.name!r}"
+    if ch.bus is not None and ch.bus not in vehicle.bus_dbcs:
+        problems.append(f"{where}: bus {ch.bus!r} is not declared under buses{_suggest(ch.bus, vehicle.bus_dbcs)}")
+        return
+    buses = [ch.bus] if ch.bus is not None else list(vehicle.bus_dbcs)
+    searched = [dbs[b] for b in buses if b in dbs]
+    if not searched:
+        return  # the DBC problem is already reported
+    message = None
+    for db in searched:
+        try:
+            message = db.get_message_by_name(ch.message)
+            break
+        except KeyError:
+            continue
+    on = f"bus {ch.bus}" if ch.bus is not None else "any bus"
+    if message is None:
+        names = sorted({m.name for db in searched for m in db.messages})
+        problems.append(f"{where}: message {ch.message!r} is not in the DBC of {on}{_suggest(ch.message, names)}")
+        return
+    sig = next((s for s in message.signals if s.name == ch.signal), None)
+    if sig is None:
+        elsewhere = sorted({m.name for db in searched for m in db.messages for s in m.signals if s.name == ch.signal})
+        hint = f"; signal {ch.signal!r} is in message(s) {', '.join(elsewhere)}" if elsewhere else ""
+        problems.append(
+            f"{where}: message {ch.message} has no signal {ch.signal!r}"
+            f"{_suggest(ch.signal, [s.name for s in message.signals])}{hint}"
+        )
+        return
+    dbc_unit = sig.unit or ""
+    if dbc_unit and normalise_unit(dbc_unit) != normalise_unit(ch.unit):
+        problems.append(f"{where}: unit {ch.unit!r} does not match the DBC unit {dbc_unit!r} of {ch.dbc_signal}")
+    lo, hi = ch.range
+    if math.isfinite(lo) and math.isfinite(hi) and lo < hi and math.isfinite(ch.scale) and ch.scale != 0:
+        span_lo, span_hi = _signal_si_span(sig, ch)
+        if hi < span_lo or lo > span_hi:
+            problems.append(
+                f"{where}: range [{lo:g}, {hi:g}] {ch.si_unit} lies outside what {ch.dbc_signal} can carry "
+                f"([{span_lo:g}, {span_hi:g}] {ch.si_unit} after scale/offset)"
+            )
+
+
+def check_vehicle(vehicle: Vehicle) -> list[str]:
+    """Validate a vehicle map against its DBC(s); every problem is one clear sentence (empty list = valid)."""
+    problems: list[str] = []
+    dbs: dict[str, cantools.database.Database] = {}
+    for bus, dbc_path in vehicle.bus_dbcs.items():
+        if not dbc_path.is_file():
+            problems.append(f"bus {bus!r}: DBC file {dbc_path} does not exist")
+            continue
+        try:
+            dbs[bus] = _load_dbc(dbc_path)
+        except Exception as e:  # cantools raises many types for bad DBCs
+            problems.append(f"bus {bus!r}: DBC file {dbc_path} cannot be loaded by cantools (strict): {e}")
+    _check_constants(vehicle, problems)
+    for name in CORE_CHANNELS:
+        if name not in vehicle.channels:
+            problems.append(f"canonical channel {name!r} ({CANONICAL_CHANNELS[name].meaning}) is not mapped")
+    for ch in vehicle.channels.values():
+        _check_channel_rules(ch, problems)
+        _check_channel_source(ch, vehicle, dbs, problems)
+    return problems
+
+
+# ----------------------------------------------------------------------------------------------------
+# Report / CLI entry
+# ----------------------------------------------------------------------------------------------------
+
+
+def format_check_report(vehicle: Vehicle | None, problems: list[str], path: str | Path | None = None) -> str:
+    """The text `n2c vehicle check` prints: the map as understood, then OK or the numbered problems."""
+    lines: list[str] = []
+    title = path if path is not None else (vehicle.path if vehicle is not None else "?")
+    lines.append(f"n2c vehicle check: {title}")
+    if vehicle is not None:
+        lines.append(f"vehicle  {vehicle.name}: {vehicle.description}")
+        for bus, dbc in vehicle.bus_dbcs.items():
+            lines.append(f"bus      {bus} -> {dbc}")
+        consts = ", ".join(f"{k}={v:g}" for k, v in vehicle.constants.items())
+        wrapped = textwrap.wrap(consts, width=106, initial_indent="  ", subsequent_indent="  ")
+        lines.append(f"constants {len(vehicle.constants)}:")
+        lines.extend(wrapped)
+        lines.append(f"channels {len(vehicle.channels)}:")
+        width = max((len(n) for n in vehicle.channels), default=0)
+        for ch in vehicle.channels.values():
+            flags = "required" if ch.required else "optional"
+            lines.append(
+                f"  {ch.name:<{width}} <- {ch.dbc_signal} [{ch.unit} -> {ch.si_unit}, x{ch.scale:g}{ch.offset:+g}]"
+                f" range [{ch.range[0]:g}, {ch.range[1]:g}] {ch.resample}, stale {ch.stale_s:g} s,"
+                f" normalise {ch.normalisation}, {flags}" + (f", bus {ch.bus}" if ch.bus else "")
+            )
+    if problems:
+        lines.append(f"FAILED: {len(problems)} problem(s):")
+        lines.extend(f"  {i}. {p}" for i, p in enumerate(problems, 1))
+    else:
+        lines.append("OK: the map is consistent with its DBC(s).")
+    return "\n".join(lines) + "\n"
+
+
+def vehicle_check_main(path: str | Path) -> int:
+    """Load and check a vehicle map, print the report; return 0 when valid, 2 when there are problems."""
+    try:
+        vehicle = load_vehicle(path)
+    except VehicleMapError as e:
+        sys.stdout.write(format_check_report(None, e.problems, path))
+        return 2
+    problems = check_vehicle(vehicle)
+    sys.stdout.write(format_check_report(vehicle, problems, path))
+    return 2 if problems else 0
+
+
+if __name__ == "__main__":  # python -m pipeline.vehicles dbc/kia_soul_ev.yaml
+    if len(sys.argv) != 2:
+        sys.stderr.write("usage: python -m pipeline.vehicles <vehicle.yaml>\n")
+        raise SystemExit(2)
+    raise SystemExit(vehicle_check_main(sys.argv[1]))
