@@ -1,0 +1,145 @@
+"""Decode benchmark: the peer (python-can LogReader -> cantools -> Parquet) against `n2c decode`.
+
+Both run as whole processes on the same generated candump log (a realistic KIA Soul EV message mix at
+the rates the testbed sends them, plus background traffic on unknown IDs). Prints frames/s of each,
+the ratio, peak memory (max RSS of each process), and checks that the outputs are bit-exact.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import cantools
+import numpy as np
+import polars as pl
+
+ROOT = Path(__file__).resolve().parents[1]
+DBC = ROOT / "dbc" / "kia_soul_ev.dbc"
+
+# Send rates of the testbed's frames (Hz); anything not listed is sent at DEFAULT_HZ.
+RATES_HZ = {0x2B0: 100.0, 0x4B0: 100.0, 0x220: 50.0, 0x251: 100.0, 0x200: 100.0}
+DEFAULT_HZ = 20.0
+BACKGROUND = [(0x18F, 100.0, 8), (0x316, 50.0, 8), (0x545, 10.0, 8), (0x7DF, 1.0, 8)]
+
+
+def generate_log(path: Path, frames: int, seed: int = 0) -> int:
+    """Write a candump -L log of about `frames` frames; returns the exact number written."""
+    db = cantools.database.load_file(DBC)
+    rng = np.random.default_rng(seed)
+    streams = [(m.frame_id, RATES_HZ.get(m.frame_id, DEFAULT_HZ), m.length, m.is_extended_frame,
+                "can1" if m.senders and any("OSCC" in s.upper() for s in m.senders) else "can0")
+               for m in db.messages]
+    streams += [(i, hz, n, False, "can0") for i, hz, n in BACKGROUND]
+    total_hz = sum(s[1] for s in streams)
+    duration_s = frames / total_hz
+    t0 = 1_700_000_000_000_000_000
+    t_parts, id_parts, len_parts, ext_parts, bus_parts = [], [], [], [], []
+    for fid, hz, length, ext, bus in streams:
+        n = int(duration_s * hz)
+        period = 1e9 / hz
+        t = t0 + (np.arange(n) * period + rng.normal(0, period * 0.02, n)).astype(np.int64)
+        t_parts.append(t)
+        id_parts.append(np.full(n, fid, np.uint32))
+        len_parts.append(np.full(n, length, np.int64))
+        ext_parts.append(np.full(n, ext))
+        bus_parts.append(np.full(n, bus))
+    t = np.concatenate(t_parts)
+    order = np.argsort(t, kind="stable")
+    t, ids = t[order], np.concatenate(id_parts)[order]
+    lens, ext, bus = np.concatenate(len_parts)[order], np.concatenate(ext_parts)[order], np.concatenate(bus_parts)[order]
+    maxlen = int(lens.max())
+    payload = rng.integers(0, 256, size=(len(t), maxlen), dtype=np.uint8)
+    hexchars = np.frombuffer(b"0123456789ABCDEF", dtype="S1")
+    hexed = np.empty((len(t), 2 * maxlen), dtype="S1")
+    hexed[:, 0::2] = hexchars[payload >> 4]
+    hexed[:, 1::2] = hexchars[payload & 15]
+    rows = hexed.view(f"S{2 * maxlen}").ravel().astype(str)
+    df = pl.DataFrame({
+        "t": t, "bus": bus, "id": ids, "ext": ext, "len": lens, "hex": rows,
+    }).with_columns(
+        line=pl.format(
+            "({}.{}) {} {}#{}",
+            pl.col("t") // 1_000_000_000,
+            ((pl.col("t") % 1_000_000_000) // 1000).cast(pl.String).str.zfill(6),
+            pl.col("bus"),
+            pl.when(pl.col("ext")).then(pl.col("id").map_elements(lambda i: f"{i:08X}", return_dtype=pl.String))
+            .otherwise(pl.col("id").map_elements(lambda i: f"{i:03X}", return_dtype=pl.String)),
+            pl.col("hex").str.slice(0, pl.col("len") * 2),
+        )
+    )
+    path.write_text("\n".join(df["line"].to_list()) + "\n")
+    return len(df)
+
+
+def run_measured(cmd: list[str]) -> tuple[float, float]:
+    """Run a whole process; return (wall seconds, peak RSS in MiB)."""
+    start = time.perf_counter()
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    _, status, ru = os.wait4(proc.pid, 0)
+    wall = time.perf_counter() - start
+    err = proc.stderr.read().decode() if proc.stderr else ""
+    if status != 0:
+        raise SystemExit(f"{' '.join(cmd)} failed ({status}):\n{err}")
+    return wall, ru.ru_maxrss / 1024
+
+
+def compare(peer_dir: Path, ours_dir: Path) -> tuple[int, int]:
+    """Compare every message and signal value; returns (values compared, mismatches)."""
+    compared = mismatches = 0
+    for pf in sorted(peer_dir.glob("*.parquet")):
+        peer = pl.read_parquet(pf)
+        ours = pl.read_parquet(ours_dir / pf.name)
+        assert len(peer) == len(ours), f"{pf.name}: {len(peer)} peer rows vs {len(ours)} ours"
+        dt = np.abs(peer["t_ns"].to_numpy() - ours["t_ns"].to_numpy())
+        # The peer goes through python-can's float seconds: ~0.2 us of float64 resolution at 1.7e9 s.
+        mismatches += int((dt > 1000).sum())
+        for c in peer.columns:
+            if c in ("t_ns", "bus"):
+                continue
+            a = peer[c].cast(pl.Float64).to_numpy()
+            b = ours[c].cast(pl.Float64).to_numpy()
+            same = (a == b) | (np.isnan(a) & np.isnan(b))
+            compared += len(a)
+            mismatches += int((~same).sum())
+    return compared, mismatches
+
+
+def main(argv: list[str] | None = None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--frames", type=int, default=2_000_000)
+    ap.add_argument("--keep", action="store_true", help="keep the generated log and outputs")
+    args = ap.parse_args(argv)
+    work = Path(tempfile.mkdtemp(prefix="n2c-bench-"))
+    log = work / "kia.log"
+    n = generate_log(log, args.frames)
+    size_mb = log.stat().st_size / 2**20
+    print(f"decode bench: {n:,} frames, {size_mb:.0f} MiB candump log ({work})", flush=True)
+    n2c = [sys.executable, "-m", "pipeline.cli", "decode", "--quiet", "--dbc", str(DBC), str(log), "--out", str(work / "ours")]
+    peer = [sys.executable, "-m", "bench.peer_decode", str(log), str(DBC), str(work / "peer")]
+    t_ours, m_ours = run_measured(n2c)
+    print(f"  n2c decode : {t_ours:7.2f} s  {n / t_ours:12,.0f} frames/s  peak {m_ours:7.0f} MiB", flush=True)
+    t_peer, m_peer = run_measured(peer)
+    print(f"  peer       : {t_peer:7.2f} s  {n / t_peer:12,.0f} frames/s  peak {m_peer:7.0f} MiB", flush=True)
+    compared, bad = compare(work / "peer", work / "ours")
+    ratio = t_peer / t_ours
+    print(f"  ratio      : {ratio:.1f}x the peer (whole process); {compared:,} values compared, {bad} mismatches")
+    result = {"frames": n, "log_mib": round(size_mb, 1), "n2c_s": round(t_ours, 3), "peer_s": round(t_peer, 3),
+              "n2c_fps": round(n / t_ours), "peer_fps": round(n / t_peer), "ratio": round(ratio, 1),
+              "n2c_peak_mib": round(m_ours), "peer_peak_mib": round(m_peer), "values_compared": compared,
+              "mismatches": bad}
+    if not args.keep:
+        import shutil
+
+        shutil.rmtree(work, ignore_errors=True)
+    return result
+
+
+if __name__ == "__main__":
+    print(json.dumps(main(), indent=2))
