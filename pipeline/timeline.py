@@ -570,25 +570,6 @@ def encode_metadata(units: Mapping[str, str] | None, metadata: Mapping[str, Any]
     return meta
 
 
-def write_frame_atomic(
-    df: pl.DataFrame, path: str | Path, *, units: Mapping[str, str], metadata: Mapping[str, Any] | None = None
-) -> Path:
-    """Write a polars frame to Parquet atomically (zstd) with units and metadata in the footer."""
-    lacking = [c for c in df.columns if c not in units]
-    if lacking:
-        raise ValueError(f"no unit given for column(s) {lacking}")
-    path = Path(path)
-    tmp = temp_path(path)
-    try:
-        df.write_parquet(tmp, compression="zstd",
-                         metadata=encode_metadata({c: units[c] for c in df.columns}, metadata))
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-    return path
-
-
 def read_units(path: str | Path) -> dict[str, str]:
     """The column units stored under 'n2c.units' in a Parquet file's metadata."""
     raw = parquet_metadata(path).get(UNITS_KEY)
