@@ -328,3 +328,16 @@ def test_gzipped_input_reads_the_same(tmp_path):
     plain, _ = read_blf(path)
     packed, _ = read_blf(gz)
     assert packed.equals(plain)
+
+
+@pytest.mark.skipif(not mf4_available(), reason="asammdf not installed")
+def test_mf4_of_decoded_signals_is_refused(tmp_path):
+    import asammdf
+
+    mdf = asammdf.MDF(version="4.10")
+    mdf.append(asammdf.Signal(np.arange(5.0), np.arange(5.0) * 0.1, name="VehicleSpeed", unit="km/h"))
+    path = tmp_path / "signals.mf4"
+    mdf.save(path, overwrite=True)
+    mdf.close()
+    with pytest.raises(FrameReadError, match="signals.mf4.*no CAN bus-logging groups"):
+        read_mf4(path)

@@ -166,6 +166,10 @@ def test_unknown_and_undetectable_inputs_name_the_file(tmp_path):
     csv.write_text("a,b,c\n1,2,3\n")
     with pytest.raises(FrameReadError, match=r"table\.csv.*GVRET"):
         read_frames(csv)
+    log = tmp_path / "syslog.log"
+    log.write_text("Nov 14 22:13:20 host kernel: usb 1-1: new device\n")
+    with pytest.raises(FrameReadError, match=r"syslog\.log.*neither a candump"):
+        read_frames(log)
     missing = tmp_path / "gone.asc"
     with pytest.raises(FrameReadError, match="gone.asc"):
         read_frames(missing)

@@ -477,11 +477,19 @@ def read_mf4(
     try:
         header = reader._mdf.header  # python-can keeps the asammdf handle private; we need its time flags
         pycan_start = header.start_time.timestamp()  # what python-can added to every timestamp
+        if not hasattr(header, "time_flags"):
+            raise FrameReadError(f"{label}: an MDF 3 file; only MDF 4 bus logging (.mf4) holds CAN frames")
         if header.time_flags & 1:  # MDF4 "local time" flag: abs_time is wall clock without a zone
             start_ns = wall_ns_to_utc_ns(int(header.abs_time), zi)
             report.notes.append(f"MF4 header start time is wall clock without a zone: read in {tz}")
         else:
             start_ns = int(header.abs_time)
+        names = {str(ch.name) for group in reader._mdf.groups for ch in group.channels}
+        if not names & {"CAN_DataFrame", "CAN_ErrorFrame", "CAN_RemoteFrame"}:
+            raise FrameReadError(
+                f"{label}: no CAN bus-logging groups (CAN_DataFrame) in this MDF file; "
+                "an MDF of decoded signals holds no raw frames to read"
+            )
         table = _messages_to_table(
             _guarded(reader, _stop_here(report, problems, "record")),
             report,
