@@ -24,7 +24,7 @@ ROOT = Path(__file__).resolve().parents[1]
 DBC = ROOT / "dbc" / "kia_soul_ev.dbc"
 
 # Send rates of the testbed's frames (Hz); anything not listed is sent at DEFAULT_HZ.
-RATES_HZ = {0x2B0: 100.0, 0x4B0: 100.0, 0x220: 50.0, 0x251: 100.0, 0x200: 100.0}
+RATES_HZ = {0x2B0: 100.0, 0x4B0: 50.0, 0x220: 50.0, 0x251: 100.0, 0x371: 100.0}
 DEFAULT_HZ = 20.0
 BACKGROUND = [(0x18F, 100.0, 8), (0x316, 50.0, 8), (0x545, 10.0, 8), (0x7DF, 1.0, 8)]
 
