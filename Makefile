@@ -3,6 +3,8 @@ PY ?= python3.11
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
+# stages run `python ...`: make it the venv's
+export PATH := $(CURDIR)/$(BIN):$(PATH)
 
 .PHONY: repro test bench lint clean-venv
 

@@ -1,0 +1,28 @@
+# n2c parameters: every knob of every stage, grouped by stage, one comment each.
+# This file is the `smoke` profile (the default: the whole `dvc repro` in minutes on 2 cores).
+# Other profiles are complete copies of it under profiles/ (`make repro PROFILE=paper`).
+profile: smoke                      # name of this parameter set, recorded in the reports
+
+simulate:
+  kia_vehicle: dbc/kia_soul_ev.yaml # vehicle map (DBC + signals + constants) the simulated testbed uses
+  dt_s: 0.01                        # simulator integration step (s)
+  kia:                              # simulated KIA Soul EV drives: name -> scenario, seeds, duration
+    train_01: {scenario: train, seed: 11, duration_s: 150, start_utc: "2020-06-01T09:00:00Z", style: normal, lighting: sunny}
+    train_02: {scenario: train, seed: 12, duration_s: 120, start_utc: "2020-06-01T10:00:00Z", road_seed: 1101, style: calm, lighting: shadows}
+    test_01: {scenario: test, seed: 21, duration_s: 120, start_utc: "2020-06-02T09:00:00Z", style: normal, lighting: overcast}
+  recording:                        # sensors of the simulated testbed
+    can_jitter_frac: 0.03           # CAN timestamp jitter, std as a fraction of each message's period
+    drop_rate: 0.001                # share of CAN frames lost before logging
+    corrupt_rate: 0.0005            # share of candump lines damaged (truncated or garbled)
+    background_traffic: true        # frames on IDs the DBC does not describe
+    mcap: false                     # also write can.mcap (ROS 2 can_msgs/Frame)
+    camera_hz: 20.0                 # front camera frame rate (Hz)
+    camera_jitter_s: 0.002          # camera timestamp jitter, std (s)
+    camera: {width: 200, height: 66}  # rendered resolution (the paper's camera: 1440 x 1080)
+    lighting: sunny                 # default lighting: sunny | overcast | shadows
+    brightness: 1.0                 # lighting brightness factor
+    gnss_hz: 10.0                   # GNSS/INS pose rate (Hz)
+    gnss_noise_m: 0.03              # GNSS position noise, std (m)
+    gnss_heading_noise_rad: 0.002   # INS heading noise, std (rad)
+    origin_lat_deg: 35.2285         # local plane origin, latitude (deg)
+    origin_lon_deg: 126.8430        # local plane origin, longitude (deg)

@@ -1,0 +1,18 @@
+"""DVC stage `simulate`: the embedded default data (simulated KIA Soul EV drives + a Udacity-format drive)."""
+
+import sys
+from pathlib import Path
+
+from _params import ROOT, params
+
+from pipeline.sim.recorder import DriveSpec, RecordingParams, simulate_and_record
+from pipeline.vehicles import load_vehicle
+
+p = params()["simulate"]
+vehicle = load_vehicle(ROOT / p["kia_vehicle"])
+rec = RecordingParams.from_dict(p["recording"])
+for name, spec in p["kia"].items():
+    meta = simulate_and_record(name, DriveSpec.from_dict(name, spec), vehicle, rec,
+                               ROOT / "data/raw/kia" / name, dataset="kia", dt_s=p["dt_s"])
+    print(f"kia/{name}: {meta['duration_s']:.0f} s, {meta['distance_m']:.0f} m, "
+          f"{meta['can']['lines_written']:,} CAN lines, {meta['camera']['frames']} frames", file=sys.stderr)
