@@ -153,8 +153,9 @@ def test_nested_extended_multiplexing_and_counters() -> None:
     assert res.unknown.to_dicts() == [{"bus": "can0", "id": 0x7FF, "extended": False, "frames": 1}]
     assert compare(db, msg, payloads) > 0  # and cantools agrees on every frame it decodes
     s = summary_dict(res)
-    assert s["frames"] == 14 and s["decoded_frames"] == 12 and s["unknown_frames"] == 1
-    assert s["messages"]["Mux"]["mux_unknown"] == 4 and s["unknown"][0]["id"] == "0x7FF"
+    assert (s["frames"], s["decoded"], s["messages"], s["unknown_ids"], s["unknown_frames"]) == (14, 12, 1, 1, 1)
+    assert (s["short_frames"], s["dlc_mismatch_frames"], s["mux_unknown_frames"]) == (1, 1, 4)
+    assert s["by_message"]["Mux"]["mux_unknown"] == 4 and s["unknown"][0]["id"] == "0x7FF"
     json.dumps(s)
 
 

@@ -124,7 +124,9 @@ def test_cli_specs_map_buses_to_dbcs(tmp_path: Path) -> None:
     assert [d.name for d in dbcs.for_bus("can1")] == ["b", "a"]  # own DBC first, then the catch-all
     assert [d.name for d in dbcs.for_bus("can7")] == ["a"]
     assert len(dbcs.warnings) == 1 and "b.dbc" in dbcs.warnings[0]
-    assert set(dbcs.sha256().values()) == {hashlib.sha256(a.read_bytes()).hexdigest(),
+    assert dbcs.names_for(pl.DataFrame({"bus": ["can1", "can1", "can9"], "id": [256, 291, 5]})) == {
+        ("can1", 256): "Overlap", ("can1", 291): "Speed"}
+    assert set(dbcs.sha256.values()) == {hashlib.sha256(a.read_bytes()).hexdigest(),
                                            hashlib.sha256(b.read_bytes()).hexdigest()}
     with pytest.raises(DbcError, match="missing.dbc"):
         load_dbcs([f"can0={tmp_path / 'missing.dbc'}"])
@@ -141,3 +143,11 @@ def test_units_survive_either_file_encoding(tmp_path: Path, encoding: str) -> No
     assert d.db.messages[0].signals[0].unit == "°C"
     desc = describe_dbc(d)
     assert desc["sha256"] == d.sha256 and desc["messages"][0]["signals"][0]["unit"] == "°C"
+
+
+def test_names_for_resolves_like_the_decoder(tmp_path: Path) -> None:
+    text = HEADER + 'BO_ 2565866496 EEC1: 8 ECU\n SG_ Rpm : 24|16@1+ (0.125,0) [0|8031] "rpm" Vector__XXX\n'
+    dbcs = load_dbcs([str(_write(tmp_path, "j.dbc", text))])  # 2565866496 = 0x80000000 | 0x18F00400
+    keys = [("can0", 0x18F00400), ("can0", 0x0CF00417), ("can0", 0x123)]
+    assert dbcs.names_for(keys) == {("can0", 0x18F00400): "EEC1"}
+    assert dbcs.names_for(keys, j1939=True) == {("can0", 0x18F00400): "EEC1", ("can0", 0x0CF00417): "EEC1"}

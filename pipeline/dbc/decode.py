@@ -25,18 +25,16 @@ import pyarrow as pa
 from cantools.database.can import Database, Message
 from numpy.lib.stride_tricks import sliding_window_view
 
-from pipeline.dbc.load import BusDbcs, LoadedDbc, as_bus_dbcs
+from pipeline.dbc.load import EXT_FLAG, BusDbcs, LoadedDbc, MessageLookup, as_bus_dbcs
 from pipeline.dbc.plan import (
     DECIMAL_DIGITS,
     CodecPlan,
     MessagePlan,
     SignalPlan,
     compile_message,
-    j1939_pgn,
 )
 
 _U64 = np.uint64
-_EXT_FLAG = 0x80000000
 
 
 @dataclass
@@ -340,40 +338,17 @@ class _Resolver:
         self._plans: dict[tuple[int, int], MessagePlan | None] = {}
         self._names: dict[str, tuple[str, int]] = {}  # table key -> (dbc sha, frame id | ext flag)
         self._tables: dict[tuple[str, str, int], str] = {}
-        self._per_bus: dict[str, tuple[dict[int, tuple[LoadedDbc, Message]], dict[int, tuple[LoadedDbc, Message]]]] = {}
-
-    def _lookups(self, bus: str):
-        if bus not in self._per_bus:
-            exact: dict[int, tuple[LoadedDbc, Message]] = {}
-            by_pgn: dict[int, tuple[LoadedDbc, Message]] = {}
-            for d in self.bus_dbcs.for_bus(bus):
-                own: dict[int, tuple[LoadedDbc, Message]] = {}
-                for m in d.db.messages:  # within one DBC the last definition wins, as in cantools
-                    own[int(m.frame_id) | (_EXT_FLAG if m.is_extended_frame else 0)] = (d, m)
-                for k, v in own.items():
-                    exact.setdefault(k, v)  # across DBCs the first wins
-                    if self.j1939 and k & _EXT_FLAG:
-                        pgn = j1939_pgn(k & 0x1FFFFFFF)
-                        if pgn in by_pgn and by_pgn[pgn][1] is not v[1]:
-                            self.warnings.append(
-                                f"bus {bus}: J1939 PGN 0x{pgn:X} defined by {by_pgn[pgn][1].name} and "
-                                f"{v[1].name}; frames matched by PGN use {by_pgn[pgn][1].name}"
-                            )
-                        by_pgn.setdefault(pgn, v)
-            self._per_bus[bus] = (exact, by_pgn)
-        return self._per_bus[bus]
+        self._per_bus: dict[str, MessageLookup] = {}
 
     def resolve(self, bus: str, frame_id: int, extended: bool) -> _Target | None:
-        exact, by_pgn = self._lookups(bus)
-        hit = exact.get(frame_id | (_EXT_FLAG if extended else 0))
-        if hit is None and self.j1939 and extended:
-            hit = by_pgn.get(j1939_pgn(frame_id))
-        if hit is None:
-            return None
-        return self._target(*hit)
+        if bus not in self._per_bus:
+            self._per_bus[bus] = MessageLookup(self.bus_dbcs.for_bus(bus), j1939=self.j1939, bus=bus)
+            self.warnings.extend(self._per_bus[bus].warnings)
+        hit = self._per_bus[bus].find(frame_id, extended)
+        return None if hit is None else self._target(*hit)
 
     def _target(self, dbc: LoadedDbc, msg: Message) -> _Target | None:
-        fid = int(msg.frame_id) | (_EXT_FLAG if msg.is_extended_frame else 0)
+        fid = int(msg.frame_id) | (EXT_FLAG if msg.is_extended_frame else 0)
         ck = (dbc.sha256, msg.name, fid)
         if ck not in self._tables:
             key = msg.name
@@ -522,15 +497,20 @@ def _decode_message(
 
 def summary_dict(result: DecodeResult, *, max_unknown: int = 50) -> dict[str, Any]:
     """A JSON-ready summary of a decode for the CLI: totals, per-message counters, top unknown ids, warnings."""
-    unknown = result.unknown.head(max_unknown)
+    counts = [m.counts for m in result.messages.values()]
     return {
         "frames": result.frames,
-        "decoded_frames": result.decoded_frames,
-        "unknown_frames": result.unknown_frames,
+        "decoded": result.decoded_frames,
+        "messages": len(result.messages),
         "unknown_ids": result.unknown.height,
+        "unknown_frames": result.unknown_frames,
+        "short_frames": sum(c.short for c in counts),
+        "dlc_mismatch_frames": sum(c.long for c in counts),
+        "mux_unknown_frames": sum(c.mux_unknown for c in counts),
+        "cantools_undecodable_frames": sum(c.cantools_undecodable for c in counts),
         "j1939": result.j1939,
         "allow_truncated": result.allow_truncated,
-        "messages": {
+        "by_message": {
             k: {
                 "frame_id": f"0x{m.plan.frame_id:X}",
                 "extended": m.plan.extended,
@@ -544,7 +524,7 @@ def summary_dict(result: DecodeResult, *, max_unknown: int = 50) -> dict[str, An
         },
         "unknown": [
             {"bus": b, "id": f"0x{i:X}", "extended": e, "frames": int(c)}
-            for b, i, e, c in unknown.iter_rows()
+            for b, i, e, c in result.unknown.head(max_unknown).iter_rows()
         ],
         "unknown_truncated": result.unknown.height > max_unknown,
         "warnings": list(result.warnings),

@@ -11,12 +11,13 @@ import hashlib
 import logging
 import os
 import re
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import cantools
-from cantools.database.can import Database
+import polars as pl
+from cantools.database.can import Database, Message
 
 ALL_BUSES = "*"
 _BUS_SPEC = re.compile(r"^(?P<bus>[A-Za-z0-9_.:\-]+)=(?P<path>.+)$")
@@ -130,9 +131,65 @@ class BusDbcs:
     def warnings(self) -> list[str]:
         return [w for d in self for w in d.warnings]
 
+    @property
     def sha256(self) -> dict[str, str]:
         """`bus=path` -> sha256 of every DBC in use (what write_messages records as provenance)."""
         return {f"{bus}={d.path}": d.sha256 for bus, dbcs in self.by_bus.items() for d in dbcs}
+
+    def names_for(self, keys: pl.DataFrame | Iterable[tuple[str, int]], *, j1939: bool = False
+                  ) -> dict[tuple[str, int], str]:
+        """(bus, id) -> DBC message name for the keys a DBC knows (ids above 0x7FF are extended; with
+        `j1939`, extended ids also match by PGN). For `n2c inspect`; decode_frames resolves the same way."""
+        pairs = keys.select("bus", "id").iter_rows() if isinstance(keys, pl.DataFrame) else keys
+        out: dict[tuple[str, int], str] = {}
+        lookups: dict[str, MessageLookup] = {}
+        for bus, fid in pairs:
+            if bus not in lookups:
+                lookups[bus] = MessageLookup(self.for_bus(bus), j1939=j1939, bus=bus)
+            hit = lookups[bus].find(int(fid), int(fid) > 0x7FF) or lookups[bus].find(int(fid), True)
+            if hit is not None:
+                out[(bus, int(fid))] = hit[1].name
+        return out
+
+
+EXT_FLAG = 0x80000000
+
+
+class MessageLookup:
+    """Frame id -> (DBC, cantools Message) for one bus: exact id first, then (J1939) the PGN.
+
+    Within one DBC the last definition of an id wins (as in cantools); across DBCs the first DBC wins.
+    """
+
+    def __init__(self, dbcs: Sequence[LoadedDbc], *, j1939: bool = False, bus: str = "") -> None:
+        self.j1939 = j1939
+        self.warnings: list[str] = []
+        self.exact: dict[int, tuple[LoadedDbc, Message]] = {}
+        self.by_pgn: dict[int, tuple[LoadedDbc, Message]] = {}
+        for d in dbcs:
+            own = {int(m.frame_id) | (EXT_FLAG if m.is_extended_frame else 0): (d, m) for m in d.db.messages}
+            for k, v in own.items():
+                self.exact.setdefault(k, v)
+                if j1939 and k & EXT_FLAG:
+                    pgn = _pgn(k & 0x1FFFFFFF)
+                    if pgn in self.by_pgn and self.by_pgn[pgn][1] is not v[1]:
+                        self.warnings.append(
+                            f"bus {bus}: J1939 PGN 0x{pgn:X} defined by {self.by_pgn[pgn][1].name} and "
+                            f"{v[1].name}; frames matched by PGN use {self.by_pgn[pgn][1].name}"
+                        )
+                    self.by_pgn.setdefault(pgn, v)
+
+    def find(self, frame_id: int, extended: bool) -> tuple[LoadedDbc, Message] | None:
+        """The DBC message for a frame id, or None."""
+        hit = self.exact.get(frame_id | (EXT_FLAG if extended else 0))
+        if hit is None and self.j1939 and extended:
+            hit = self.by_pgn.get(_pgn(frame_id))
+        return hit
+
+
+def _pgn(frame_id: int) -> int:
+    pgn = (frame_id >> 8) & 0x3FFFF
+    return pgn & 0x3FF00 if ((pgn >> 8) & 0xFF) < 240 else pgn
 
 
 def parse_dbc_spec(spec: str) -> tuple[str, str]:

@@ -30,7 +30,7 @@ from cantools.database.conversion import (
     NamedSignalConversion,
 )
 
-from pipeline.dbc.load import DbcError, LoadedDbc
+from pipeline.dbc.load import DbcError, LoadedDbc, _pgn
 
 RESERVED_COLUMNS = ("t_ns", "bus", "j1939_sa")
 INT64_MIN, INT64_MAX, UINT64_MAX = -(2**63), 2**63 - 1, 2**64 - 1
@@ -157,8 +157,7 @@ class MessagePlan:
 
 def j1939_pgn(frame_id: int) -> int:
     """PGN of a 29-bit id as cantools.j1939.pgn_from_frame_id computes it (PDU1: PS cleared)."""
-    pgn = (frame_id >> 8) & 0x3FFFF
-    return pgn & 0x3FF00 if ((pgn >> 8) & 0xFF) < 240 else pgn
+    return _pgn(frame_id)
 
 
 def network_start(signal: Signal) -> int:
