@@ -1,7 +1,6 @@
 """DVC stage `simulate`: the embedded default data (simulated KIA Soul EV drives + a Udacity-format drive)."""
 
 import sys
-from pathlib import Path
 
 from _params import ROOT, params
 

@@ -24,7 +24,13 @@ import yaml
 
 from pipeline import __version__
 from pipeline.sim.camera import CameraParams, Lighting, RoadScene
-from pipeline.sim.can_encode import candump_lines, clip_to_signal_ranges, concat_frames, encode_frames
+from pipeline.sim.can_encode import (
+    candump_lines,
+    clip_to_signal_ranges,
+    concat_frames,
+    encode_frames,
+    message_roles,
+)
 from pipeline.sim.simulate import SimResult
 from pipeline.vehicles import Vehicle
 from pipeline.video import write_frame_index, write_video
@@ -147,7 +153,10 @@ def encode_can(result: SimResult, vehicle: Vehicle, rec: RecordingParams, rng: n
             values = OBD_MESSAGES[name](s)
         else:
             values = {}
-        values = {sig.name: values.get(sig.name, np.zeros(len(times))) for sig in msg.signals}
+        roles = message_roles(msg)
+        filled = {roles.counter, roles.checksum, *roles.constants}
+        values = {sig.name: values.get(sig.name, np.zeros(len(times))) for sig in msg.signals
+                  if sig.name not in filled}
         values, counts = clip_to_signal_ranges(msg, values)
         clipped.update({f"{name}.{k}": int(v) for k, v in counts.items() if v})
         tables.append(encode_frames(msg, values, times, counter_start=int(rng.integers(0, 16))))
