@@ -47,7 +47,7 @@ CAN_SFF_MASK = 0x7FF
 
 _NS = 1_000_000_000
 _MAX_SEC = 9_223_372_035  # largest whole second whose ns still fits in int64
-_CHUNK_BYTES = 1 << 23  # 8 MiB of text per numpy pass: bounded memory, no page-fault storms
+_CHUNK_BYTES = 1 << 21  # 2 MiB of text per numpy pass: the working set stays in cache (measured best)
 _PAD = 128  # slack before/after a chunk so fixed-width row gathers never leave the buffer
 _MAX_BAD_KEEP = 5
 
