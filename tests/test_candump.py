@@ -190,6 +190,19 @@ def test_truncated_gzip_keeps_the_prefix_and_says_so(pycan_log, tmp_path):
     assert any("truncated" in n for n in rep.notes)
 
 
+def test_python_can_relative_clock_across_decades(tmp_path):
+    """python-can writes '%f' timestamps: (0.5), (10.5), (100.5): each width is its own header layout."""
+    msgs = random_messages(random.Random(11), 3000, t0=0.0)
+    for k, m in enumerate(msgs):
+        m.timestamp = 0.05 * k**1.5  # 0 .. ~8000 s: 1 to 4 integer digits
+    path = tmp_path / "vcan.log"
+    write_python_can(path, msgs)
+    df, rep = read_candump_log(path)
+    assert_frames_equal(df, expected_table(msgs))
+    assert rep.bad == 0
+    assert any("not UTC epoch" in n for n in rep.notes)
+
+
 def test_chunk_boundaries_do_not_change_the_result(pycan_log, monkeypatch):
     path, msgs = pycan_log
     # add lines only the tolerant path reads, so residual merging across chunks is exercised too
@@ -340,6 +353,21 @@ def test_empty_and_comment_only_inputs_give_empty_tables(tmp_path):
     assert df.height == 0 and rep.bad == 0 and rep.records == 0
     with pytest.raises(FrameReadError, match="no such file"):
         read_candump_log(tmp_path / "missing.log")
+
+
+def test_trailing_whitespace_crlf_and_direction_column():
+    src = (
+        b"(1600000000.000001) can0 123#11   \r\n"
+        b"(1600000000.000002) can0 124#22\t\n"
+        b"(1600000000.000003) can0 125#33 T\r\n"
+        b"(1600000000.000004) can0 126# R\n"
+        b"(1600000000.000005) can0 127#R R\r\n"
+    )
+    df, rep = read_candump_log(src)
+    assert df["id"].to_list() == [0x123, 0x124, 0x125, 0x126]
+    assert df["data"].to_list() == [b"\x11", b"\x22", b"\x33", b""]
+    assert rep.remote == 1 and rep.bad == 0
+    assert any(n.startswith("1 frames are marked as transmitted") for n in rep.notes)
 
 
 def test_relative_clock_is_noted():

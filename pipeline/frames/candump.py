@@ -286,16 +286,17 @@ def _read_lines(source: Source, name: str | None, wanted: list[int]) -> dict[int
 
 # ------------------------------------------------------------------------------- log: numpy fast path
 #
-# A "template" is the header layout of one line: widths of the seconds and fraction digits and the
-# interface name, e.g. ``(1600000000.123456) can0 `` -> (10, 6, b"can0"). Within a template every
-# field sits at a fixed offset from the line start, so one fixed-width gather per line fetches the
-# whole header, and each check or conversion is one vector operation over a column. A chunk is
-# parsed in a few template passes (real logs have one or two layouts); what no template matches
-# goes to the tolerant regex path.
+# A "template" is the header layout of one line: the widths of the seconds and fraction digits,
+# the spaces before the interface name (candump pads names with "%*s") and the name itself, e.g.
+# ``(1600000000.123456) can0 `` -> (10, 6, 1, b"can0"). Within a template every field sits at a
+# fixed offset from the line start, so one fixed-width gather per line fetches the whole header and
+# each check or conversion is one vector operation over a column. A chunk is parsed in a few
+# template passes (real logs have one or two layouts); what no template matches goes to the
+# tolerant regex path.
 
 _MAX_TEMPLATES = 8
 # interface names: printable ASCII without space, '#', '(' and ')'
-_TEMPLATE_RE = re.compile(rb"\((\d{1,10})\.(\d{1,9})\) ([\x21\x22\x24-\x27\x2a-\x7e]{1,16}) ")
+_TEMPLATE_RE = re.compile(rb"\((\d{1,10})\.(\d{1,9})\)( {1,16})([\x21\x22\x24-\x27\x2a-\x7e]{1,16}) ")
 _U64 = np.uint64
 _ASCII0 = _U64(0x3030303030303030)
 _DIGIT_TEST = _U64(0x7676767676767676)
@@ -399,15 +400,21 @@ class _PassResult:
 
 
 def _template_pass(
-    buf: np.ndarray, idx: np.ndarray, s: np.ndarray, e: np.ndarray, ws: int, wf: int, iface: bytes
+    buf: np.ndarray, idx: np.ndarray, s: np.ndarray, e: np.ndarray, ws: int, wf: int, pad: int, iface: bytes
 ):
-    """Parse the lines [s, e) (e = their '\\n') that follow the template; return (result, matched mask)."""
+    """Parse the lines [s, e) (e = their '\\n') that follow the template; return (result, matched mask).
+
+    `pad` is the number of spaces before the interface name (candump right-aligns names with "%*s").
+    """
     L = len(iface)
-    c = ws + wf + L + 5  # offset of the CAN id
+    name_at = 3 + ws + wf + pad
+    c = name_at + L + 1  # offset of the CAN id
     length = e - s
     rows = _rows(buf, s, c + 9)
     ok = length >= c + 4
-    for off, ch in ((0, 40), (1 + ws, 46), (2 + ws + wf, 41), (3 + ws + wf, 32), (c - 1, 32)):
+    checks = [(0, 40), (1 + ws, 46), (2 + ws + wf, 41), (c - 1, 32)]
+    checks += [(3 + ws + wf + k, 32) for k in range(pad)]
+    for off, ch in checks:
         ok &= rows[:, off] == ch
     std = rows[:, c + 3] == 35
     ext = ~std & (rows[:, c + 8] == 35) & (length >= c + 9)
@@ -416,7 +423,7 @@ def _template_pass(
     ok &= t_ok
 
     # interface: compare with the template's name; lines with another name of the same length get codes
-    name_cols = rows[:, 4 + ws + wf : 4 + ws + wf + L]
+    name_cols = rows[:, name_at : name_at + L]
     keys = _as_u64_keys(name_cols)
     tkey = _as_u64_keys(np.frombuffer(iface, np.uint8)[None, :])[0]
     other = (keys[:, 0] != tkey[0]) | (keys[:, 1] != tkey[1])
@@ -494,7 +501,9 @@ def _find_template(buf: np.ndarray, s: np.ndarray, e: np.ndarray, probe: int = 8
     for k in range(min(probe, s.shape[0])):
         m = _TEMPLATE_RE.match(buf[s[k] : e[k]].tobytes())
         if m:
-            return (len(m.group(1)), len(m.group(2)), m.group(3)), np.array(hopeless, np.int64)
+            return (len(m.group(1)), len(m.group(2)), len(m.group(3)), m.group(4)), np.array(
+                hopeless, np.int64
+            )
         hopeless.append(k)
     return None, np.array(hopeless, np.int64)
 
@@ -900,7 +909,7 @@ def read_candump_log(source: Source, *, name: str | None = None) -> tuple[pl.Dat
             if parsed.residual.size:
                 frames = tally.add_residual(_classify_log_lines(_lines_frame(chunk, parsed.residual)))
                 if frames.height:
-                    slow.append(frames)
+                    slow.append(frames.select("line", *FRAMES_SCHEMA))
             fast.append(parsed)
     _gzip_note(state, report)
     df = _assemble(fast, slow)
