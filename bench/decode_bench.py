@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import subprocess
 import sys
 import tempfile
@@ -23,9 +22,7 @@ import polars as pl
 ROOT = Path(__file__).resolve().parents[1]
 DBC = ROOT / "dbc" / "kia_soul_ev.dbc"
 
-# Send rates of the testbed's frames (Hz); anything not listed is sent at DEFAULT_HZ.
-RATES_HZ = {0x2B0: 100.0, 0x4B0: 50.0, 0x220: 50.0, 0x251: 100.0, 0x371: 100.0}
-DEFAULT_HZ = 20.0
+# Background traffic on IDs the DBC does not know: (id, Hz, bytes).
 BACKGROUND = [(0x18F, 100.0, 8), (0x316, 50.0, 8), (0x545, 10.0, 8), (0x7DF, 1.0, 8)]
 
 
@@ -33,9 +30,10 @@ def generate_log(path: Path, frames: int, seed: int = 0) -> int:
     """Write a candump -L log of about `frames` frames; returns the exact number written."""
     db = cantools.database.load_file(DBC)
     rng = np.random.default_rng(seed)
-    streams = [(m.frame_id, RATES_HZ.get(m.frame_id, DEFAULT_HZ), m.length, m.is_extended_frame,
-                "can1" if m.senders and any("OSCC" in s.upper() for s in m.senders) else "can0")
-               for m in db.messages]
+    # Every message the DBC gives a cycle time (GenMsgCycleTime), at that rate, on its N2cBus.
+    streams = [(m.frame_id, 1000.0 / m.cycle_time, m.length, m.is_extended_frame,
+                m.dbc.attributes["N2cBus"].value if m.dbc and "N2cBus" in m.dbc.attributes else "can0")
+               for m in db.messages if m.cycle_time]
     streams += [(i, hz, n, False, "can0") for i, hz, n in BACKGROUND]
     total_hz = sum(s[1] for s in streams)
     duration_s = frames / total_hz
@@ -78,16 +76,17 @@ def generate_log(path: Path, frames: int, seed: int = 0) -> int:
     return len(df)
 
 
-def run_measured(cmd: list[str]) -> tuple[float, float]:
-    """Run a whole process; return (wall seconds, peak RSS in MiB)."""
+def run_measured(module: str, args: list[str]) -> tuple[float, float]:
+    """Run `python -m module args` as a whole process; return (wall seconds, peak RSS in MiB)."""
+    cmd = [sys.executable, str(Path(__file__).with_name("_peak.py")), module, *args]
     start = time.perf_counter()
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    _, status, ru = os.wait4(proc.pid, 0)
+    proc = subprocess.run(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, cwd=ROOT)
     wall = time.perf_counter() - start
-    err = proc.stderr.read().decode() if proc.stderr else ""
-    if status != 0:
-        raise SystemExit(f"{' '.join(cmd)} failed ({status}):\n{err}")
-    return wall, ru.ru_maxrss / 1024
+    err = proc.stderr.decode()
+    if proc.returncode != 0:
+        raise SystemExit(f"{' '.join(cmd)} failed ({proc.returncode}):\n{err}")
+    peak = [int(line.split()[1]) for line in err.splitlines() if line.startswith("PEAK_KB ")]
+    return wall, (peak[-1] / 1024 if peak else float("nan"))
 
 
 def compare(peer_dir: Path, ours_dir: Path) -> tuple[int, int]:
@@ -121,11 +120,11 @@ def main(argv: list[str] | None = None) -> dict:
     n = generate_log(log, args.frames)
     size_mb = log.stat().st_size / 2**20
     print(f"decode bench: {n:,} frames, {size_mb:.0f} MiB candump log ({work})", flush=True)
-    n2c = [sys.executable, "-m", "pipeline.cli", "decode", "--quiet", "--dbc", str(DBC), str(log), "--out", str(work / "ours")]
-    peer = [sys.executable, "-m", "bench.peer_decode", str(log), str(DBC), str(work / "peer")]
-    t_ours, m_ours = run_measured(n2c)
+    n2c = ["decode", "--quiet", "--dbc", str(DBC), str(log), "--out", str(work / "ours")]
+    peer = [str(log), str(DBC), str(work / "peer")]
+    t_ours, m_ours = run_measured("pipeline.cli", n2c)
     print(f"  n2c decode : {t_ours:7.2f} s  {n / t_ours:12,.0f} frames/s  peak {m_ours:7.0f} MiB", flush=True)
-    t_peer, m_peer = run_measured(peer)
+    t_peer, m_peer = run_measured("bench.peer_decode", peer)
     print(f"  peer       : {t_peer:7.2f} s  {n / t_peer:12,.0f} frames/s  peak {m_peer:7.0f} MiB", flush=True)
     compared, bad = compare(work / "peer", work / "ours")
     ratio = t_peer / t_ours

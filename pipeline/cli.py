@@ -204,6 +204,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the `n2c` console script."""
+    from pipeline._startup import preload_can_without_mf4
+
+    preload_can_without_mf4()  # MF4 support is restored on demand (pipeline._startup.mf4_module)
     parser = build_parser()
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):

@@ -13,6 +13,7 @@ import os
 import re
 import tempfile
 from collections.abc import Mapping
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import pyarrow as pa
@@ -80,10 +81,11 @@ def write_messages(
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    written: dict[str, Path] = {}
-    for name in sorted(result.messages):
+    for name in result.messages:
         if not _SAFE_NAME.match(name):
             raise ValueError(f"message name {name!r} is not usable as a file name")
+
+    def write_one(name: str) -> Path:
         table = message_arrow_table(result.messages[name], dbc_sha256=dbc_sha256, source=source)
         path = out / f"{name}.parquet"
         fd, tmp = tempfile.mkstemp(prefix=f".{name}.", suffix=".parquet.tmp", dir=out)
@@ -94,5 +96,10 @@ def write_messages(
         except BaseException:
             Path(tmp).unlink(missing_ok=True)
             raise
-        written[name] = path
+        return path
+
+    # pyarrow releases the GIL while encoding and compressing: one thread per core
+    names = sorted(result.messages)
+    with ThreadPoolExecutor(max_workers=max(1, min(len(names), os.cpu_count() or 1))) as pool:
+        written = dict(zip(names, pool.map(write_one, names), strict=True))
     return written

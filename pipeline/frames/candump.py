@@ -399,6 +399,28 @@ class _PassResult:
     bus_names: list[str]
 
 
+def _group_keys(keys: np.ndarray, few: int = 32) -> tuple[np.ndarray, np.ndarray]:
+    """Codes 0..k-1 and the k distinct rows of a [n, 2] uint64 key array (interface names).
+
+    A log has a handful of interfaces: one vectorised equality pass per distinct name is several times
+    faster than np.unique(axis=0)'s sort; past `few` names it falls back to np.unique for the rest.
+    """
+    codes = np.empty(len(keys), np.int32)
+    left = np.arange(len(keys))
+    uniq: list[np.ndarray] = []
+    while left.size and len(uniq) < few:
+        k = keys[left[0]]
+        eq = (keys[left, 0] == k[0]) & (keys[left, 1] == k[1])
+        codes[left[eq]] = len(uniq)
+        uniq.append(k)
+        left = left[~eq]
+    if left.size:
+        rest, inv = np.unique(keys[left], axis=0, return_inverse=True)
+        codes[left] = inv.ravel().astype(np.int32) + len(uniq)
+        uniq.extend(rest)
+    return codes, np.array(uniq, dtype=keys.dtype).reshape(-1, 2)
+
+
 def _template_pass(
     buf: np.ndarray, idx: np.ndarray, s: np.ndarray, e: np.ndarray, ws: int, wf: int, pad: int, iface: bytes
 ):
@@ -435,8 +457,8 @@ def _template_pass(
         ok[oi] &= ((nc > 32) & (nc < 127) & (nc != 35) & (nc != 40) & (nc != 41)).all(axis=1)
         oi = oi[ok[oi]]
         if oi.size:
-            uniq, inv = np.unique(keys[oi], axis=0, return_inverse=True)
-            bus_code[oi] = inv.ravel().astype(np.int32) + 1
+            codes, uniq = _group_keys(keys[oi])
+            bus_code[oi] = codes + 1
             names += [k.view(np.uint8).tobytes().rstrip(b"\0").decode("utf-8", "replace") for k in uniq]
 
     # CAN id: 3 digits (standard) or 8 (extended, flags in the top bits)

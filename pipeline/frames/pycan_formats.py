@@ -470,8 +470,10 @@ def read_mf4(
         raise FrameReadError(
             f"{label}: reading MF4 needs the asammdf package: pip install 'n2c[mf4]'"
         ) from None
+    from pipeline._startup import mf4_module
+
     reader = _open_binary(
-        can.MF4Reader, raw_bytes, label, b"MDF ", "MDF file (no 'MDF' identification block)"
+        mf4_module().MF4Reader, raw_bytes, label, b"MDF ", "MDF file (no 'MDF' identification block)"
     )
     problems: Problems = []
     try:
