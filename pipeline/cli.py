@@ -26,28 +26,17 @@ def _progress(total: int, desc: str, enabled: bool):
     return tqdm(total=total, desc=desc, unit="step", disable=not enabled, file=sys.stderr, leave=False)
 
 
-def _read_inputs(paths: list[str], fmt: str, period_s: float | None, tz: str, show_progress: bool):
-    """Read every input into one frames table; returns (frames, [ParseReport, ...])."""
-    import polars as pl
+def _check_inputs(paths: list[str]) -> list[Path]:
+    missing = [p for p in paths if not Path(p).exists()]
+    if missing:
+        raise CliError(f"{missing[0]}: no such file")
+    return [Path(p) for p in paths]
 
-    from pipeline.frames.read import read_frames
+
+def _frame_errors():
     from pipeline.frames.schema import FrameReadError
 
-    tables, reports = [], []
-    for p in paths:
-        path = Path(p)
-        if not path.exists():
-            raise CliError(f"{p}: no such file")
-        try:
-            df, rep = read_frames(path, format=fmt, period_s=period_s, tz=tz)
-        except FrameReadError as exc:
-            raise CliError(str(exc)) from exc
-        except (OSError, ValueError) as exc:
-            raise CliError(f"{p}: cannot read as {fmt}: {exc}") from exc
-        tables.append(df)
-        reports.append(rep)
-    frames = pl.concat(tables, how="vertical") if len(tables) > 1 else tables[0]
-    return frames, reports
+    return (FrameReadError, OSError, ValueError)
 
 
 def _load_dbcs(specs: list[str]):
@@ -72,32 +61,34 @@ def _print_reports(reports) -> None:
 
 
 def cmd_decode(args: argparse.Namespace) -> int:
-    from pipeline.dbc import decode_frames, summary_dict, write_messages
+    from pipeline.decode_files import decode_files
 
-    big = sum(Path(p).stat().st_size for p in args.inputs if Path(p).exists()) > 64 * 2**20
-    bar = _progress(3, "decode", enabled=big and not args.quiet)
+    paths = _check_inputs(args.inputs)
+    big = sum(p.stat().st_size for p in paths) > 64 * 2**20
     dbcs = _load_dbcs(args.dbc)
     for w in dbcs.warnings:
         print(f"warning: {w}", file=sys.stderr)
-    bar.set_description("read")
-    frames, reports = _read_inputs(args.inputs, args.format, args.period, args.tz, big)
-    bar.update(1)
-    bar.set_description("decode")
-    result = decode_frames(frames, dbcs, j1939=args.j1939)
-    bar.update(1)
-    bar.set_description("write")
-    out = Path(args.out)
-    write_messages(result, out, dbc_sha256=dbcs.sha256, source=",".join(args.inputs))
+    bar = _progress(3, "decode", enabled=big and not args.quiet)
+
+    def step(name: str) -> None:
+        if name != "read":
+            bar.update(1)
+        bar.set_description(name)
+
+    try:
+        out = decode_files(paths, dbcs, Path(args.out), fmt=args.format, period_s=args.period, tz=args.tz,
+                           j1939=args.j1939, progress=step)
+    except _frame_errors() as exc:
+        raise CliError(str(exc)) from exc
     bar.update(1)
     bar.close()
-    _print_reports(reports)
-    s = summary_dict(result)
-    bad = sum(r.bad for r in reports)
+    _print_reports(out.reports)
+    s, bad = out.summary, sum(r.bad for r in out.reports)
     print(
-        f"frames read {_fmt_int(len(frames))}, decoded {_fmt_int(s['decoded'])} into "
+        f"frames read {_fmt_int(out.frames)}, decoded {_fmt_int(s['decoded'])} into "
         f"{s['messages']} message(s), unknown IDs {s['unknown_ids']} ({_fmt_int(s['unknown_frames'])} frames), "
         f"short/DLC mismatch {_fmt_int(s['short_frames'])}/{_fmt_int(s['dlc_mismatch_frames'])}, "
-        f"bad lines {_fmt_int(bad)} -> {out}/"
+        f"bad lines {_fmt_int(bad)} -> {args.out}/"
     )
     return EXIT_OK
 
@@ -109,7 +100,12 @@ def cmd_inspect(args: argparse.Namespace) -> int:
     if args.dbc:
         dbcs = _load_dbcs(args.dbc)
         names = dbcs.names_for
-    frames, reports = _read_inputs([args.input], args.format, args.period, args.tz, False)
+    from pipeline.decode_files import read_inputs
+
+    try:
+        frames, reports = read_inputs(_check_inputs([args.input]), fmt=args.format, period_s=args.period, tz=args.tz)
+    except _frame_errors() as exc:
+        raise CliError(str(exc)) from exc
     _print_reports(reports)
     if len(frames) == 0:
         print(f"{args.input}: no data frames")

@@ -267,7 +267,7 @@ def detect_format(path: str | Path) -> str:
         raise FrameReadError(
             f"{path}: cannot tell the CAN log format ({why}). Accepted formats: {accepted} "
             f"(extensions .log .candump .txt .asc .blf .trc .mf4 .mdf .csv .mcap, each optionally .gz); "
-            f"pass format=... to force one"
+            f"force one with --format (CLI) or format= (API)"
         )
     return found
 
