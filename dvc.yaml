@@ -1,3 +1,4 @@
+# The stage graph (README: `dvc dag`). Every path between stages is a DVC-tracked file or directory.
 stages:
   simulate:
     cmd: python stages/simulate.py
@@ -10,3 +11,68 @@ stages:
       - simulate
     outs:
       - data/raw
+
+  decode:
+    foreach: ${datasets.kia.drives}
+    do:
+      cmd: python stages/decode.py kia ${item}
+      deps:
+        - stages/decode.py
+        - pipeline/dbc
+        - pipeline/frames
+        - pipeline/decode_files.py
+        - dbc/kia_soul_ev.dbc
+        - dbc/kia_soul_ev.yaml
+        - data/raw/kia/${item}/can.log
+      params:
+        - datasets.kia.vehicle
+      outs:
+        - data/decoded/kia/drive=${item}
+
+  timeline:
+    foreach: ${datasets.kia.drives}
+    do:
+      cmd: python stages/timeline.py kia ${item}
+      deps:
+        - stages/timeline.py
+        - pipeline/timeline.py
+        - pipeline/features.py
+        - pipeline/dataset.py
+        - dbc/kia_soul_ev.yaml
+        - data/decoded/kia/drive=${item}
+        - data/raw/kia/${item}/front.frames.csv
+        - data/raw/kia/${item}/gnss.csv
+      params:
+        - timeline
+      outs:
+        - data/timeline/kia/drive=${item}
+
+  windows:
+    foreach: [kia]
+    do:
+      cmd: python stages/windows.py ${item}
+      deps:
+        - stages/windows.py
+        - pipeline/windows.py
+        - pipeline/features.py
+        - data/timeline/${item}
+      params:
+        - windows
+        - datasets.${item}.test_drives
+        - timeline.rate_hz
+      outs:
+        - data/windows/${item}
+
+  frames:
+    foreach: ${datasets.kia.drives}
+    do:
+      cmd: python stages/frames.py kia ${item}
+      deps:
+        - stages/frames.py
+        - pipeline/video.py
+        - data/raw/kia/${item}/front.mp4
+        - data/raw/kia/${item}/front.frames.csv
+      params:
+        - frames
+      outs:
+        - data/frames/kia/drive=${item}

@@ -3,6 +3,12 @@
 # Other profiles are complete copies of it under profiles/ (`make repro PROFILE=paper`).
 profile: smoke                      # name of this parameter set, recorded in the reports
 
+datasets:                           # what the dataset stages process: vehicle map, drives, train/test split
+  kia:
+    vehicle: dbc/kia_soul_ev.yaml   # DBC + signal map of the car that recorded these drives
+    drives: [train_01, train_02, test_01]  # directories under data/raw/kia/
+    test_drives: ["test_*"]         # drive ids or patterns held out for testing (split by drive, never by window)
+
 simulate:
   kia_vehicle: dbc/kia_soul_ev.yaml # vehicle map (DBC + signals + constants) the simulated testbed uses
   dt_s: 0.01                        # simulator integration step (s)
@@ -26,3 +32,19 @@ simulate:
     gnss_heading_noise_rad: 0.002   # INS heading noise, std (rad)
     origin_lat_deg: 35.2285         # local plane origin, latitude (deg)
     origin_lon_deg: 126.8430        # local plane origin, longitude (deg)
+
+timeline:                           # resampling onto a uniform clock (rules per channel: dbc/<vehicle>.yaml)
+  rate_hz: 50.0                     # timeline rate (Hz)
+  frame_tol_s: 0.025                # camera frame joins the nearest row within this (s)
+  pose_stale_s: 0.5                 # GNSS pose older than this is null (s)
+
+windows:                            # sequences for the controllers, shaped [samples, timesteps, features]
+  length: 50                        # time steps per window (1 s at 50 Hz)
+  stride: 10                        # rows between window starts
+  inputs: [speed_mps, steer_rad]    # model inputs (the paper: speed and steering angle)
+  targets: [throttle, brake, torque]  # model outputs (throttle, brake in [0,1], torque in [-1,1])
+
+frames:                             # camera frames for the image models
+  width: 200                        # stored frame width (px)
+  height: 66                        # stored frame height (px)
+  shard_frames: 2048                # frames per .npy shard (a few large files, never one per frame)
