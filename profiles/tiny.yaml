@@ -1,0 +1,12 @@
+# The `tiny` profile: overrides on top of params.yaml (the smoke profile) for the end-to-end test (tests/test_e2e_repro.py),
+# so a broken dvc.yaml cannot land. Seconds of driving, tiny images.
+simulate:
+  kia:
+    train_01: {scenario: train, seed: 11, duration_s: 25, start_utc: "2020-06-01T09:00:00Z", length_m: 600}
+    train_02: {scenario: train, seed: 12, duration_s: 20, start_utc: "2020-06-01T10:00:00Z", road_seed: 1101, length_m: 600}
+    test_01: {scenario: test, seed: 21, duration_s: 20, start_utc: "2020-06-02T09:00:00Z", length_m: 600}
+  recording:
+    camera: {width: 64, height: 32}
+frames:
+  width: 32
+  height: 16

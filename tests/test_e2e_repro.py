@@ -1,0 +1,73 @@
+"""End to end: `dvc repro` on the tiny profile in a temporary copy of the repository.
+
+A broken dvc.yaml, a stage that cannot find its inputs or a params key a stage does not know fails
+here, before it can land.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import polars as pl
+import pytest
+import yaml
+
+from pipeline.profiles import merge_params
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _repo_files() -> list[str]:
+    out = subprocess.run(["git", "ls-files", "--cached", "--others", "--exclude-standard", "-z"], cwd=ROOT,
+                         capture_output=True, check=True).stdout.decode()
+    return [f for f in out.split("\0") if f and (ROOT / f).is_file()]
+
+
+@pytest.fixture(scope="module")
+def repo(tmp_path_factory) -> Path:
+    dst = tmp_path_factory.mktemp("e2e") / "n2c"
+    for f in _repo_files():
+        (dst / f).parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy2(ROOT / f, dst / f)
+    (dst / "dvc.lock").unlink(missing_ok=True)
+    params = merge_params(yaml.safe_load((dst / "params.yaml").read_text()),
+                          yaml.safe_load((dst / "profiles/tiny.yaml").read_text()))
+    (dst / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
+    env = {**os.environ, "PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}"}
+    subprocess.run(["git", "init", "-q"], cwd=dst, check=True)
+    proc = subprocess.run([str(Path(sys.executable).parent / "dvc"), "repro"], cwd=dst, env=env,
+                          capture_output=True, text=True, timeout=900)
+    assert proc.returncode == 0, f"dvc repro failed:\n{proc.stdout[-4000:]}\n{proc.stderr[-4000:]}"
+    return dst
+
+
+def test_repro_builds_every_dataset_artifact(repo):
+    drives = yaml.safe_load((repo / "params.yaml").read_text())["datasets"]["kia"]["drives"]
+    for d in drives:
+        assert (repo / f"data/raw/kia/{d}/can.log").stat().st_size > 0
+        assert any((repo / f"data/decoded/kia/drive={d}").glob("*.parquet"))
+        assert (repo / f"data/timeline/kia/drive={d}/part.parquet").exists()
+        assert any((repo / f"data/frames/kia/drive={d}").glob("frames-*.npy"))
+    w = repo / "data/windows/kia"
+    train, test = pl.read_parquet(w / "train.parquet"), pl.read_parquet(w / "test.parquet")
+    assert train.height > 0 and test.height > 0
+    assert set(train["drive"]).isdisjoint(set(test["drive"]))
+    assert json.loads((w / "norm.json").read_text())["fitted_on"]["split"] == "train"
+
+
+def test_timeline_is_queryable_across_drives(repo):
+    lf = pl.scan_parquet(str(repo / "data/timeline/kia/**/*.parquet"), hive_partitioning=True)
+    per = lf.group_by("drive").agg(pl.len()).collect()
+    assert per.height == 3
+
+
+def test_repro_again_is_a_no_op(repo):
+    env = {**os.environ, "PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}"}
+    proc = subprocess.run([str(Path(sys.executable).parent / "dvc"), "status"], cwd=repo, env=env,
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0 and "changed" not in proc.stdout, proc.stdout
