@@ -76,3 +76,20 @@ stages:
         - frames
       outs:
         - data/frames/kia/drive=${item}
+
+  quality:
+    cmd: python stages/quality.py
+    deps:
+      - stages/quality.py
+      - pipeline/quality.py
+      - data/raw/kia
+      - data/timeline/kia
+      - data/frames/kia
+    params:
+      - datasets
+    outs:
+      - reports/quality:
+          cache: false
+
+metrics:
+  - reports/quality/summary.json

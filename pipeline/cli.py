@@ -129,6 +129,24 @@ def cmd_vehicle_check(args: argparse.Namespace) -> int:
     return vehicle_check_main(args.map)
 
 
+def cmd_query(args: argparse.Namespace) -> int:
+    from pipeline.query import query_main
+
+    return query_main(args)
+
+
+def cmd_profile_apply(args: argparse.Namespace) -> int:
+    from pipeline.profiles import apply_profile
+
+    try:
+        merged = apply_profile(Path(args.params), Path(args.profiles) / f"{args.name}.yaml")
+    except (FileNotFoundError, ValueError) as exc:
+        raise CliError(str(exc)) from exc
+    print(f"{args.params}: profile {merged['profile']} applied; `dvc repro` to rebuild, "
+          f"`git checkout {args.params}` to return to smoke")
+    return EXIT_OK
+
+
 EXAMPLES = {
     "decode": """
         example:
@@ -138,6 +156,17 @@ EXAMPLES = {
     "inspect": """
         example:
           n2c inspect data/raw/kia/train_01/can.log --dbc dbc/kia_soul_ev.dbc
+        """,
+    "query": """
+        examples:
+          n2c query "SELECT drive, count(*) AS rows, avg(speed_mps) AS mean_speed FROM timeline GROUP BY drive"
+          n2c query --dataset decoded "SELECT drive, max(CYL_PRES) FROM ESP12 GROUP BY drive" --format csv
+          n2c query --dataset windows "SELECT drive, count(*) FROM train GROUP BY drive"
+          n2c query --schema
+        """,
+    "profile": """
+        example:
+          n2c profile apply paper     # params.yaml <- smoke merged with profiles/paper.yaml
         """,
     "vehicle": """
         example:
@@ -188,6 +217,21 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--dbc", action="append", default=[], metavar="[BUS=]FILE", help="name the IDs with a DBC")
     _add_input_options(p)
     p.set_defaults(func=cmd_inspect)
+
+    p = add("query", "SQL (DuckDB) over the hive-partitioned Parquet datasets: timeline, decoded, windows")
+    from pipeline.query import add_query_arguments
+
+    add_query_arguments(p)
+    p.set_defaults(func=cmd_query)
+
+    p = add("profile", "parameter profiles (profiles/<name>.yaml over params.yaml)")
+    psub = p.add_subparsers(dest="profile_command", metavar="ACTION", required=True)
+    c = psub.add_parser("apply", help="write params.yaml = params.yaml merged with a profile",
+                        epilog=textwrap.dedent(EXAMPLES["profile"]), formatter_class=argparse.RawDescriptionHelpFormatter)
+    c.add_argument("name", help="profile name, e.g. paper")
+    c.add_argument("--params", default="params.yaml", help="parameter file to rewrite")
+    c.add_argument("--profiles", default="profiles", help="directory of profile files")
+    c.set_defaults(func=cmd_profile_apply)
 
     p = add("vehicle", "vehicle signal maps (dbc/<vehicle>.yaml)")
     vsub = p.add_subparsers(dest="vehicle_command", metavar="ACTION", required=True)

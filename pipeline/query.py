@@ -240,11 +240,8 @@ def query_main(args: Any) -> int:
     return EXIT_OK
 
 
-def parse_args(argv: Sequence[str] | None = None) -> Any:
-    """A standalone parser for `python -m pipeline.query` (the CLI wires the same options)."""
-    import argparse
-
-    p = argparse.ArgumentParser(prog="n2c query", description="SQL over the pipeline's Parquet (DuckDB)")
+def add_query_arguments(p: Any) -> None:
+    """The `n2c query` options, on an argparse parser (the CLI and `python -m pipeline.query` share them)."""
     p.add_argument(
         "sql", nargs="?", help='SQL, e.g. "SELECT drive, avg(speed_mps) FROM timeline GROUP BY drive"'
     )
@@ -253,6 +250,14 @@ def parse_args(argv: Sequence[str] | None = None) -> Any:
     p.add_argument("--out", type=Path, default=None, help="write the result to FILE instead of stdout")
     p.add_argument("--root", type=Path, default=Path("data"), help="data directory (default: data)")
     p.add_argument("--schema", action="store_true", help="list the tables and their columns")
+
+
+def parse_args(argv: Sequence[str] | None = None) -> Any:
+    """A standalone parser for `python -m pipeline.query`."""
+    import argparse
+
+    p = argparse.ArgumentParser(prog="n2c query", description="SQL over the pipeline's Parquet (DuckDB)")
+    add_query_arguments(p)
     return p.parse_args(argv)
 
 
