@@ -91,5 +91,18 @@ stages:
       - reports/quality:
           cache: false
 
+  drive_plots:
+    cmd: python stages/drive_plots.py
+    deps:
+      - stages/drive_plots.py
+      - pipeline/plots.py
+      - data/timeline/kia
+      - data/raw/kia
+    params:
+      - datasets
+    outs:
+      - reports/drives:
+          cache: false
+
 metrics:
   - reports/quality/summary.json
