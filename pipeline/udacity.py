@@ -1,0 +1,417 @@
+"""Udacity self-driving-car data (udacity-driving-reader `bagdump` CSV export) -> the canonical timeline.
+
+The format (one folder per drive, as the last version of rwightman/udacity-driving-reader
+`script/bagdump.py` writes it from the dbw_mkz ROS bags of Udacity's Lincoln MKZ):
+  steering.csv      timestamp,angle,torque,speed           /vehicle/steering_report, 50 Hz: steering WHEEL
+                    angle rad (positive = left, ROS REP 103 = ISO 8855), driver torque N.m, speed m/s
+  throttle.csv      timestamp,throttle_input               /vehicle/throttle_report pedal_input, 0.15..0.80
+  brake.csv         timestamp,brake_input                  /vehicle/brake_report pedal_input, 0.15..0.50
+  gear.csv          timestamp,gear_state,gear_cmd          dbw_mkz_msgs/Gear (4 = DRIVE, 0 = NONE)
+  imu.csv           timestamp,ax,ay,az                     /vehicle/imu/data_raw linear acceleration
+  gps.csv           timestamp,status,service,lat,long,alt  /vehicle/gps/fix (NavSatFix), 1 Hz
+  camera.csv        timestamp,width,height,frame_id,filename   one row per image of every camera
+                    (frame_id left_camera / center_camera / right_camera, filename center/<timestamp>.jpg)
+  interpolated.csv  index,timestamp,width,height,frame_id,filename,angle,torque,speed,lat,long,alt
+                    the camera rows with steering and gps values time-interpolated at each frame
+`timestamp` is the ROS header stamp in integer UTC epoch nanoseconds. Older bagdump versions add a `seq`
+column and write gps.csv as seq,timestamp,latitude,longitude; both are accepted (extra columns are
+ignored, `latitude`/`longitude` are read as lat/long).
+
+Import contract (`udacity_timeline`): the vehicle map (dbc/lincoln_mkz.yaml) names, per canonical channel,
+`<file stem>.<column>` as its `signal` (e.g. steering.angle); values go through `Channel.to_si` here and
+`build_timeline(values_are_si=True)` there, so resampling, staleness, segmentation, clipping and
+normalisation are exactly those of the CAN path. There are no wheel speeds in the export: the speed is
+the map's `x_vehicle_speed` channel (steering.speed), resampled and required like any channel, and moved
+into `speed_mps`; the four wheel-speed columns stay null. `frame` is the row index (0-based, data rows)
+into camera.csv of the nearest frame of one camera (default center_camera). The pose is the GPS track in
+a local ENU plane (x east, y north, metres) about the first valid fix (exact WGS84 geodetic -> ECEF ->
+ENU), with `yaw_rad` the course over ground from the neighbouring fixes (null where the car moves less
+than `course_min_move_m` between them): a GPS track direction, not the body heading.
+
+Bad input: a missing folder or a missing file that a required channel needs raises `UdacityFormatError`
+naming it; a file whose header lacks a column the map names raises too. A row that does not parse (wrong
+field count, non-integer timestamp, non-numeric value, empty line) is skipped and counted with its line
+number (`bad_rows="skip"`, the default) or raises naming file and line (`bad_rows="error"`).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+import polars as pl
+
+from pipeline.timeline import TimelineReport, build_timeline
+
+# --------------------------------------------------------------------------------------------- format
+
+# file -> header exactly as the last bagdump.py writes it
+UDACITY_COLUMNS: dict[str, tuple[str, ...]] = {
+    "steering.csv": ("timestamp", "angle", "torque", "speed"),
+    "throttle.csv": ("timestamp", "throttle_input"),
+    "brake.csv": ("timestamp", "brake_input"),
+    "gear.csv": ("timestamp", "gear_state", "gear_cmd"),
+    "imu.csv": ("timestamp", "ax", "ay", "az"),
+    "gps.csv": ("timestamp", "status", "service", "lat", "long", "alt"),
+    "camera.csv": ("timestamp", "width", "height", "frame_id", "filename"),
+    "interpolated.csv": ("index", "timestamp", "width", "height", "frame_id", "filename",
+                         "angle", "torque", "speed", "lat", "long", "alt"),
+}
+COLUMN_ALIASES: dict[str, dict[str, str]] = {"gps.csv": {"latitude": "lat", "longitude": "long"}}
+CAMERA_FRAME_IDS = ("left_camera", "center_camera", "right_camera")
+SPEED_CHANNEL = "x_vehicle_speed"  # vehicle speed (m/s) of a map without wheel speeds -> timeline speed_mps
+NAVSAT_STATUS_NO_FIX = -1  # sensor_msgs/NavSatStatus: -1 no fix, 0 fix, 1 SBAS, 2 GBAS
+NS_PER_S = 1_000_000_000
+
+# WGS84 ellipsoid
+WGS84_A_M = 6_378_137.0
+WGS84_F = 1.0 / 298.257223563
+WGS84_E2 = WGS84_F * (2.0 - WGS84_F)
+
+
+class UdacityFormatError(ValueError):
+    """A Udacity export folder or CSV that cannot be read; the message names the file (and line)."""
+
+
+# ------------------------------------------------------------------------------------ float formatting
+
+
+def py2_float_str(values: np.ndarray) -> np.ndarray:
+    """Floats as Python 2's str() wrote them (bagdump ran on Python 2 + pandas): '%.12g', '.0' added
+    to integral values ('0.0', '25.0'); 'nan'/'inf' as is. Vectorised over the array."""
+    s = np.char.mod("%.12g", np.asarray(values, dtype=np.float64))
+    plain = (np.char.find(s, ".") < 0) & (np.char.find(s, "e") < 0) & (np.char.find(s, "n") < 0)
+    return np.where(plain, np.char.add(s, ".0"), s)
+
+
+def pandas_datetime_str(t_ns: np.ndarray) -> np.ndarray:
+    """UTC epoch ns as pandas writes a DatetimeIndex to CSV: 'YYYY-MM-DD HH:MM:SS[.fff|.ffffff|.fffffffff]',
+    the fraction digits chosen for the whole column by the finest non-zero unit (as pandas does)."""
+    t = np.asarray(t_ns, dtype=np.int64)
+    unit = "s"
+    if t.size:
+        if np.any(t % 1000):
+            unit = "ns"
+        elif np.any((t // 1000) % 1000):
+            unit = "us"
+        elif np.any((t // 1_000_000) % 1000):
+            unit = "ms"
+    s = np.datetime_as_string(t.astype("datetime64[ns]"), unit=unit)
+    return np.char.replace(s, "T", " ")
+
+
+def csv_text(header: Sequence[str], columns: Sequence[np.ndarray]) -> str:
+    """A CSV document from a header and columns of already formatted strings ('\\n' line ends, final newline)."""
+    if not columns or len(columns[0]) == 0:
+        return ",".join(header) + "\n"
+    df = pl.DataFrame({f"c{i}": np.asarray(c, dtype=str) for i, c in enumerate(columns)})
+    lines = df.select(pl.concat_str(df.columns, separator=",")).to_series().to_list()
+    return ",".join(header) + "\n" + "\n".join(lines) + "\n"
+
+
+# ------------------------------------------------------------------------------------------ geodesy
+
+
+def geodetic_to_ecef(lat_deg: np.ndarray, lon_deg: np.ndarray, alt_m: np.ndarray) -> np.ndarray:
+    """WGS84 geodetic (deg, deg, m above the ellipsoid) -> ECEF [n, 3] in metres."""
+    lat, lon = np.radians(lat_deg), np.radians(lon_deg)
+    h = np.asarray(alt_m, dtype=np.float64)
+    sl, cl = np.sin(lat), np.cos(lat)
+    n = WGS84_A_M / np.sqrt(1.0 - WGS84_E2 * sl * sl)
+    return np.stack([(n + h) * cl * np.cos(lon), (n + h) * cl * np.sin(lon), (n * (1.0 - WGS84_E2) + h) * sl],
+                    axis=-1)
+
+
+def ecef_to_geodetic(xyz: np.ndarray, iterations: int = 6) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """ECEF [n, 3] -> WGS84 (lat deg, lon deg, alt m); fixed-point iteration on the latitude (converges to
+    < 1e-12 rad within 4 iterations anywhere near the Earth's surface)."""
+    x, y, z = xyz[..., 0], xyz[..., 1], xyz[..., 2]
+    lon = np.arctan2(y, x)
+    p = np.hypot(x, y)
+    lat = np.arctan2(z, p * (1.0 - WGS84_E2))
+    h = np.zeros_like(p)
+    for _ in range(iterations):
+        n = WGS84_A_M / np.sqrt(1.0 - WGS84_E2 * np.sin(lat) ** 2)
+        h = p / np.cos(lat) - n
+        lat = np.arctan2(z, p * (1.0 - WGS84_E2 * n / (n + h)))
+    return np.degrees(lat), np.degrees(lon), h
+
+
+def _enu_rotation(lat0_deg: float, lon0_deg: float) -> np.ndarray:
+    la, lo = math.radians(lat0_deg), math.radians(lon0_deg)
+    sla, cla, slo, clo = math.sin(la), math.cos(la), math.sin(lo), math.cos(lo)
+    return np.array([[-slo, clo, 0.0], [-sla * clo, -sla * slo, cla], [cla * clo, cla * slo, sla]])
+
+
+def geodetic_to_enu(lat_deg: np.ndarray, lon_deg: np.ndarray, alt_m: np.ndarray,
+                    origin: tuple[float, float, float]) -> np.ndarray:
+    """WGS84 points -> local ENU [n, 3] (east, north, up; metres) about `origin` (lat deg, lon deg, alt m)."""
+    p0 = geodetic_to_ecef(np.array([origin[0]]), np.array([origin[1]]), np.array([origin[2]]))[0]
+    d = geodetic_to_ecef(lat_deg, lon_deg, alt_m) - p0
+    return d @ _enu_rotation(origin[0], origin[1]).T
+
+
+def enu_to_geodetic(east_m: np.ndarray, north_m: np.ndarray, up_m: np.ndarray,
+                    origin: tuple[float, float, float]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Local ENU about `origin` (lat deg, lon deg, alt m) -> WGS84 (lat deg, lon deg, alt m); inverse of
+    `geodetic_to_enu`."""
+    p0 = geodetic_to_ecef(np.array([origin[0]]), np.array([origin[1]]), np.array([origin[2]]))[0]
+    enu = np.stack([np.asarray(east_m, np.float64), np.asarray(north_m, np.float64),
+                    np.asarray(up_m, np.float64)], axis=-1)
+    return ecef_to_geodetic(p0 + enu @ _enu_rotation(origin[0], origin[1]))
+
+
+# -------------------------------------------------------------------------------------------- reading
+
+
+@dataclass
+class FileReport:
+    """What reading one CSV of the export found."""
+
+    path: str
+    rows: int = 0  # data rows in the file (lines after the header, empty lines included)
+    rows_used: int = 0
+    bad_rows: int = 0  # rows skipped because they did not parse
+    bad_lines: list[int] = field(default_factory=list)  # 1-based line numbers (header = line 1), first 100
+    columns: list[str] = field(default_factory=list)  # the header as found
+
+
+MAX_BAD_LINES_SHOWN = 100
+ColumnKind = Literal["int", "float", "str"]
+_POLARS_KIND = {"int": pl.Int64, "float": pl.Float64}
+
+
+def read_udacity_csv(
+    path: str | Path,
+    columns: Mapping[str, ColumnKind],
+    *,
+    optional: Sequence[str] = (),
+    bad_rows: Literal["skip", "error"] = "skip",
+) -> tuple[pl.DataFrame, FileReport]:
+    """Read the named columns of one export CSV (typed int64 / float64 / str), vectorised.
+
+    The header decides where each column is (extra columns are ignored; the file's aliases, e.g. gps
+    `latitude`, are accepted; `optional` columns may be absent). Rows with the wrong number of fields or
+    a value that does not parse are skipped and counted with their line numbers, or raise with
+    `bad_rows="error"`. The result has a `_row` column: the data-row position (0-based) in the file.
+    """
+    path = Path(path)
+    if bad_rows not in ("skip", "error"):
+        raise ValueError(f"bad_rows must be 'skip' or 'error', got {bad_rows!r}")
+    try:
+        text = path.read_bytes().decode("utf-8", errors="replace")
+    except FileNotFoundError:
+        raise UdacityFormatError(f"{path}: file does not exist") from None
+    lines = text.split("\n")
+    if lines and lines[-1] == "":
+        lines.pop()  # the final newline
+    if not lines or not lines[0].strip():
+        raise UdacityFormatError(f"{path}: empty file, expected a header line "
+                                 f"{','.join(UDACITY_COLUMNS.get(path.name, tuple(columns)))}")
+    header = [h.strip() for h in lines[0].rstrip("\r").split(",")]
+    aliases = COLUMN_ALIASES.get(path.name, {})
+    names = [aliases.get(h, h) for h in header]
+    columns = {c: k for c, k in columns.items() if c in names or c not in optional}
+    missing = [c for c in columns if c not in names]
+    if missing:
+        raise UdacityFormatError(f"{path}: header {lines[0].rstrip()!r} lacks column(s) {missing}; "
+                                 f"a udacity-driving-reader export has {','.join(UDACITY_COLUMNS.get(path.name, ()))}")
+    report = FileReport(path=str(path), rows=len(lines) - 1, columns=header)
+    body = pl.Series("line", lines[1:], dtype=pl.String).str.strip_suffix("\r")
+    parts = body.str.split(",")
+    bad = (parts.list.len() != len(header)).to_numpy()
+    out: dict[str, pl.Series] = {"_row": pl.Series("_row", np.arange(len(body), dtype=np.int64))}
+    for col, kind in columns.items():
+        raw = parts.list.get(names.index(col), null_on_oob=True).str.strip_chars()
+        if kind == "str":
+            vals = raw
+        else:
+            vals = raw.cast(_POLARS_KIND[kind], strict=False)
+            bad |= vals.is_null().to_numpy()
+        out[col] = vals
+    bad_idx = np.flatnonzero(bad)
+    if bad_idx.size and bad_rows == "error":
+        i = int(bad_idx[0])
+        raise UdacityFormatError(
+            f"{path}:{i + 2}: cannot parse {lines[i + 1]!r}: expected {len(header)} comma-separated fields "
+            f"({','.join(header)}) with an integer ns timestamp and numeric values "
+            f"({bad_idx.size} bad row(s) in the file)")
+    keep = ~bad
+    df = pl.DataFrame(out).filter(pl.Series(keep)) if bad_idx.size else pl.DataFrame(out)
+    report.bad_rows = int(bad_idx.size)
+    report.bad_lines = (bad_idx[:MAX_BAD_LINES_SHOWN] + 2).tolist()
+    report.rows_used = df.height
+    return df, report
+
+
+@dataclass
+class UdacityDrive:
+    """One export folder read for a vehicle map: channels in SI, camera frames, GPS pose, file reports."""
+
+    path: Path
+    channels: dict[str, tuple[np.ndarray, np.ndarray]]  # canonical channel -> (t_ns int64, SI float64)
+    frames: pl.DataFrame | None  # index (camera.csv row), t_ns, width, height, frame_id, filename
+    pose: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None  # t_ns, x_m, y_m, yaw_rad (ENU)
+    origin: tuple[float, float, float] | None  # first valid fix: lat deg, lon deg, alt m
+    files: dict[str, FileReport] = field(default_factory=dict)
+    missing_files: list[str] = field(default_factory=list)  # optional files not present
+    gps_no_fix: int = 0  # gps rows skipped: status NO_FIX or non-finite / zero lat,long
+    yaw_unknown: int = 0  # fixes without a course (the car moved less than course_min_move_m)
+
+    def summary(self) -> dict[str, Any]:
+        """JSON-ready description (no arrays)."""
+        return {
+            "path": str(self.path),
+            "channels": {k: int(v[0].size) for k, v in self.channels.items()},
+            "frames": None if self.frames is None else self.frames.height,
+            "pose_fixes": None if self.pose is None else int(self.pose[0].size),
+            "origin": list(self.origin) if self.origin else None,
+            "files": {k: asdict(v) for k, v in self.files.items()},
+            "missing_files": list(self.missing_files),
+            "gps_no_fix": self.gps_no_fix,
+            "yaw_unknown": self.yaw_unknown,
+        }
+
+
+def course_over_ground(t_ns: np.ndarray, x_m: np.ndarray, y_m: np.ndarray, min_move_m: float) -> np.ndarray:
+    """Track direction (rad, CCW from east) at each fix from its neighbours (central chord, one-sided at the
+    ends); NaN where they are less than `min_move_m` apart."""
+    n = x_m.size
+    yaw = np.full(n, np.nan)
+    if n < 2:
+        return yaw
+    lo = np.maximum(np.arange(n) - 1, 0)
+    hi = np.minimum(np.arange(n) + 1, n - 1)
+    dx, dy = x_m[hi] - x_m[lo], y_m[hi] - y_m[lo]
+    ok = np.hypot(dx, dy) >= min_move_m
+    yaw[ok] = np.arctan2(dy[ok], dx[ok])
+    return yaw
+
+
+def _channel_sources(vehicle: Any) -> dict[str, tuple[str, str]]:
+    """canonical channel -> (csv file name, column) from the map's `signal: <file stem>.<column>`."""
+    return {name: (f"{ch.message}.csv", ch.signal) for name, ch in vehicle.channels.items()}
+
+
+def read_udacity_drive(
+    path: str | Path,
+    vehicle: Any,
+    *,
+    camera: str = "center_camera",
+    bad_rows: Literal["skip", "error"] = "skip",
+    course_min_move_m: float = 1.0,
+) -> UdacityDrive:
+    """Read an export folder: every channel of the vehicle map (SI, via Channel.to_si), the `camera` frames
+    of camera.csv and the GPS pose (ENU about the first fix). Missing required files raise."""
+    root = Path(path)
+    if not root.is_dir():
+        raise UdacityFormatError(f"{root}: not a directory; expected a udacity-driving-reader export folder "
+                                 f"with {', '.join(UDACITY_COLUMNS)}")
+    by_file: dict[str, list[tuple[str, str]]] = {}
+    for name, (fname, col) in _channel_sources(vehicle).items():
+        by_file.setdefault(fname, []).append((name, col))
+    drive = UdacityDrive(path=root, channels={}, frames=None, pose=None, origin=None)
+    for fname, wanted in by_file.items():
+        f = root / fname
+        needed_by = [n for n, _ in wanted if vehicle.channels[n].required]
+        if not f.is_file():
+            if needed_by:
+                raise UdacityFormatError(
+                    f"{root}: missing {fname}, needed for required channel(s) {needed_by} of vehicle "
+                    f"{getattr(vehicle, 'name', '?')} (signal {fname[:-4]}.<column>)")
+            drive.missing_files.append(fname)
+            continue
+        cols: dict[str, ColumnKind] = {"timestamp": "int", **{c: "float" for _, c in wanted}}
+        df, rep = read_udacity_csv(f, cols, bad_rows=bad_rows)
+        drive.files[fname] = rep
+        t = df["timestamp"].to_numpy().astype(np.int64, copy=False)
+        for name, col in wanted:
+            ch = vehicle.channels[name]
+            drive.channels[name] = (t, np.asarray(ch.to_si(df[col].to_numpy()), dtype=np.float64))
+
+    cam_file = root / "camera.csv"
+    if cam_file.is_file():
+        df, rep = read_udacity_csv(cam_file, {"timestamp": "int", "width": "int", "height": "int",
+                                              "frame_id": "str", "filename": "str"}, bad_rows=bad_rows)
+        drive.files["camera.csv"] = rep
+        # `index` is the data-row position in camera.csv (skipped bad rows keep the others' positions)
+        frames = df.rename({"_row": "index", "timestamp": "t_ns"})
+        drive.frames = frames.filter(pl.col("frame_id") == camera).select(
+            "index", "t_ns", "width", "height", "frame_id", "filename")
+    else:
+        drive.missing_files.append("camera.csv")
+
+    gps_file = root / "gps.csv"
+    if gps_file.is_file():
+        df, rep = read_udacity_csv(gps_file, {"timestamp": "int", "status": "int", "lat": "float",
+                                              "long": "float", "alt": "float"},
+                                   optional=("status", "alt"), bad_rows=bad_rows)
+        drive.files["gps.csv"] = rep
+        lat, lon = df["lat"].to_numpy(), df["long"].to_numpy()
+        alt = df["alt"].to_numpy() if "alt" in df.columns else np.zeros(df.height)
+        ok = np.isfinite(lat) & np.isfinite(lon) & np.isfinite(alt) & ~((lat == 0.0) & (lon == 0.0))
+        if "status" in df.columns:
+            ok &= df["status"].to_numpy() > NAVSAT_STATUS_NO_FIX
+        drive.gps_no_fix = int(df.height - np.count_nonzero(ok))
+        t = df["timestamp"].to_numpy()[ok]
+        if t.size:
+            order = np.argsort(t, kind="stable")
+            t, lat, lon, alt = t[order], lat[ok][order], lon[ok][order], alt[ok][order]
+            drive.origin = (float(lat[0]), float(lon[0]), float(alt[0]))
+            enu = geodetic_to_enu(lat, lon, alt, drive.origin)
+            x, y = enu[:, 0], enu[:, 1]
+            yaw = course_over_ground(t, x, y, course_min_move_m)
+            drive.yaw_unknown = int(np.count_nonzero(np.isnan(yaw)))
+            drive.pose = (t.astype(np.int64), x, y, yaw)
+    else:
+        drive.missing_files.append("gps.csv")
+    return drive
+
+
+def udacity_timeline(
+    path: str | Path,
+    vehicle: Any,
+    *,
+    rate_hz: float,
+    frame_tol_ns: int | None = None,
+    camera: str = "center_camera",
+    pose_stale_s: float = 1.5,
+    bad_rows: Literal["skip", "error"] = "skip",
+    course_min_move_m: float = 1.0,
+    keep_invalid: bool = False,
+) -> tuple[pl.DataFrame, TimelineReport]:
+    """A Udacity export folder -> (canonical timeline, TimelineReport), through `build_timeline`.
+
+    `pose_stale_s` must exceed the GPS period (1 s on the MKZ); `frame_tol_ns` defaults to one grid
+    period. The report's `notes` carry what reading the files found (bad rows with line numbers,
+    missing optional files, GPS rows without a fix); `udacity_read` in the notes is the JSON summary.
+    """
+    drive = read_udacity_drive(path, vehicle, camera=camera, bad_rows=bad_rows,
+                               course_min_move_m=course_min_move_m)
+    frames_t = drive.frames["t_ns"].to_numpy() if drive.frames is not None else None
+    frames_idx = drive.frames["index"].to_numpy() if drive.frames is not None else None
+    df, report = build_timeline(drive.channels, vehicle, rate_hz=rate_hz, frames_t_ns=frames_t,
+                                frames_index=frames_idx, frame_tol_ns=frame_tol_ns, pose=drive.pose,
+                                pose_stale_s=pose_stale_s, values_are_si=True, keep_invalid=keep_invalid)
+    if SPEED_CHANNEL in df.columns:
+        df = df.with_columns(pl.col(SPEED_CHANNEL).alias("speed_mps")).drop(SPEED_CHANNEL)
+        report.notes.append(f"speed_mps is channel {SPEED_CHANNEL} (the export has no wheel speeds; "
+                            "wheel_speed_*_mps are null)")
+    for name, rep in drive.files.items():
+        if rep.bad_rows:
+            report.notes.append(f"{name}: skipped {rep.bad_rows} unparsable row(s) at line(s) "
+                                f"{rep.bad_lines[:10]}{' ...' if rep.bad_rows > 10 else ''}")
+    if drive.missing_files:
+        report.notes.append(f"optional file(s) not present: {drive.missing_files}")
+    if drive.gps_no_fix:
+        report.notes.append(f"gps.csv: {drive.gps_no_fix} row(s) without a valid fix skipped")
+    if drive.pose is not None:
+        report.notes.append(f"pose: ENU about the first fix {drive.origin}; yaw = course over ground, "
+                            f"unknown at {drive.yaw_unknown} of {drive.pose[0].size} fixes")
+    report.notes.append("udacity_read " + json.dumps(drive.summary(), sort_keys=True))
+    return df, report
