@@ -16,7 +16,9 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install --quiet -e '.[dev]'
 	touch $(STAMP)
 
+# `make repro PROFILE=paper` applies profiles/paper.yaml to params.yaml first (git checkout params.yaml to undo)
 repro: $(STAMP)
+	$(if $(PROFILE),$(BIN)/n2c profile apply $(PROFILE))
 	$(BIN)/dvc repro
 
 test: $(STAMP)

@@ -229,6 +229,12 @@ def record_gnss(result: SimResult, rec: RecordingParams, rng: np.random.Generato
     })
 
 
+def cg_to_rear_m(result: SimResult) -> float:
+    """Distance from the centre of gravity (the truth pose) back to the rear axle (the camera's reference)."""
+    v = result.meta["vehicle"]
+    return float(v["wheelbase_m"]) - float(v["cg_to_front_axle_m"])
+
+
 def record_camera(result: SimResult, rec: RecordingParams, out_dir: Path, rng: np.random.Generator,
                   seed: int) -> dict:
     """Render the front camera along the driven pose, write front.mp4 and front.frames.csv."""
@@ -242,7 +248,10 @@ def record_camera(result: SimResult, rec: RecordingParams, out_dir: Path, rng: n
     cam = CameraParams(**rec.camera)
     scene = RoadScene(road.x_m, road.y_m, road.heading_rad, road.lane_width_m,
                       lighting=Lighting(kind=rec.lighting, brightness=rec.brightness, seed=seed))
-    frames = scene.render_many(s["x_m"], s["y_m"], s["yaw_rad"], cam, 0)
+    # the camera is mounted relative to the rear axle; the truth pose is the centre of gravity
+    b = cg_to_rear_m(result)
+    rear_x, rear_y = s["x_m"] - b * np.cos(s["yaw_rad"]), s["y_m"] - b * np.sin(s["yaw_rad"])
+    frames = scene.render_many(rear_x, rear_y, s["yaw_rad"], cam, 0)
     n = write_video(frames, out_dir / "front.mp4", fps=rec.camera_hz)
     write_frame_index(out_dir / "front.frames.csv", np.arange(n), times[:n])
     return {"frames": int(n), "fps": rec.camera_hz, "width": cam.width, "height": cam.height,

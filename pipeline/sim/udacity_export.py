@@ -39,7 +39,6 @@ import math
 import os
 import shutil
 import tempfile
-from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -49,6 +48,7 @@ import polars as pl
 
 from pipeline.sim.camera import CameraParams, Lighting, RoadScene
 from pipeline.sim.driver import gauss_markov_noise
+from pipeline.sim.recorder import cg_to_rear_m
 from pipeline.sim.simulate import SimResult
 from pipeline.sim.vehicle import GRAVITY_MPS2
 from pipeline.udacity import UDACITY_COLUMNS, csv_text, enu_to_geodetic, pandas_datetime_str, py2_float_str
@@ -180,8 +180,7 @@ def write_udacity_drive(
     truth = result.truth
     t_all = truth["t_ns"].to_numpy()
     t0, t1 = int(t_all[0]), int(t_all[-1])
-    veh: Mapping[str, Any] = result.meta["vehicle"]  # type: ignore[assignment]
-    b = float(veh["wheelbase_m"]) - float(veh["cg_to_front_axle_m"])
+    b = cg_to_rear_m(result)
     rngs = [np.random.default_rng(s) for s in np.random.SeedSequence([int(seed), 0x0DA]).spawn(8)]
 
     out_dir = Path(out_dir)
