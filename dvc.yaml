@@ -7,6 +7,7 @@ stages:
       - pipeline/sim
       - dbc/kia_soul_ev.dbc
       - dbc/kia_soul_ev.yaml
+      - dbc/lincoln_mkz.yaml
     params:
       - simulate
     outs:
@@ -47,8 +48,25 @@ stages:
       outs:
         - data/timeline/kia/drive=${item}
 
+  udacity_timeline:
+    foreach: ${datasets.udacity.drives}
+    do:
+      cmd: python stages/udacity_timeline.py ${item}
+      deps:
+        - stages/udacity_timeline.py
+        - pipeline/udacity.py
+        - pipeline/timeline.py
+        - pipeline/features.py
+        - dbc/lincoln_mkz.yaml
+        - data/raw/udacity/${item}
+      params:
+        - timeline
+        - datasets.udacity.vehicle
+      outs:
+        - data/timeline/udacity/drive=${item}
+
   windows:
-    foreach: [kia]
+    foreach: [kia, udacity]
     do:
       cmd: python stages/windows.py ${item}
       deps:
@@ -77,6 +95,20 @@ stages:
       outs:
         - data/frames/kia/drive=${item}
 
+  udacity_frames:
+    foreach: ${datasets.udacity.drives}
+    do:
+      cmd: python stages/udacity_frames.py ${item}
+      deps:
+        - stages/udacity_frames.py
+        - pipeline/udacity.py
+        - pipeline/video.py
+        - data/raw/udacity/${item}
+      params:
+        - frames
+      outs:
+        - data/frames/udacity/drive=${item}
+
   quality:
     cmd: python stages/quality.py
     deps:
@@ -85,6 +117,8 @@ stages:
       - data/raw/kia
       - data/timeline/kia
       - data/frames/kia
+      - data/timeline/udacity
+      - data/frames/udacity
     params:
       - datasets
     outs:

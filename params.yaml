@@ -8,6 +8,10 @@ datasets:                           # what the dataset stages process: vehicle m
     vehicle: dbc/kia_soul_ev.yaml   # DBC + signal map of the car that recorded these drives
     drives: [train_01, train_02, test_01]  # directories under data/raw/kia/
     test_drives: ["test_*"]         # drive ids or patterns held out for testing (split by drive, never by window)
+  udacity:
+    vehicle: dbc/lincoln_mkz.yaml   # the Udacity car (Lincoln MKZ); its drives are udacity-driving-reader exports
+    drives: [train_01, test_01]     # directories under data/raw/udacity/
+    test_drives: ["test_*"]         # held-out drives
 
 simulate:
   kia_vehicle: dbc/kia_soul_ev.yaml # vehicle map (DBC + signals + constants) the simulated testbed uses
@@ -16,6 +20,17 @@ simulate:
     train_01: {scenario: train, seed: 11, duration_s: 150, start_utc: "2020-06-01T09:00:00Z", style: normal, lighting: sunny}
     train_02: {scenario: train, seed: 12, duration_s: 120, start_utc: "2020-06-01T10:00:00Z", road_seed: 1101, style: calm, lighting: shadows}
     test_01: {scenario: test, seed: 21, duration_s: 120, start_utc: "2020-06-02T09:00:00Z", style: normal, lighting: overcast}
+  udacity_vehicle: dbc/lincoln_mkz.yaml  # constants of the simulated Udacity car
+  udacity:                          # simulated Udacity-format drives (steering.csv, camera.csv, center/*.jpg, ...)
+    train_01: {scenario: train, seed: 31, duration_s: 120, start_utc: "2016-11-18T19:00:00Z", road_seed: 1801, style: sporty, lighting: sunny}
+    test_01: {scenario: test, seed: 32, duration_s: 90, start_utc: "2016-11-19T19:00:00Z", road_seed: 2302, style: normal, lighting: shadows}
+  udacity_export:                   # the Udacity export's streams (udacity-driving-reader bagdump layout)
+    camera: {width: 200, height: 66}  # center camera size (real Udacity: 640 x 480)
+    camera_hz: 20.0                 # camera rate (Hz)
+    steering_hz: 50.0               # steering report rate (Hz)
+    pedal_hz: 50.0                  # throttle / brake report rate (Hz)
+    gps_hz: 1.0                     # GPS fix rate (Hz)
+    jitter_s: 7.0e-5                # timestamp jitter, std (s), as measured on real exports
   recording:                        # sensors of the simulated testbed
     can_jitter_frac: 0.03           # CAN timestamp jitter, std as a fraction of each message's period
     drop_rate: 0.001                # share of CAN frames lost before logging
@@ -37,6 +52,7 @@ timeline:                           # resampling onto a uniform clock (rules per
   rate_hz: 50.0                     # timeline rate (Hz)
   frame_tol_s: 0.025                # camera frame joins the nearest row within this (s)
   pose_stale_s: 0.5                 # GNSS pose older than this is null (s)
+  udacity_pose_stale_s: 1.5         # the same for Udacity exports (GPS at 1 Hz)
 
 windows:                            # sequences for the controllers, shaped [samples, timesteps, features]
   length: 50                        # time steps per window (1 s at 50 Hz)

@@ -21,12 +21,15 @@ for dataset, ds in params()["datasets"].items():
     if "vehicle" not in ds or not (ROOT / "data/raw" / dataset).exists():
         continue
     vehicle = load_vehicle(ROOT / ds["vehicle"])
-    dbcs = vehicle_dbcs(vehicle)
+    dbcs = None  # loaded on the first drive that has a CAN log (Udacity exports have none)
     for drive in ds["drives"]:
         raw, tl = ROOT / "data/raw" / dataset / drive, ROOT / "data/timeline" / dataset / f"drive={drive}/part.parquet"
-        frames, report = read_frames(raw / "can.log")
-        can = can_quality(frames, report, dbcs, stale_s_by_message=stale_s_from_vehicle(vehicle),
-                          decoded=decode_frames(frames, dbcs))
+        can = None
+        if (raw / "can.log").exists():
+            dbcs = dbcs or vehicle_dbcs(vehicle)
+            frames, report = read_frames(raw / "can.log")
+            can = can_quality(frames, report, dbcs, stale_s_by_message=stale_s_from_vehicle(vehicle),
+                              decoded=decode_frames(frames, dbcs))
         timeline = timeline_quality(json.loads(parquet_metadata(tl)["n2c.timeline_report"]), pl.read_parquet(tl))
         vrep = ROOT / "data/frames" / dataset / f"drive={drive}/video_report.json"
         video = video_quality(json.loads(vrep.read_text())) if vrep.exists() else None

@@ -2,9 +2,10 @@
 
 import sys
 
+import yaml
 from _params import ROOT, params
 
-from pipeline.sim.recorder import DriveSpec, RecordingParams, simulate_and_record
+from pipeline.sim.recorder import DriveSpec, RecordingParams, simulate_and_record, simulate_udacity
 from pipeline.vehicles import load_vehicle
 
 p = params()["simulate"]
@@ -15,3 +16,9 @@ for name, spec in p["kia"].items():
                                ROOT / "data/raw/kia" / name, dataset="kia", dt_s=p["dt_s"])
     print(f"kia/{name}: {meta['duration_s']:.0f} s, {meta['distance_m']:.0f} m, "
           f"{meta['can']['lines_written']:,} CAN lines, {meta['camera']['frames']} frames", file=sys.stderr)
+
+mkz = yaml.safe_load((ROOT / p["udacity_vehicle"]).read_text())["constants"]
+for name, spec in p.get("udacity", {}).items():
+    meta = simulate_udacity(name, DriveSpec.from_dict(name, spec), mkz, p["udacity_export"],
+                            ROOT / "data/raw/udacity" / name, dt_s=p["dt_s"])
+    print(f"udacity/{name}: {meta['duration_s']:.0f} s (Udacity export format)", file=sys.stderr)

@@ -383,3 +383,24 @@ def simulate_and_record(name: str, spec: DriveSpec, vehicle: Vehicle, rec: Recor
         rec = replace(rec, lighting=spec.lighting)
     return write_drive(result, vehicle, out_dir, rec=rec, seed=spec.seed, dataset=dataset, drive=name,
                        extra_meta={"spec": asdict(spec)})
+
+
+def simulate_udacity(name: str, spec: DriveSpec, constants: Mapping[str, float], export: Mapping, out_dir: Path, *,
+                     dt_s: float = 0.01) -> dict:
+    """Drive a Lincoln-MKZ-like car on a generated road and write it in the Udacity export format."""
+    from pipeline.sim.road import generate_road
+    from pipeline.sim.simulate import simulate_drive
+    from pipeline.sim.udacity_export import write_udacity_drive
+    from pipeline.sim.vehicle import VehicleParams
+
+    road = generate_road(spec.scenario, seed=spec.road_seed, length_m=spec.length_m)
+    result = simulate_drive(road, VehicleParams.from_dict(constants, ignore_unknown=True), spec.style,
+                            duration_s=spec.duration_s, dt_s=dt_s, seed=spec.seed,
+                            start_epoch_ns=parse_utc(spec.start_utc))
+    opts = dict(export)
+    cam = CameraParams(**opts.pop("camera", {}))
+    if "origin_lat_lon" in opts:
+        opts["origin_lat_lon"] = tuple(opts["origin_lat_lon"])
+    summary = write_udacity_drive(result, out_dir, camera=cam, lighting=spec.lighting or "sunny", seed=spec.seed,
+                                  **opts)
+    return {"drive": name, "duration_s": float(result.meta["duration_s"]), **summary}
