@@ -5,6 +5,11 @@ simulate:
     train_01: {scenario: train, seed: 11, duration_s: 25, start_utc: "2020-06-01T09:00:00Z", length_m: 600}
     train_02: {scenario: train, seed: 12, duration_s: 20, start_utc: "2020-06-01T10:00:00Z", road_seed: 1101, length_m: 600}
     test_01: {scenario: test, seed: 21, duration_s: 20, start_utc: "2020-06-02T09:00:00Z", length_m: 600}
+  udacity:
+    train_01: {scenario: train, seed: 31, duration_s: 20, start_utc: "2016-11-18T19:00:00Z", length_m: 600}
+    test_01: {scenario: test, seed: 32, duration_s: 15, start_utc: "2016-11-19T19:00:00Z", length_m: 600}
+  udacity_export:
+    camera: {width: 64, height: 32}
   recording:
     camera: {width: 64, height: 32}
 frames:

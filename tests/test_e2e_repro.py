@@ -53,11 +53,19 @@ def test_repro_builds_every_dataset_artifact(repo):
         assert any((repo / f"data/decoded/kia/drive={d}").glob("*.parquet"))
         assert (repo / f"data/timeline/kia/drive={d}/part.parquet").exists()
         assert any((repo / f"data/frames/kia/drive={d}").glob("frames-*.npy"))
-    w = repo / "data/windows/kia"
-    train, test = pl.read_parquet(w / "train.parquet"), pl.read_parquet(w / "test.parquet")
-    assert train.height > 0 and test.height > 0
-    assert set(train["drive"]).isdisjoint(set(test["drive"]))
-    assert json.loads((w / "norm.json").read_text())["fitted_on"]["split"] == "train"
+    udacity = yaml.safe_load((repo / "params.yaml").read_text())["datasets"]["udacity"]["drives"]
+    for d in udacity:
+        assert (repo / f"data/raw/udacity/{d}/steering.csv").exists()
+        assert (repo / f"data/timeline/udacity/drive={d}/part.parquet").exists()
+        assert any((repo / f"data/frames/udacity/drive={d}").glob("frames-*.npy"))
+    for ds in ("kia", "udacity"):
+        w = repo / "data/windows" / ds
+        train, test = pl.read_parquet(w / "train.parquet"), pl.read_parquet(w / "test.parquet")
+        assert train.height > 0 and test.height > 0
+        assert set(train["drive"]).isdisjoint(set(test["drive"]))
+        assert json.loads((w / "norm.json").read_text())["fitted_on"]["split"] == "train"
+    summary = json.loads((repo / "reports/quality/summary.json").read_text())
+    assert set(summary["drives"]) == {f"kia/{d}" for d in drives} | {f"udacity/{d}" for d in udacity}
 
 
 def test_timeline_is_queryable_across_drives(repo):

@@ -14,9 +14,12 @@ ROOT = Path(__file__).resolve().parents[1]
 BASE = yaml.safe_load((ROOT / "params.yaml").read_text())
 
 
+DRIVE_TABLES = {("simulate", "kia"), ("simulate", "udacity")}  # drive name -> spec: any drive names allowed
+
+
 def _paths(d, prefix=()):
     for k, v in d.items():
-        if isinstance(v, dict) and k not in ("kia",):
+        if isinstance(v, dict) and (*prefix, k) not in DRIVE_TABLES:
             yield from _paths(v, (*prefix, k))
         else:
             yield (*prefix, k)
@@ -36,9 +39,10 @@ def test_profile_only_overrides_known_keys_and_is_valid(profile):
         assert any(path[: len(k)] == k or k[: len(path)] == path for k in known), f"{profile}: unknown key {path}"
     merged = merge_params(BASE, over)
     RecordingParams.from_dict(merged["simulate"]["recording"])
-    for name, spec in merged["simulate"]["kia"].items():
-        DriveSpec.from_dict(name, spec)
-    assert set(merged["datasets"]["kia"]["drives"]) <= set(merged["simulate"]["kia"]), profile
+    for table in ("kia", "udacity"):
+        for name, spec in merged["simulate"][table].items():
+            DriveSpec.from_dict(name, spec)
+        assert set(merged["datasets"][table]["drives"]) <= set(merged["simulate"][table]), profile
 
 
 def test_apply_profile_writes_merged_params(tmp_path):
