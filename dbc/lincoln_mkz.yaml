@@ -1,15 +1,14 @@
 # Signal map of Udacity's Lincoln MKZ (Dataspeed drive-by-wire kit, dbw_mkz ROS driver) as its data are
 # published: the CSV export of rwightman/udacity-driving-reader (bagdump.py). Format: pipeline/udacity.py.
-# There is no DBC: every `signal` is `<csv file stem>.<column>` of the export (steering.angle = column
-# `angle` of steering.csv), read by pipeline.udacity (not by the CAN decoder). `n2c vehicle check` therefore
-# reports the pseudo bus below as a missing DBC, the wheel speeds as unmapped and brake's unit as not Pa:
-# all three are known properties of this data source (see the comments on each entry).
+# There is no DBC (`source: udacity_csv`): every `signal` is `<csv file stem>.<column>` of the export
+# (steering.angle = column `angle` of steering.csv), read by pipeline.udacity (not by the CAN decoder);
+# `n2c vehicle check` checks each against the columns and units the importer knows
+# (pipeline.udacity.UDACITY_SIGNAL_UNITS). The export has no wheel speeds: `vehicle_speed` replaces them.
 # Sign convention: ROS REP 103 = ISO 8855 (x forward, y left; positive steering angle/torque = left).
 name: lincoln_mkz
 description: Udacity self-driving car (Lincoln MKZ, Dataspeed DBW), udacity-driving-reader CSV export
 
-buses:
-  udacity_csv: none                     # the loader needs an entry; no DBC exists for this source (see header)
+source: udacity_csv
 
 constants:
   # --- mass and geometry -------------------------------------------------------------------------
@@ -50,7 +49,7 @@ constants:
   max_brake_decel_mps2: 9.0             # ASSUMPTION: tyre-road limit on dry asphalt with ABS
 
 channels:
-  x_vehicle_speed:                      # no wheel speeds in the export: pipeline.udacity moves this into speed_mps
+  vehicle_speed:                        # no wheel speeds in the export: features puts this into speed_mps
     signal: steering.speed              # SteeringReport.speed: dbw_mkz_can SPEED x 0.01 km/h, float32, m/s
     unit: m/s
     si_unit: m/s
@@ -97,7 +96,7 @@ channels:
   brake:
     signal: brake.brake_input           # BrakeReport.pedal_input: pedal sensor, unitless, 0.15 (released) to 0.50
     unit: "1"                           #   (dbw_mkz_msgs BrakeCmd.msg CMD_PEDAL: "Unitless, range 0.15 to 0.50");
-    si_unit: "1"                        #   a pedal position, not the canonical brake pressure in Pa
+    si_unit: "1"                        #   a pedal position (brake si_unit 1 + normalise unit), not a pressure
     scale: 1.0
     offset: 0.0
     range: [0.15, 0.50]                 # normalise unit: timeline brake = (input - 0.15) / 0.35

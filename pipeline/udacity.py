@@ -20,9 +20,10 @@ ignored, `latitude`/`longitude` are read as lat/long).
 Import contract (`udacity_timeline`): the vehicle map (dbc/lincoln_mkz.yaml) names, per canonical channel,
 `<file stem>.<column>` as its `signal` (e.g. steering.angle); values go through `Channel.to_si` here and
 `build_timeline(values_are_si=True)` there, so resampling, staleness, segmentation, clipping and
-normalisation are exactly those of the CAN path. There are no wheel speeds in the export: the speed is
-the map's `x_vehicle_speed` channel (steering.speed), resampled and required like any channel, and moved
-into `speed_mps`; the four wheel-speed columns stay null. `frame` is the row index (0-based, data rows)
+normalisation are exactly those of the CAN path. The map has `source: udacity_csv` (no DBC). There are no
+wheel speeds in the export: the speed is the canonical `vehicle_speed` channel (steering.speed), which
+`features.channel_features` puts into `speed_mps` for a map without wheel speeds; the four wheel-speed
+columns stay null. `frame` is the row index (0-based, data rows)
 into camera.csv of the nearest frame of one camera (default center_camera). The pose is the GPS track in
 a local ENU plane (x east, y north, metres) about the first valid fix (exact WGS84 geodetic -> ECEF ->
 ENU), with `yaw_rad` the course over ground from the neighbouring fixes (null where the car moves less
@@ -32,21 +33,29 @@ Bad input: a missing folder or a missing file that a required channel needs rais
 naming it; a file whose header lacks a column the map names raises too. A row that does not parse (wrong
 field count, non-integer timestamp, non-numeric value, empty line) is skipped and counted with its line
 number (`bad_rows="skip"`, the default) or raises naming file and line (`bad_rows="error"`).
+
+Camera frames (`udacity_frames`): the JPEGs of one camera, in camera.csv row order, decoded with cv2 and
+stored as frame shards (pipeline.video) under the same frame index as the timeline's `frame` column; a
+missing or undecodable JPEG is a dropped frame, counted in a video-report-like summary.
 """
 
 from __future__ import annotations
 
 import json
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
+from concurrent.futures import ThreadPoolExecutor
+from contextlib import nullcontext
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
+import cv2
 import numpy as np
 import polars as pl
 
 from pipeline.timeline import TimelineReport, build_timeline
+from pipeline.video import ShardIndex, write_frame_shards
 
 # --------------------------------------------------------------------------------------------- format
 
@@ -63,8 +72,19 @@ UDACITY_COLUMNS: dict[str, tuple[str, ...]] = {
                          "angle", "torque", "speed", "lat", "long", "alt"),
 }
 COLUMN_ALIASES: dict[str, dict[str, str]] = {"gps.csv": {"latitude": "lat", "longitude": "long"}}
+# file -> numeric signal column -> its unit: what a `source: udacity_csv` vehicle map may name as
+# `<file stem>.<column>` (checked by pipeline.vehicles.check_vehicle). camera.csv holds image rows, not signals.
+UDACITY_SIGNAL_UNITS: dict[str, dict[str, str]] = {
+    "steering.csv": {"angle": "rad", "torque": "N.m", "speed": "m/s"},
+    "throttle.csv": {"throttle_input": "1"},
+    "brake.csv": {"brake_input": "1"},
+    "gear.csv": {"gear_state": "1", "gear_cmd": "1"},
+    "imu.csv": {"ax": "m/s^2", "ay": "m/s^2", "az": "m/s^2"},
+    "gps.csv": {"status": "1", "service": "1", "lat": "deg", "long": "deg", "alt": "m"},
+    "interpolated.csv": {"angle": "rad", "torque": "N.m", "speed": "m/s", "lat": "deg", "long": "deg", "alt": "m"},
+}
 CAMERA_FRAME_IDS = ("left_camera", "center_camera", "right_camera")
-SPEED_CHANNEL = "x_vehicle_speed"  # vehicle speed (m/s) of a map without wheel speeds -> timeline speed_mps
+SOURCE = "udacity_csv"  # the vehicle-map `source` this importer reads
 NAVSAT_STATUS_NO_FIX = -1  # sensor_msgs/NavSatStatus: -1 no fix, 0 fix, 1 SBAS, 2 GBAS
 NS_PER_S = 1_000_000_000
 
@@ -278,6 +298,19 @@ class UdacityDrive:
         }
 
 
+def camera_rows(
+    camera_csv: str | Path, camera: str = "center_camera", *, bad_rows: Literal["skip", "error"] = "skip"
+) -> tuple[pl.DataFrame, FileReport]:
+    """The rows of one camera in camera.csv, in file order: index (the 0-based data-row position in the
+    whole file, i.e. the frame number; skipped bad rows keep the others' positions), t_ns, width, height,
+    frame_id, filename."""
+    df, rep = read_udacity_csv(camera_csv, {"timestamp": "int", "width": "int", "height": "int",
+                                            "frame_id": "str", "filename": "str"}, bad_rows=bad_rows)
+    frames = df.rename({"_row": "index", "timestamp": "t_ns"})
+    return frames.filter(pl.col("frame_id") == camera).select(
+        "index", "t_ns", "width", "height", "frame_id", "filename"), rep
+
+
 def course_over_ground(t_ns: np.ndarray, x_m: np.ndarray, y_m: np.ndarray, min_move_m: float) -> np.ndarray:
     """Track direction (rad, CCW from east) at each fix from its neighbours (central chord, one-sided at the
     ends); NaN where they are less than `min_move_m` apart."""
@@ -295,6 +328,10 @@ def course_over_ground(t_ns: np.ndarray, x_m: np.ndarray, y_m: np.ndarray, min_m
 
 def _channel_sources(vehicle: Any) -> dict[str, tuple[str, str]]:
     """canonical channel -> (csv file name, column) from the map's `signal: <file stem>.<column>`."""
+    source = getattr(vehicle, "source", SOURCE)
+    if source != SOURCE:
+        raise ValueError(f"vehicle {getattr(vehicle, 'name', '?')}: map source is {source!r}; the Udacity "
+                         f"importer needs a `source: {SOURCE}` map whose signals are FILE.COLUMN")
     return {name: (f"{ch.message}.csv", ch.signal) for name, ch in vehicle.channels.items()}
 
 
@@ -336,13 +373,7 @@ def read_udacity_drive(
 
     cam_file = root / "camera.csv"
     if cam_file.is_file():
-        df, rep = read_udacity_csv(cam_file, {"timestamp": "int", "width": "int", "height": "int",
-                                              "frame_id": "str", "filename": "str"}, bad_rows=bad_rows)
-        drive.files["camera.csv"] = rep
-        # `index` is the data-row position in camera.csv (skipped bad rows keep the others' positions)
-        frames = df.rename({"_row": "index", "timestamp": "t_ns"})
-        drive.frames = frames.filter(pl.col("frame_id") == camera).select(
-            "index", "t_ns", "width", "height", "frame_id", "filename")
+        drive.frames, drive.files["camera.csv"] = camera_rows(cam_file, camera, bad_rows=bad_rows)
     else:
         drive.missing_files.append("camera.csv")
 
@@ -398,10 +429,6 @@ def udacity_timeline(
     df, report = build_timeline(drive.channels, vehicle, rate_hz=rate_hz, frames_t_ns=frames_t,
                                 frames_index=frames_idx, frame_tol_ns=frame_tol_ns, pose=drive.pose,
                                 pose_stale_s=pose_stale_s, values_are_si=True, keep_invalid=keep_invalid)
-    if SPEED_CHANNEL in df.columns:
-        df = df.with_columns(pl.col(SPEED_CHANNEL).alias("speed_mps")).drop(SPEED_CHANNEL)
-        report.notes.append(f"speed_mps is channel {SPEED_CHANNEL} (the export has no wheel speeds; "
-                            "wheel_speed_*_mps are null)")
     for name, rep in drive.files.items():
         if rep.bad_rows:
             report.notes.append(f"{name}: skipped {rep.bad_rows} unparsable row(s) at line(s) "
@@ -415,3 +442,137 @@ def udacity_timeline(
                             f"unknown at {drive.yaw_unknown} of {drive.pose[0].size} fixes")
     report.notes.append("udacity_read " + json.dumps(drive.summary(), sort_keys=True))
     return df, report
+
+
+# --------------------------------------------------------------------------------------------- frames
+
+MAX_DROPPED_SHOWN = 100
+_JPEG_SOI, _JPEG_SOS, _JPEG_EOI = b"\xff\xd8", b"\xff\xda", b"\xff\xd9"
+
+
+def load_jpeg(path: str | Path) -> tuple[np.ndarray | None, str]:
+    """One export JPEG -> (BGR uint8 image, '') or (None, reason): 'missing', 'unreadable: ...',
+    'not a JPEG', 'truncated' (no end-of-image marker after the last scan: some libjpeg/OpenCV builds
+    return a grey-filled partial image for it without failing) or 'undecodable'."""
+    try:
+        data = Path(path).read_bytes()
+    except FileNotFoundError:
+        return None, "missing"
+    except OSError as e:
+        return None, f"unreadable: {e.strerror or e}"
+    if not data.startswith(_JPEG_SOI):
+        return None, "not a JPEG"
+    # 0xFF inside entropy-coded data is stuffed (FF 00), so FF DA / FF D9 there are always markers
+    sos = data.rfind(_JPEG_SOS)
+    if sos < 0 or data.find(_JPEG_EOI, sos) < 0:
+        return None, "truncated"
+    img = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_COLOR)
+    if img is None:
+        return None, "undecodable"
+    return img, ""
+
+
+def _index_ranges(frames: np.ndarray, lost: np.ndarray) -> list[list[int]]:
+    """Runs of consecutive lost positions (in the camera's own frame order) as inclusive [first, last]
+    frame numbers."""
+    pos = np.flatnonzero(lost)
+    if not pos.size:
+        return []
+    brk = np.flatnonzero(np.diff(pos) != 1)
+    starts, ends = np.concatenate([[0], brk + 1]), np.concatenate([brk, [pos.size - 1]])
+    return [[int(frames[pos[a]]), int(frames[pos[b]])] for a, b in zip(starts, ends, strict=True)]
+
+
+def udacity_frames(
+    drive_dir: str | Path,
+    out_dir: str | Path,
+    *,
+    size: tuple[int, int] | None = None,
+    shard_frames: int = 2048,
+    camera: str = "center_camera",
+    bad_rows: Literal["skip", "error"] = "skip",
+    workers: int = 1,
+) -> tuple[ShardIndex, dict[str, Any]]:
+    """The JPEGs of one camera of an export folder -> frame shards (pipeline.video) + a video report.
+
+    Frame number = the 0-based data row of camera.csv (the timeline's `frame`), t_ns = its timestamp.
+    Images are resized to `size` = (W, H) (None: as stored). A missing, unreadable, truncated or
+    undecodable JPEG is a dropped frame: counted, listed (first MAX_DROPPED_SHOWN with the reason) and
+    its frame number left out of the shards, never an exception. The report has the keys of
+    `VideoReport.to_dict` (what `pipeline.quality.video_quality` reads; `dropped_ranges` are runs of
+    consecutive frames of this camera, as inclusive frame numbers) and is stored in the index metadata
+    under "video". `workers` > 1 decodes in that many threads (cv2 releases the GIL), in order.
+    """
+    root = Path(drive_dir)
+    cam_csv = root / "camera.csv"
+    if not cam_csv.is_file():
+        raise UdacityFormatError(f"{root}: missing camera.csv, needed for the {camera} frames")
+    if workers < 1:
+        raise ValueError(f"workers must be >= 1, got {workers}")
+    rows, csv_rep = camera_rows(cam_csv, camera, bad_rows=bad_rows)
+    if rows.height == 0 and csv_rep.rows_used:
+        ids = read_udacity_csv(cam_csv, {"frame_id": "str"})[0]["frame_id"].unique().sort()
+        raise UdacityFormatError(f"{cam_csv}: no rows of camera {camera!r}; frame_id values present: "
+                                 f"{ids.to_list()[:10]}")
+    frames = rows["index"].to_numpy()
+    t_ns = rows["t_ns"].to_numpy()
+    files = rows["filename"].to_list()
+    n = len(files)
+    lost = np.zeros(n, dtype=bool)
+    reasons: list[dict[str, Any]] = []
+    size_mismatch = 0
+    csv_w, csv_h = rows["width"].to_numpy(), rows["height"].to_numpy()
+
+    def decoded() -> Iterator[tuple[int, np.ndarray]]:
+        nonlocal size_mismatch
+        chunk = 64 * workers  # bounded look-ahead: at most one chunk of decoded images in memory
+        with ThreadPoolExecutor(max_workers=workers) if workers > 1 else nullcontext() as ex:
+            for c0 in range(0, n, chunk):
+                paths = [root / f for f in files[c0:c0 + chunk]]
+                results = list(ex.map(load_jpeg, paths)) if ex is not None else [load_jpeg(p) for p in paths]
+                for k, (img, why) in enumerate(results, start=c0):
+                    if img is None:
+                        lost[k] = True
+                        if len(reasons) < MAX_DROPPED_SHOWN:
+                            reasons.append({"frame": int(frames[k]), "file": files[k], "reason": why})
+                        continue
+                    if img.shape[1] != csv_w[k] or img.shape[0] != csv_h[k]:
+                        size_mismatch += 1
+                    yield int(frames[k]), img
+
+    report: dict[str, Any] = {"path": str(cam_csv), "opened": True, "camera": camera}
+
+    def finish() -> dict[str, Any]:
+        dropped = int(lost.sum())
+        span_s = (int(t_ns[-1]) - int(t_ns[0])) / NS_PER_S if n > 1 else 0.0
+        notes = []
+        if dropped:
+            kinds = sorted({r["reason"].split(":")[0] for r in reasons})
+            notes.append(f"{dropped} of {n} {camera} JPEG(s) dropped ({', '.join(kinds)})")
+        if csv_rep.bad_rows:
+            notes.append(f"camera.csv: skipped {csv_rep.bad_rows} unparsable row(s) at line(s) "
+                         f"{csv_rep.bad_lines[:10]}{' ...' if csv_rep.bad_rows > 10 else ''}")
+        if size_mismatch:
+            notes.append(f"{size_mismatch} image(s) differ from camera.csv's width x height")
+        report.update({
+            "frames_decoded": n - dropped,
+            "frames_expected": n,
+            "container_frames": None,
+            "fps": (n - 1) / span_s if span_s > 0 else None,
+            "width": int(csv_w[0]) if n else None,
+            "height": int(csv_h[0]) if n else None,
+            "dropped": dropped,
+            "dropped_ranges": _index_ranges(frames, lost),
+            "dropped_frames": list(reasons),
+            "out_of_order": int(np.count_nonzero(np.diff(t_ns) <= 0)) if n > 1 else 0,
+            "beyond_expected": 0,
+            "size_mismatch": size_mismatch,
+            "camera_csv_bad_rows": csv_rep.bad_rows,
+            "notes": notes,
+        })
+        return {"video": report, "source_drive": str(root), "camera": camera}
+
+    times = pl.DataFrame({"frame": frames.astype(np.int64), "t_ns": t_ns.astype(np.int64)})
+    index = write_frame_shards(decoded(), out_dir, size=size, shard_frames=shard_frames, frame_times=times,
+                               extra_meta=finish)
+    return index, report

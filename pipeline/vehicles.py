@@ -1,8 +1,10 @@
-"""The signal map of a vehicle (`dbc/<vehicle>.yaml`): canonical channel <- DBC signal, unit, range, rules.
+"""The signal map of a vehicle (`dbc/<vehicle>.yaml`): canonical channel <- source signal, unit, range, rules.
 
-A vehicle is a DBC plus this map (contract: docs/vehicle-map.md). `load_vehicle` parses the YAML and
-reports every structural problem at once; `check_vehicle` validates the map against the DBC(s) and
-returns human-readable problems; `vehicle_check_main` is what `n2c vehicle check` runs.
+A vehicle is a DBC plus this map (contract: docs/vehicle-map.md), or, with `source: udacity_csv`, a map
+whose signals are `<file stem>.<column>` of a udacity-driving-reader CSV export (no DBC). `load_vehicle`
+parses the YAML and reports every structural problem at once; `check_vehicle` validates the map against
+the DBC(s) or the export format and returns human-readable problems; `vehicle_check_main` is what
+`n2c vehicle check` runs.
 
 `Channel.to_si`, `from_si`, `clip`, `normalise` and `denormalise` accept numpy arrays (and scalars),
 polars Series and polars Expr alike and return the same kind, so they work inside lazy queries.
@@ -25,6 +27,8 @@ import numpy as np
 import polars as pl
 import yaml
 
+from pipeline.features import VEHICLE_SPEED_CHANNEL, WHEEL_CHANNELS
+
 # ----------------------------------------------------------------------------------------------------
 # Vocabulary
 # ----------------------------------------------------------------------------------------------------
@@ -37,6 +41,8 @@ class CanonicalChannel:
     si_unit: str
     core: bool  # every vehicle map must provide it
     meaning: str
+    alt_si_units: tuple[str, ...] = ()  # other accepted SI units (each with its normalise mode below)
+    alt_normalise: str | None = None  # the normalise mode an alternative si_unit requires
 
 
 CANONICAL_CHANNELS: dict[str, CanonicalChannel] = {
@@ -46,14 +52,17 @@ CANONICAL_CHANNELS: dict[str, CanonicalChannel] = {
     "wheel_speed_rr": CanonicalChannel("m/s", True, "rear-right wheel speed"),
     "steering_wheel_angle": CanonicalChannel("rad", True, "steering wheel angle, ISO 8855: positive = left"),
     "throttle": CanonicalChannel("1", True, "accelerator pedal position 0..1"),
-    "brake": CanonicalChannel("Pa", True, "brake (master-cylinder) pressure"),
+    "brake": CanonicalChannel("Pa", True, "brake (master-cylinder) pressure, or pedal position (si_unit 1)",
+                              alt_si_units=("1",), alt_normalise="unit"),
     "steering_torque": CanonicalChannel("N.m", True, "driver steering column torque, positive = left"),
     "yaw_rate": CanonicalChannel("rad/s", False, "yaw rate, positive = counter-clockwise"),
     "accel_lon": CanonicalChannel("m/s^2", False, "longitudinal acceleration, positive = forward"),
     "accel_lat": CanonicalChannel("m/s^2", False, "lateral acceleration, positive = left"),
     "steering_rate": CanonicalChannel("rad/s", False, "steering wheel angular rate, positive = left"),
+    "vehicle_speed": CanonicalChannel("m/s", False, "vehicle speed; replaces the four wheel speeds for speed_mps"),
 }
 CORE_CHANNELS: tuple[str, ...] = tuple(n for n, c in CANONICAL_CHANNELS.items() if c.core)
+WHEEL_SPEED_CHANNELS: tuple[str, ...] = WHEEL_CHANNELS  # or VEHICLE_SPEED_CHANNEL in place of all four
 CUSTOM_CHANNEL_PREFIX = "x_"  # vehicle-specific extra channels must carry this prefix
 
 RESAMPLE_RULES: dict[str, str] = {
@@ -74,7 +83,15 @@ REQUIRED_CONSTANTS: tuple[str, ...] = (
     "max_steering_wheel_angle_rad",
 )
 
-_TOP_KEYS = ("name", "description", "buses", "constants", "channels")
+# Where a map's channels come from: `signal` is MESSAGE.SIGNAL of the DBC(s) under `buses` (can), or
+# FILE.COLUMN of a udacity-driving-reader export folder, read by pipeline.udacity (udacity_csv).
+SOURCES: dict[str, str] = {
+    "can": "CAN frames decoded with the DBC(s) under buses; signal = MESSAGE.SIGNAL",
+    "udacity_csv": "udacity-driving-reader CSV export (pipeline.udacity); signal = FILE.COLUMN, no DBC",
+}
+DEFAULT_SOURCE = "can"
+
+_TOP_KEYS = ("name", "description", "source", "buses", "constants", "channels")
 _CHANNEL_REQUIRED_KEYS = ("signal", "unit", "si_unit", "range", "resample", "stale_s")
 _CHANNEL_OPTIONAL_KEYS = ("bus", "scale", "offset", "required", "normalise")
 
@@ -225,7 +242,7 @@ class Channel:
 
 @dataclass(frozen=True)
 class Vehicle:
-    """A vehicle: its DBC per bus, its constants (SI) and its canonical channels."""
+    """A vehicle: its DBC per bus (none for a CSV source), its constants (SI) and its canonical channels."""
 
     name: str
     description: str
@@ -233,6 +250,7 @@ class Vehicle:
     bus_dbcs: dict[str, Path]
     constants: dict[str, float]
     channels: dict[str, Channel] = field(default_factory=dict)
+    source: str = DEFAULT_SOURCE  # a key of SOURCES
 
     @property
     def required_channels(self) -> list[str]:
@@ -297,7 +315,7 @@ def _number(value: Any) -> float | None:
     return None
 
 
-def _parse_channel(name: str, raw: Any, problems: list[str]) -> Channel | None:
+def _parse_channel(name: str, raw: Any, problems: list[str], source: str = DEFAULT_SOURCE) -> Channel | None:
     where = f"channel {name!r}"
     if not isinstance(raw, Mapping):
         problems.append(f"{where}: expected a mapping of keys (signal, unit, ...), got {type(raw).__name__}")
@@ -316,7 +334,9 @@ def _parse_channel(name: str, raw: Any, problems: list[str]) -> Channel | None:
     signal_ref = raw["signal"]
     message = signal = ""
     if not isinstance(signal_ref, str) or signal_ref.count(".") != 1 or "" in signal_ref.split("."):
-        problems.append(f"{where}: signal must be 'MESSAGE.SIGNAL' as in the DBC, got {signal_ref!r}")
+        form = ("'FILE.COLUMN' of the CSV export (e.g. steering.speed)" if source == "udacity_csv"
+                else "'MESSAGE.SIGNAL' as in the DBC")
+        problems.append(f"{where}: signal must be {form}, got {signal_ref!r}")
     else:
         message, signal = signal_ref.split(".")
 
@@ -343,7 +363,9 @@ def _parse_channel(name: str, raw: Any, problems: list[str]) -> Channel | None:
         else:
             rng = (lo, hi)
     bus = raw.get("bus")
-    if bus is not None and not isinstance(bus, str):
+    if bus is not None and source != "can":
+        problems.append(f"{where}: bus is only for source can; a {source} map has no buses")
+    elif bus is not None and not isinstance(bus, str):
         problems.append(f"{where}: bus must be an interface name such as 'can0', got {bus!r}")
         bus = str(bus)
     required = raw.get("required", False)
@@ -393,9 +415,17 @@ def load_vehicle(path: str | Path) -> Vehicle:
     for key in doc:
         if key not in _TOP_KEYS:
             problems.append(f"unknown top-level key {key!r}{_suggest(str(key), _TOP_KEYS)}")
-    for key in ("name", "buses", "channels"):
+    source = doc.get("source", DEFAULT_SOURCE)
+    if source not in SOURCES:
+        problems.append(f"source must be one of {', '.join(SOURCES)}, got {source!r}"
+                        f"{_suggest(str(source), SOURCES)}")
+        source = DEFAULT_SOURCE
+    for key in ("name", "buses", "channels") if source == "can" else ("name", "channels"):
         if key not in doc:
             problems.append(f"missing top-level key {key!r}")
+    if source != "can" and "buses" in doc:
+        problems.append(f"buses: a source {source} map reads {SOURCES[source].split(';')[0]}, not CAN; "
+                        "remove buses (there is no DBC)")
 
     name = doc.get("name")
     if "name" in doc and (not isinstance(name, str) or not name):
@@ -403,7 +433,9 @@ def load_vehicle(path: str | Path) -> Vehicle:
 
     bus_dbcs: dict[str, Path] = {}
     buses = doc.get("buses", {})
-    if not isinstance(buses, Mapping) or not buses:
+    if source != "can":
+        pass
+    elif not isinstance(buses, Mapping) or not buses:
         problems.append("buses must map each log interface name (e.g. can0) to a DBC file")
     else:
         for bus, dbc in buses.items():
@@ -431,7 +463,7 @@ def load_vehicle(path: str | Path) -> Vehicle:
         problems.append("channels must be a mapping canonical_name: {signal, unit, ...}")
     else:
         for ch_name, raw in raw_channels.items():
-            ch = _parse_channel(str(ch_name), raw, problems)
+            ch = _parse_channel(str(ch_name), raw, problems, source)
             if ch is not None:
                 channels[ch.name] = ch
 
@@ -444,6 +476,7 @@ def load_vehicle(path: str | Path) -> Vehicle:
         bus_dbcs=bus_dbcs,
         constants=constants,
         channels=channels,
+        source=str(source),
     )
 
 
@@ -484,8 +517,15 @@ def _check_channel_rules(ch: Channel, problems: list[str]) -> None:
             f"{where} is not a canonical channel{_suggest(ch.name, CANONICAL_CHANNELS)}; "
             f"vehicle-specific channels must start with {CUSTOM_CHANNEL_PREFIX!r}"
         )
-    if canon is not None and normalise_unit(ch.si_unit) != normalise_unit(canon.si_unit):
-        problems.append(f"{where} has si_unit {ch.si_unit!r} but the canonical unit is {canon.si_unit!r}")
+    if canon is not None:
+        si = normalise_unit(ch.si_unit)
+        alts = [normalise_unit(u) for u in canon.alt_si_units]
+        if si != normalise_unit(canon.si_unit) and si not in alts:
+            also = "".join(f" or {u!r}" for u in canon.alt_si_units)
+            problems.append(f"{where} has si_unit {ch.si_unit!r} but the canonical unit is {canon.si_unit!r}{also}")
+        elif si in alts and canon.alt_normalise is not None and ch.normalisation != canon.alt_normalise:
+            problems.append(f"{where}: si_unit {ch.si_unit!r} needs normalise {canon.alt_normalise!r} "
+                            f"(got {ch.normalisation!r})")
     if ch.resample not in RESAMPLE_RULES:
         problems.append(
             f"{where}: unknown resample rule {ch.resample!r}{_suggest(ch.resample, RESAMPLE_RULES)}; "
@@ -562,10 +602,47 @@ def _check_channel_source(
             )
 
 
+def _check_csv_source(ch: Channel, problems: list[str]) -> None:
+    """A udacity_csv channel: FILE.COLUMN must be a numeric signal column pipeline.udacity reads, in its unit."""
+    from pipeline.udacity import UDACITY_SIGNAL_UNITS  # lazy: pipeline.udacity pulls in the timeline
+
+    where = f"channel {ch.name!r}"
+    fname = f"{ch.message}.csv"
+    cols = UDACITY_SIGNAL_UNITS.get(fname)
+    if cols is None:
+        stems = [f[:-4] for f in UDACITY_SIGNAL_UNITS]
+        problems.append(f"{where}: {ch.dbc_signal}: {fname} is not a signal file of the udacity export"
+                        f"{_suggest(ch.message, stems)}; expected one of {', '.join(stems)}")
+        return
+    unit = cols.get(ch.signal)
+    if unit is None:
+        problems.append(f"{where}: {fname} has no signal column {ch.signal!r}{_suggest(ch.signal, cols)}; "
+                        f"its signal columns are {', '.join(cols)}")
+        return
+    if normalise_unit(unit) != normalise_unit(ch.unit):
+        problems.append(f"{where}: unit {ch.unit!r} does not match the export's unit {unit!r} of {ch.dbc_signal}")
+
+
+def _check_speed_channels(vehicle: Vehicle, problems: list[str]) -> None:
+    """Core speed: all four wheel speeds, or `vehicle_speed` in place of them (never a partial set with it)."""
+    mapped = [w for w in WHEEL_SPEED_CHANNELS if w in vehicle.channels]
+    if VEHICLE_SPEED_CHANNEL in vehicle.channels and not mapped:
+        return
+    for name in WHEEL_SPEED_CHANNELS:
+        if name not in vehicle.channels:
+            hint = (f" (with {VEHICLE_SPEED_CHANNEL!r} mapped, map all four wheel speeds or none)"
+                    if VEHICLE_SPEED_CHANNEL in vehicle.channels
+                    else "" if mapped else f"; nor is {VEHICLE_SPEED_CHANNEL!r}, which may replace all four")
+            problems.append(f"canonical channel {name!r} ({CANONICAL_CHANNELS[name].meaning}) is not mapped{hint}")
+
+
 def check_vehicle(vehicle: Vehicle) -> list[str]:
-    """Validate a vehicle map against its DBC(s); every problem is one clear sentence (empty list = valid)."""
+    """Validate a vehicle map against its DBC(s) or its CSV export format; every problem is one clear
+    sentence (empty list = valid)."""
     problems: list[str] = []
     dbs: dict[str, cantools.database.Database] = {}
+    if vehicle.source not in SOURCES:
+        return [f"source {vehicle.source!r} is not one of {', '.join(SOURCES)}"]
     for bus, dbc_path in vehicle.bus_dbcs.items():
         if not dbc_path.is_file():
             problems.append(f"bus {bus!r}: DBC file {dbc_path} does not exist")
@@ -575,12 +652,16 @@ def check_vehicle(vehicle: Vehicle) -> list[str]:
         except Exception as e:  # cantools raises many types for bad DBCs
             problems.append(f"bus {bus!r}: DBC file {dbc_path} cannot be loaded by cantools (strict): {e}")
     _check_constants(vehicle, problems)
+    _check_speed_channels(vehicle, problems)
     for name in CORE_CHANNELS:
-        if name not in vehicle.channels:
+        if name not in vehicle.channels and name not in WHEEL_SPEED_CHANNELS:
             problems.append(f"canonical channel {name!r} ({CANONICAL_CHANNELS[name].meaning}) is not mapped")
     for ch in vehicle.channels.values():
         _check_channel_rules(ch, problems)
-        _check_channel_source(ch, vehicle, dbs, problems)
+        if vehicle.source == "udacity_csv":
+            _check_csv_source(ch, problems)
+        else:
+            _check_channel_source(ch, vehicle, dbs, problems)
     return problems
 
 
@@ -596,6 +677,8 @@ def format_check_report(vehicle: Vehicle | None, problems: list[str], path: str 
     lines.append(f"n2c vehicle check: {title}")
     if vehicle is not None:
         lines.append(f"vehicle  {vehicle.name}: {vehicle.description}")
+        if vehicle.source != DEFAULT_SOURCE:
+            lines.append(f"source   {vehicle.source}: {SOURCES.get(vehicle.source, '?')}")
         for bus, dbc in vehicle.bus_dbcs.items():
             lines.append(f"bus      {bus} -> {dbc}")
         consts = ", ".join(f"{k}={v:g}" for k, v in vehicle.constants.items())
@@ -615,7 +698,8 @@ def format_check_report(vehicle: Vehicle | None, problems: list[str], path: str 
         lines.append(f"FAILED: {len(problems)} problem(s):")
         lines.extend(f"  {i}. {p}" for i, p in enumerate(problems, 1))
     else:
-        lines.append("OK: the map is consistent with its DBC(s).")
+        against = "its DBC(s)" if vehicle is None or vehicle.source == "can" else f"the {vehicle.source} format"
+        lines.append(f"OK: the map is consistent with {against}.")
     return "\n".join(lines) + "\n"
 
 

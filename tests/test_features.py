@@ -122,3 +122,32 @@ def test_bad_statistics_are_rejected(tmp_path):
                                        dtype=pl.Array(pl.Float32, (4, 2))))
     with pytest.raises(ValueError, match="NaN"):
         F.fit_norm(bad)
+
+
+def test_vehicle_speed_gives_speed_mps_when_no_wheel_speed_is_mapped():
+    chans = {"vehicle_speed": channel("vehicle_speed", "m/s", 1.0, (0.0, 60.0)),
+             "steering_wheel_angle": channel("steering_wheel_angle", "rad", 1.0, (-8.0, 8.0))}
+    si = {"vehicle_speed": np.array([10.0, -1.0, 70.0, np.nan])}
+    assert F.speed_source(chans) == "vehicle_speed"
+    cols, clipped = F.channel_features(si, chans, 4)
+    np.testing.assert_array_equal(cols["speed_mps"], [10.0, 0.0, 60.0, np.nan])
+    assert clipped == {"speed_mps": 2}
+    assert "vehicle_speed_mps" not in cols
+    assert all(np.isnan(cols[f"{w}_mps"]).all() for w in F.WHEEL_CHANNELS)
+    assert F.column_for("vehicle_speed", chans) == "speed_mps" and F.extra_column_units(chans) == {}
+    # not given in this drive: speed_mps is all-NaN, and still no extra column
+    cols, _ = F.channel_features({}, chans, 3)
+    assert np.isnan(cols["speed_mps"]).all() and "vehicle_speed_mps" not in cols
+
+
+def test_wheel_speeds_win_over_vehicle_speed_which_becomes_an_extra_column():
+    chans = {w: channel(w, "m/s", 1.0, (0.0, 45.0)) for w in ("wheel_speed_fl", "wheel_speed_fr")}
+    chans["vehicle_speed"] = channel("vehicle_speed", "m/s", 1.0, (0.0, 60.0), required=False)
+    si = {"wheel_speed_fl": np.array([10.0, 20.0]), "wheel_speed_fr": np.array([12.0, 22.0]),
+          "vehicle_speed": np.array([11.5, 21.5])}
+    assert F.speed_source(chans) == "wheels"
+    cols, _ = F.channel_features(si, chans, 2)
+    np.testing.assert_array_equal(cols["speed_mps"], [11.0, 21.0])
+    np.testing.assert_array_equal(cols["vehicle_speed_mps"], [11.5, 21.5])
+    assert F.extra_column_units(chans) == {"vehicle_speed_mps": "m/s"}
+    assert F.speed_source({"throttle": None}) == "none"

@@ -1,6 +1,7 @@
 """Udacity export folder -> canonical timeline: the real steering.csv fixture against independent numpy
 interpolation, bad input (corrupt rows, missing files), geodesy against known points, and the round trip
-simulator -> export -> import against the simulator truth within stated bounds."""
+simulator -> export -> import against the simulator truth within stated bounds; camera JPEGs -> frame
+shards against cv2.imread of each file, with deleted / truncated JPEGs counted as dropped."""
 
 from __future__ import annotations
 
@@ -9,10 +10,12 @@ import math
 import shutil
 from pathlib import Path
 
+import cv2
 import numpy as np
 import polars as pl
 import pytest
 
+from pipeline.quality import video_quality
 from pipeline.sim.camera import CameraParams
 from pipeline.sim.road import generate_road
 from pipeline.sim.simulate import simulate_drive
@@ -36,9 +39,11 @@ from pipeline.udacity import (
     geodetic_to_enu,
     read_udacity_csv,
     read_udacity_drive,
+    udacity_frames,
     udacity_timeline,
 )
 from pipeline.vehicles import load_vehicle
+from pipeline.video import open_frame_shards
 
 REPO = Path(__file__).resolve().parents[1]
 SHARED = Path(__file__).resolve().parents[2] / "shared"
@@ -86,7 +91,7 @@ def test_real_steering_csv_onto_the_timeline(real_drive, vehicle):
     for c in ("throttle", "brake", "wheel_speed_fl_mps", "wheel_speed_rr_mps", "frame", "x_m", "yaw_rad"):
         assert df[c].null_count() == df.height, c
     assert set(rep.missing_channels) == {"throttle", "brake"}
-    assert rep.channels["x_vehicle_speed"].samples == 3000 and rep.channels["x_vehicle_speed"].gaps == 0
+    assert rep.channels["vehicle_speed"].samples == 3000 and rep.channels["vehicle_speed"].gaps == 0
     assert any("throttle.csv" in n for n in rep.notes)  # optional files listed as not present
 
 
@@ -265,3 +270,71 @@ def test_round_trip_pose(roundtrip):
     dyaw = np.angle(np.exp(1j * (yaw[moving] - truth_at(sim, "yaw_rad", g[moving]))))
     assert np.abs(dyaw).max() < 0.1
     assert rep.pose_coverage is not None and rep.pose_coverage > 0.8
+
+
+# ------------------------------------------------------------------------------------------- frames
+
+
+def test_frames_to_shards_with_a_deleted_and_a_truncated_jpeg(roundtrip, tmp_path):
+    _, out, df, _ = roundtrip
+    drive = tmp_path / "drive"
+    shutil.copytree(out, drive)
+    cam = pl.read_csv(drive / "camera.csv")  # independent parser: polars' CSV reader
+    n = cam.height
+    gone, cut = 5, 17
+    (drive / cam["filename"][gone]).unlink()
+    jpg = drive / cam["filename"][cut]
+    data = jpg.read_bytes()
+    jpg.write_bytes(data[: len(data) // 2])
+    index, rep = udacity_frames(drive, tmp_path / "shards", shard_frames=64)
+    assert (rep["frames_expected"], rep["frames_decoded"], rep["dropped"]) == (n, n - 2, 2)
+    assert rep["dropped_ranges"] == [[gone, gone], [cut, cut]]
+    assert [(d["frame"], d["reason"]) for d in rep["dropped_frames"]] == [(gone, "missing"), (cut, "truncated")]
+    vq = video_quality(rep)
+    assert vq["dropped"] == 2 and vq["dropped_ranges"] == [[gone, gone], [cut, cut]]
+    assert vq["decoded_fraction"] == pytest.approx((n - 2) / n) and vq["size"] == [64, 48]
+    assert rep["fps"] == pytest.approx(20.0, rel=0.01) and rep["out_of_order"] == 0
+
+    shards = open_frame_shards(tmp_path / "shards")
+    want = np.setdiff1d(np.arange(n), [gone, cut])
+    assert np.array_equal(shards.frames, want) and index.n_frames == n - 2
+    assert len(index.shard_files) == -(-(n - 2) // 64)
+    assert np.array_equal(shards.t_ns(want), cam["timestamp"].to_numpy()[want])
+    pick = np.array([0, gone - 1, gone + 1, cut + 1, n - 1])
+    for k, img in zip(pick, shards.get(pick), strict=True):
+        assert np.array_equal(img, cv2.imread(str(drive / cam["filename"][int(k)]), cv2.IMREAD_COLOR)), k
+    with pytest.raises(KeyError):
+        shards.get([gone])
+    assert shards.meta["video"]["dropped"] == 2 and shards.meta["camera"] == "center_camera"
+    # the timeline's `frame` column addresses the same frames
+    used = np.unique(df["frame"].drop_nulls().to_numpy())
+    ok = used[~np.isin(used, [gone, cut])]
+    assert np.array_equal(shards.t_ns(ok), cam["timestamp"].to_numpy()[ok])
+
+    small, _ = udacity_frames(drive, tmp_path / "small", size=(32, 24))
+    ref = cv2.resize(cv2.imread(str(drive / cam["filename"][3])), (32, 24), interpolation=cv2.INTER_AREA)
+    assert (small.width, small.height) == (32, 24)
+    assert np.array_equal(open_frame_shards(tmp_path / "small").get([3])[0], ref)
+
+
+def test_frames_of_one_camera_among_several_keep_their_camera_csv_rows(roundtrip, tmp_path):
+    _, out, _, _ = roundtrip
+    drive = tmp_path / "drive"
+    shutil.copytree(out, drive)
+    cam = pl.read_csv(drive / "camera.csv").head(6)
+    (drive / "center" / "junk.jpg").write_text("not an image")
+    left = cam.with_columns(pl.lit("left_camera").alias("frame_id"))
+    rows = pl.concat([left, cam]).with_columns(pl.Series("order", [*range(0, 12, 2), *range(1, 12, 2)]))
+    rows = rows.sort("order").drop("order")  # left, center, left, center, ...
+    rows = rows.with_columns(pl.when(pl.int_range(pl.len()) == 7).then(pl.lit("center/junk.jpg"))
+                             .otherwise(pl.col("filename")).alias("filename"))
+    rows.write_csv(drive / "camera.csv")
+    index, rep = udacity_frames(drive, tmp_path / "shards", workers=2)
+    assert np.array_equal(index.table["frame"].to_numpy(), [1, 3, 5, 9, 11])  # row 7 is not a JPEG
+    assert rep["dropped_ranges"] == [[7, 7]] and rep["dropped_frames"][0]["reason"] == "not a JPEG"
+    _, rep_left = udacity_frames(drive, tmp_path / "left", camera="left_camera")
+    assert rep_left["dropped"] == 0 and rep_left["frames_decoded"] == 6
+    with pytest.raises(UdacityFormatError, match=r"no rows of camera 'right_camera'.*'center_camera'"):
+        udacity_frames(drive, tmp_path / "r", camera="right_camera")
+    with pytest.raises(UdacityFormatError, match="missing camera.csv"):
+        udacity_frames(tmp_path / "nothing", tmp_path / "x")

@@ -30,6 +30,7 @@ from pipeline.vehicles import (
 ROOT = Path(__file__).resolve().parents[1]
 YAML_PATH = ROOT / "dbc" / "kia_soul_ev.yaml"
 DBC_PATH = ROOT / "dbc" / "kia_soul_ev.dbc"
+MKZ_PATH = ROOT / "dbc" / "lincoln_mkz.yaml"
 
 
 @pytest.fixture(scope="module")
@@ -42,18 +43,19 @@ def db():
     return cantools.database.load_file(DBC_PATH, strict=True)
 
 
-def _write_map(tmp_path: Path, mutate) -> Path:
-    """Copy the real map into tmp_path (DBC path made absolute), apply `mutate(doc)`, return the file."""
-    doc = yaml.safe_load(YAML_PATH.read_text())
-    doc["buses"] = {bus: str(DBC_PATH) for bus in doc["buses"]}
+def _write_map(tmp_path: Path, mutate, source: Path = YAML_PATH) -> Path:
+    """Copy a real map into tmp_path (DBC paths made absolute), apply `mutate(doc)`, return the file."""
+    doc = yaml.safe_load(source.read_text())
+    if "buses" in doc:
+        doc["buses"] = {bus: str(DBC_PATH) for bus in doc["buses"]}
     mutate(doc)
     out = tmp_path / "veh.yaml"
     out.write_text(yaml.safe_dump(doc, sort_keys=False))
     return out
 
 
-def _problems(tmp_path: Path, mutate) -> list[str]:
-    return check_vehicle(load_vehicle(_write_map(tmp_path, mutate)))
+def _problems(tmp_path: Path, mutate, source: Path = YAML_PATH) -> list[str]:
+    return check_vehicle(load_vehicle(_write_map(tmp_path, mutate, source)))
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -309,3 +311,99 @@ def test_vehicle_check_main(tmp_path, capsys):
 def test_format_report_without_vehicle():
     text = format_check_report(None, ["file x does not exist"], "x.yaml")
     assert text.startswith("n2c vehicle check: x.yaml") and "1. file x does not exist" in text
+
+
+# ---------------------------------------------------------------------------------------------------
+# vehicle_speed in place of the wheel speeds, brake as a pedal position, and `source: udacity_csv`
+# ---------------------------------------------------------------------------------------------------
+
+WHEELS = ("wheel_speed_fl", "wheel_speed_fr", "wheel_speed_rl", "wheel_speed_rr")
+
+
+def _drop_wheels(keep: tuple[str, ...] = (), vehicle_speed: bool = True):
+    def mutate(doc):
+        fl = dict(doc["channels"]["wheel_speed_fl"])
+        for w in WHEELS:
+            if w not in keep:
+                del doc["channels"][w]
+        if vehicle_speed:
+            doc["channels"]["vehicle_speed"] = fl  # a km/h DBC signal converted to m/s, like the wheels
+
+    return mutate
+
+
+def test_vehicle_speed_may_replace_all_four_wheel_speeds(tmp_path):
+    assert _problems(tmp_path, _drop_wheels()) == []
+    problems = _problems(tmp_path, _drop_wheels(vehicle_speed=False))
+    assert len(problems) == 4 and all("is not mapped" in p and "'vehicle_speed'" in p for p in problems)
+    problems = _problems(tmp_path, _drop_wheels(keep=("wheel_speed_fl", "wheel_speed_fr")))
+    assert len(problems) == 2 and all("map all four wheel speeds or none" in p for p in problems)
+    assert {p.split("'")[1] for p in problems} == {"wheel_speed_rl", "wheel_speed_rr"}
+    both = _problems(tmp_path, lambda doc: doc["channels"].update(vehicle_speed=dict(doc["channels"]["wheel_speed_fl"])))
+    assert both == []
+    problems = _problems(tmp_path, lambda doc: doc["channels"].update(
+        vehicle_speed={**doc["channels"]["wheel_speed_fl"], "scale": 1.0}))  # km/h taken as m/s
+    assert len(problems) == 1 and "does not convert km/h to m/s" in problems[0]
+
+
+def _write_mkz(tmp_path: Path, mutate) -> Path:
+    return _write_map(tmp_path, mutate, MKZ_PATH)
+
+
+def _mkz_problems(tmp_path: Path, mutate) -> list[str]:
+    return _problems(tmp_path, mutate, MKZ_PATH)
+
+
+def test_shipped_udacity_map_is_valid(capsys):
+    veh = load_vehicle(MKZ_PATH)
+    assert veh.source == "udacity_csv" and veh.bus_dbcs == {} and veh.databases() == {}
+    assert check_vehicle(veh) == []
+    assert "vehicle_speed" in veh.channels and not any(w in veh.channels for w in WHEELS)
+    assert veh.channels["vehicle_speed"].dbc_signal == "steering.speed"
+    assert veh.channels["brake"].si_unit == "1" and veh.channels["brake"].normalisation == "unit"
+    assert vehicle_check_main(MKZ_PATH) == 0
+    out = capsys.readouterr().out
+    assert "source   udacity_csv" in out and "OK: the map is consistent with the udacity_csv format." in out
+    assert load_vehicle(YAML_PATH).source == "can"  # the default
+
+
+def test_udacity_csv_sources_are_checked_against_the_export_format(tmp_path):
+    def setsig(ch, sig, **kw):
+        return lambda doc: doc["channels"][ch].update(signal=sig, **kw)
+
+    p = _mkz_problems(tmp_path, setsig("steering_wheel_angle", "steerin.angle"))
+    assert len(p) == 1 and "steerin.csv is not a signal file" in p[0] and "'steering'" in p[0]
+    p = _mkz_problems(tmp_path, setsig("vehicle_speed", "steering.sped"))
+    assert len(p) == 1 and "steering.csv has no signal column 'sped'" in p[0] and "'speed'" in p[0]
+    p = _mkz_problems(tmp_path, setsig("throttle", "camera.width"))
+    assert len(p) == 1 and "camera.csv is not a signal file" in p[0]
+    p = _mkz_problems(tmp_path, setsig("vehicle_speed", "steering.speed", unit="km/h", scale=1 / 3.6))
+    assert len(p) == 1 and "unit 'km/h' does not match the export's unit 'm/s' of steering.speed" in p[0]
+    assert _mkz_problems(tmp_path, setsig("steering_wheel_angle", "interpolated.angle")) == []
+    p = _mkz_problems(tmp_path, lambda doc: doc["channels"].pop("steering_torque"))
+    assert len(p) == 1 and "canonical channel 'steering_torque'" in p[0]
+
+
+def test_udacity_csv_structure_errors(tmp_path):
+    def mutate(doc):
+        doc["buses"] = {"can0": "x.dbc"}
+        doc["channels"]["throttle"]["bus"] = "can0"
+        doc["channels"]["brake"]["signal"] = "brake_input"
+
+    with pytest.raises(VehicleMapError) as err:
+        load_vehicle(_write_mkz(tmp_path, mutate))
+    probs = err.value.problems
+    assert any(p.startswith("buses: a source udacity_csv map") for p in probs)
+    assert any("channel 'throttle': bus is only for source can" in p for p in probs)
+    assert any("'FILE.COLUMN'" in p and "'brake_input'" in p for p in probs)
+    with pytest.raises(VehicleMapError, match=r"source must be one of can, udacity_csv, got 'udacity'"):
+        load_vehicle(_write_mkz(tmp_path, lambda doc: doc.update(source="udacity")))
+
+
+def test_brake_as_pedal_position_needs_normalise_unit(tmp_path):
+    p = _mkz_problems(tmp_path, lambda doc: doc["channels"]["brake"].update(normalise="none"))
+    assert len(p) == 1 and "si_unit '1' needs normalise 'unit'" in p[0]
+    p = _mkz_problems(tmp_path, lambda doc: doc["channels"]["brake"].update(si_unit="bar"))
+    assert any("canonical unit is 'Pa' or '1'" in x for x in p)
+    p = _mkz_problems(tmp_path, lambda doc: doc["channels"]["throttle"].update(si_unit="Pa"))
+    assert any(x.endswith("has si_unit 'Pa' but the canonical unit is '1'") for x in p)
