@@ -92,4 +92,4 @@ def test_corrupt_video_tail_is_reported_as_dropped_frames(clean, tmp_path):
     r = report.to_dict()
     n = len((d / "front.frames.csv").read_text().splitlines()) - 1
     assert r["frames_expected"] == n
-    assert 0 < r["frames_decoded"] < n and len(r["dropped"]) == n - r["frames_decoded"]
+    assert 0 < r["frames_decoded"] < n and r["dropped"] == n - r["frames_decoded"]
