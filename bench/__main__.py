@@ -1,4 +1,4 @@
-"""`make bench`: run every benchmark and print the figures (and save them to bench/results.json)."""
+"""`make bench`: run every benchmark, print the figures, and save them to bench/results.json."""
 
 from __future__ import annotations
 
@@ -6,11 +6,16 @@ import json
 import sys
 from pathlib import Path
 
-from bench import decode_bench
+from bench import dataset_bench, decode_bench, sim_bench, timeline_bench
 
 
 def main() -> int:
-    results = {"decode": decode_bench.main(sys.argv[1:])}
+    results = {
+        "decode": decode_bench.main(sys.argv[1:]),
+        "dataset": dataset_bench.main(),
+        "timeline": timeline_bench.main([]),
+        "simulate": sim_bench.main(),
+    }
     out = Path(__file__).with_name("results.json")
     out.write_text(json.dumps(results, indent=2) + "\n")
     print(f"results -> {out}")
