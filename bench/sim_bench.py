@@ -14,7 +14,13 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def main(duration_s: float = 300.0) -> dict:
-    from pipeline.sim.recorder import DriveSpec, RecordingParams, encode_can, inject_faults, simulate_and_record
+    from pipeline.sim.recorder import (
+        DriveSpec,
+        RecordingParams,
+        encode_can,
+        inject_faults,
+        simulate_and_record,
+    )
     from pipeline.sim.road import generate_road
     from pipeline.sim.simulate import simulate_drive
     from pipeline.sim.vehicle import VehicleParams
