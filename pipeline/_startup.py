@@ -1,29 +1,91 @@
-"""Start-up cost control for n2c's own processes (the CLI, the DVC stages).
+"""Start-up cost control for n2c's own processes (the CLI, the DVC stages), and import-light Arrow -> polars.
 
 python-can imports asammdf at import time just to offer MF4 (and asammdf pulls in pandas and sympy):
-about 0.5 s before the first frame is read. `preload_can_without_mf4()` imports python-can and cantools
-with asammdf hidden, so a process that reads no MF4 file does not pay for it; `mf4_module()` restores
-python-can's MF4 support on demand. Library users who import `pipeline` are not affected.
+about 0.5 s before the first frame is read; python-can itself costs ~60 ms and cantools imports it only
+for ``cantools.tester``. `preload_can_without_mf4()` imports cantools with its tester made lazy and
+arranges that python-can, whenever something does import it, comes without asammdf, so a process that
+reads no BLF/ASC/TRC/MF4 file pays for neither; `mf4_module()` restores python-can's MF4 support on demand.
+Library users who import `pipeline` are not affected.
+
+`polars_from_arrow` / `polars_from_numpy` hand Arrow buffers to polars through the Arrow C data
+interface, zero-copy: `pl.from_arrow` would import pyarrow.compute, `pl.Series(ndarray)` numpy.ma, and
+`pa.array(ndarray)` pandas (~0.25 s together), none of which a decode needs.
 """
 
 from __future__ import annotations
 
 import importlib
+import importlib.machinery
 import sys
 from types import ModuleType
+from typing import Any
+
+_LAZY_TESTER = "cantools.tester"
+
+
+class _HideAsammdfLoader:
+    """Loader wrapper: runs python-can's own loader with `import asammdf` failing (unless already loaded)."""
+
+    def __init__(self, loader: Any) -> None:
+        self._loader = loader
+
+    def create_module(self, spec):  # noqa: ANN001
+        return self._loader.create_module(spec)
+
+    def exec_module(self, module: ModuleType) -> None:
+        hide = "asammdf" not in sys.modules
+        if hide:
+            sys.modules["asammdf"] = None  # type: ignore[assignment]  # makes `import asammdf` raise ImportError
+        try:
+            self._loader.exec_module(module)
+        finally:
+            if hide and sys.modules.get("asammdf", 0) is None:
+                del sys.modules["asammdf"]
+
+    def __getattr__(self, name: str) -> Any:  # get_resource_reader, is_package, ... of the real loader
+        return getattr(self._loader, name)
+
+
+class _CanWithoutMf4Finder:
+    """Meta-path finder for the top-level `can` package only: the real spec with _HideAsammdfLoader."""
+
+    def find_spec(self, name: str, path=None, target=None):  # noqa: ANN001
+        if name != "can":
+            return None
+        sys.meta_path.remove(self)
+        spec = importlib.machinery.PathFinder.find_spec(name, path)
+        if spec is not None and spec.loader is not None:
+            spec.loader = _HideAsammdfLoader(spec.loader)
+        return spec
+
+
+class _LazyTester(ModuleType):
+    """Stands in for cantools.tester (the only cantools module that imports python-can) until first used."""
+
+    def __getattr__(self, name: str) -> Any:
+        if sys.modules.get(_LAZY_TESTER) is self:
+            del sys.modules[_LAZY_TESTER]
+        real = importlib.import_module(_LAZY_TESTER)
+        self.__dict__.update(real.__dict__)
+        parent = sys.modules.get("cantools")
+        if parent is not None:
+            parent.tester = real  # type: ignore[attr-defined]
+        return getattr(real, name)
 
 
 def preload_can_without_mf4() -> None:
-    """Import python-can and cantools with asammdf hidden (no-op if either is already imported)."""
-    if "can" in sys.modules or "asammdf" in sys.modules:
+    """Import cantools (tester lazy) and make any later `import can` hide asammdf (no-op if either is loaded)."""
+    if "can" in sys.modules or "asammdf" in sys.modules or "cantools" in sys.modules:
         return
-    sys.modules["asammdf"] = None  # type: ignore[assignment]  # makes `import asammdf` raise ImportError
+    if not any(isinstance(f, _CanWithoutMf4Finder) for f in sys.meta_path):
+        sys.meta_path.insert(0, _CanWithoutMf4Finder())
+    sys.modules[_LAZY_TESTER] = _LazyTester(_LAZY_TESTER)
     try:
-        import can  # noqa: F401
         import cantools  # noqa: F401
-    finally:
-        if "asammdf" in sys.modules and sys.modules["asammdf"] is None:
-            del sys.modules["asammdf"]
+    except BaseException:
+        if isinstance(sys.modules.get(_LAZY_TESTER), _LazyTester):
+            del sys.modules[_LAZY_TESTER]
+        raise
 
 
 def mf4_module() -> ModuleType:
@@ -37,3 +99,55 @@ def mf4_module() -> ModuleType:
             return mf4
         mf4 = importlib.reload(mf4)
     return mf4
+
+
+# ----------------------------------------------------------------------------- Arrow buffers -> polars
+
+
+class _ArrowCapsule:
+    """Exposes a pyarrow array through the Arrow PyCapsule protocol only (so polars skips its pyarrow path)."""
+
+    __slots__ = ("_array",)
+
+    def __init__(self, array: Any) -> None:
+        self._array = array
+
+    def __arrow_c_array__(self, requested_schema: Any = None) -> Any:
+        return self._array.__arrow_c_array__(requested_schema)
+
+
+def polars_from_arrow(array: Any, name: str = "") -> Any:
+    """A polars Series over a pyarrow Array, zero-copy via the C data interface (no pyarrow.compute import)."""
+    import polars as pl
+
+    return pl.Series(name, _ArrowCapsule(array)).alias(name)
+
+
+_ARROW_TYPES = {"int64": "int64", "uint64": "uint64", "float64": "float64", "int32": "int32", "uint32": "uint32",
+                "uint8": "uint8", "int8": "int8", "uint16": "uint16", "int16": "int16", "float32": "float32"}
+
+
+def arrow_from_numpy(values: Any, valid: Any = None) -> Any:
+    """A pyarrow Array over a 1-d numeric or bool numpy array (zero-copy except bools), null where ~valid."""
+    import numpy as np
+    import pyarrow as pa
+
+    n = int(values.shape[0])
+    validity, nulls = None, 0
+    if valid is not None:
+        nulls = n - int(np.count_nonzero(valid))
+        if nulls:
+            validity = pa.py_buffer(np.packbits(valid, bitorder="little"))
+    if values.dtype == np.bool_:
+        return pa.Array.from_buffers(pa.bool_(), n, [validity, pa.py_buffer(np.packbits(values, bitorder="little"))],
+                                     null_count=nulls)
+    values = np.ascontiguousarray(values)
+    if not values.dtype.isnative:
+        values = values.astype(values.dtype.newbyteorder("="))
+    atype = getattr(pa, _ARROW_TYPES[values.dtype.name])()
+    return pa.Array.from_buffers(atype, n, [validity, pa.py_buffer(values)], null_count=nulls)
+
+
+def polars_from_numpy(values: Any, name: str = "", valid: Any = None) -> Any:
+    """A polars Series over a 1-d numpy array (zero-copy for numbers), null where ~valid (no numpy.ma import)."""
+    return polars_from_arrow(arrow_from_numpy(values, valid), name)

@@ -15,7 +15,9 @@ for every frame cantools decodes. Frames cantools refuses are handled like this,
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+import os
+from collections.abc import Callable, Mapping
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -25,6 +27,7 @@ import pyarrow as pa
 from cantools.database.can import Database, Message
 from numpy.lib.stride_tricks import sliding_window_view
 
+from pipeline._startup import polars_from_arrow, polars_from_numpy
 from pipeline.dbc.load import EXT_FLAG, BusDbcs, LoadedDbc, MessageLookup, as_bus_dbcs
 from pipeline.dbc.plan import (
     DECIMAL_DIGITS,
@@ -263,17 +266,22 @@ def decode_matrix(plan: MessagePlan, mat: np.ndarray, nbytes: np.ndarray) -> tup
     out: dict[str, Any] = {}
     for i, s in enumerate(plan.signals):
         mask = None if full[i] else (everywhere if present[i] is None else ~present[i])
-        out[s.column] = _to_arrow(s, values[i], mask)
+        out[s.column] = _to_polars(s, values[i], mask)
     return out, {"mux_unknown": int(unknown.sum()), "cantools_undecodable": int(undecodable.sum())}
 
 
-def _to_arrow(s: SignalPlan, v: np.ndarray, null_mask: np.ndarray | None) -> pa.Array:
-    if s.dtype == "Decimal":
-        return pa.array(v.tolist(), type=pa.decimal128(DECIMAL_DIGITS, 0), mask=null_mask)
+_NUMPY_DTYPES = {"Int64": np.int64, "UInt64": np.uint64, "Float64": np.float64}
+
+
+def _to_polars(s: SignalPlan, v: np.ndarray, null_mask: np.ndarray | None) -> pl.Series:
+    """One decoded signal column: the plan's dtype, null where `null_mask` (zero-copy from numpy)."""
+    if s.dtype == "Decimal":  # rare: values beyond 64 bits, built from Python ints
+        return polars_from_arrow(pa.array(v.tolist(), type=pa.decimal128(DECIMAL_DIGITS, 0), mask=null_mask),
+                                 s.column)
     if v.dtype == object:
         v = np.array(v.tolist(), dtype=np.float64)
-    arrow_type = {"Int64": pa.int64(), "UInt64": pa.uint64(), "Float64": pa.float64()}[s.dtype]
-    return pa.array(np.ascontiguousarray(v), type=arrow_type, mask=null_mask)
+    v = v.astype(_NUMPY_DTYPES[s.dtype], copy=False)
+    return polars_from_numpy(v, s.column, valid=None if null_mask is None else ~null_mask)
 
 
 # ---------------------------------------------------------------------------------------------- payload matrix
@@ -281,17 +289,17 @@ def _to_arrow(s: SignalPlan, v: np.ndarray, null_mask: np.ndarray | None) -> pa.
 
 def payload_buffers(data: pl.Series) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(starts, ends, values) of a binary column: byte offsets into one uint8 buffer; a null payload is empty."""
-    arr = data.to_arrow()
+    arr = data.rechunk().to_arrow(compat_level=pl.CompatLevel.oldest())  # large_binary, converted by polars
     if isinstance(arr, pa.ChunkedArray):
-        arr = arr.combine_chunks()
-    if arr.type != pa.large_binary():
-        arr = arr.cast(pa.large_binary())
+        arr = arr.chunk(0) if arr.num_chunks == 1 else pa.concat_arrays(arr.chunks)
     bufs = arr.buffers()
-    offs = np.frombuffer(bufs[1], dtype=np.int64, count=len(arr) + 1, offset=arr.offset * 8)
+    n = len(arr)
+    offs = np.frombuffer(bufs[1], dtype=np.int64, count=n + 1, offset=arr.offset * 8)
     vals = np.frombuffer(bufs[2], dtype=np.uint8) if bufs[2] is not None else np.zeros(0, np.uint8)
     starts, ends = offs[:-1], offs[1:]
     if arr.null_count:
-        ends = np.where(np.asarray(arr.is_null()), starts, ends)
+        bits = np.unpackbits(np.frombuffer(bufs[0], np.uint8), bitorder="little")[arr.offset : arr.offset + n]
+        ends = np.where(bits == 0, starts, ends)
     return starts, ends, vals
 
 
@@ -318,7 +326,53 @@ def payload_matrix(starts: np.ndarray, lens: np.ndarray, vals: np.ndarray, width
     return mat
 
 
+_INLINE = 12  # Arrow binary views hold payloads of up to 12 bytes inline
+
+
+class _Payloads:
+    """The `data` column of a frames table, gathered into per-message payload matrices.
+
+    polars stores binary data as Arrow binary views: 16 bytes per frame, the length and then up to 12
+    payload bytes inline (zero-padded, per the Arrow format). Classic CAN payloads are all inline, so a
+    message's matrix is one row gather straight from the views buffer, with no copy of the column.
+    Longer payloads (CAN FD) and nulls use the offsets of a large-binary copy, made once on demand.
+    """
+
+    def __init__(self, data: pl.Series) -> None:
+        self._data = data
+        self._generic: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self.views: np.ndarray | None = None
+        arr = data.rechunk().to_arrow(compat_level=pl.CompatLevel.newest())  # zero-copy views
+        if isinstance(arr, pa.ChunkedArray):
+            arr = arr.chunk(0) if arr.num_chunks == 1 else None
+        if arr is not None and arr.type == pa.binary_view() and arr.null_count == 0 and len(arr):
+            self._arr = arr  # keeps the buffer alive
+            n = len(arr)
+            self.views = np.frombuffer(arr.buffers()[1], np.uint8, count=16 * n, offset=16 * arr.offset).reshape(n, 16)
+            self.lens = self.views[:, :4].view("<i4")[:, 0]
+
+    def _offsets(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        if self._generic is None:
+            self._generic = payload_buffers(self._data)
+        return self._generic
+
+    def lengths(self, rows: np.ndarray) -> np.ndarray:
+        """Payload byte counts of the frames at `rows` (int64)."""
+        if self.views is not None:
+            return self.lens[rows].astype(np.int64)
+        starts, ends, _ = self._offsets()
+        return ends[rows] - starts[rows]
+
+    def matrix(self, rows: np.ndarray, lens: np.ndarray, width: int) -> np.ndarray:
+        """[len(rows), width] uint8: each frame's first `width` payload bytes, zero-padded."""
+        if self.views is not None and width <= _INLINE and (not len(rows) or int(lens.max()) <= _INLINE):
+            return self.views[:, 4 : 4 + width][rows]
+        starts, _, vals = self._offsets()
+        return payload_matrix(starts[rows], lens, vals, width)
+
+
 # ---------------------------------------------------------------------------------------------- lookup
+
 
 
 @dataclass
@@ -380,6 +434,7 @@ class _Resolver:
 
 
 REQUIRED = {"t_ns": pl.Int64, "bus": pl.String, "id": pl.UInt32, "extended": pl.Boolean, "data": pl.Binary}
+_FEW_BUSES = 16
 
 
 def _prepare(frames: pl.DataFrame) -> pl.DataFrame:
@@ -391,6 +446,191 @@ def _prepare(frames: pl.DataFrame) -> pl.DataFrame:
     if any(nulls.values()):
         raise ValueError(f"frames table has null values in {nulls} (the frames contract forbids them)")
     return f
+
+
+def _bus_codes(bus: pl.Series) -> tuple[np.ndarray, list[str]]:
+    """Per-frame code (uint64) of the bus name and the names, numbered in order of first appearance.
+
+    A log has a handful of interfaces. Names of up to 12 bytes sit whole in their 16-byte Arrow string
+    view, so equal names have equal views: one vectorised comparison per distinct name, no hashing.
+    """
+    n = len(bus)
+    arr = bus.rechunk().to_arrow(compat_level=pl.CompatLevel.newest())
+    if isinstance(arr, pa.ChunkedArray):
+        arr = arr.chunk(0) if arr.num_chunks == 1 else None
+    if n and arr is not None and arr.type == pa.string_view() and arr.null_count == 0:
+        views = np.frombuffer(arr.buffers()[1], np.uint64, count=2 * n, offset=16 * arr.offset).reshape(n, 2)
+        lo, hi = views[:, 0], views[:, 1]
+        if int((lo & _U64(0xFFFFFFFF)).max()) <= _INLINE:
+            codes = np.zeros(n, _U64)
+            done = np.zeros(n, bool)
+            names: list[str] = []
+            i = 0
+            while len(names) < _FEW_BUSES:
+                same = (lo == lo[i]) & (hi == hi[i])
+                codes[same] = len(names)
+                done |= same
+                names.append(bus[i])
+                i = int(np.argmin(done))
+                if done[i]:
+                    return codes, names
+    uniq = bus.unique(maintain_order=True)
+    codes = bus.replace_strict(uniq, pl.Series(np.arange(len(uniq), dtype=np.uint64)), return_dtype=pl.UInt64)
+    return codes.to_numpy(), uniq.to_list()
+
+
+def _frame_groups(f: pl.DataFrame) -> tuple[list[tuple[str, int, bool, int]], np.ndarray, np.ndarray]:
+    """Frames grouped by (bus, id, extended) in order of first appearance: the keys with their frame
+    counts, the row numbers of all groups one after the other (each group in file order), and bounds."""
+    n = f.height
+    if n == 0:
+        return [], np.zeros(0, np.int64), np.zeros(1, np.int64)
+    codes, names = _bus_codes(f["bus"])
+    ext = f["extended"].to_numpy()
+    ids = f["id"].to_numpy()
+    key = (codes << _U64(33)) | (ext.astype(_U64) << _U64(32)) | ids.astype(_U64)
+    groups = (
+        pl.DataFrame([polars_from_numpy(key, "k")])
+        .with_row_index("row")
+        .group_by("k", maintain_order=True)
+        .agg(pl.col("row"), pl.len().alias("n"))
+    )
+    flat = groups["row"].explode().to_numpy()
+    counts = groups["n"].to_numpy()
+    bounds = np.zeros(len(counts) + 1, np.int64)
+    np.cumsum(counts, out=bounds[1:])
+    k = groups["k"].to_numpy()
+    keys = [(names[int(c)], int(i), bool(e), int(m)) for c, e, i, m in
+            zip(k >> _U64(33), (k >> _U64(32)) & _U64(1), k & _U64(0xFFFFFFFF), counts, strict=True)]
+    return keys, flat, bounds
+
+
+@dataclass
+class MessageTotal:
+    """Running totals of one message over every table a FrameDecoder has decoded."""
+
+    name: str
+    plan: MessagePlan
+    dbc: LoadedDbc
+    counts: MessageCounts = field(default_factory=MessageCounts)
+    buses: tuple[str, ...] = ()
+    last_t: int | None = None
+    resort: bool = False  # a later table started before an earlier one ended: rows need a global sort
+
+    def add(self, table: MessageTable) -> None:
+        c = self.counts
+        for k, v in table.counts.to_dict().items():
+            setattr(c, k, getattr(c, k) + v)
+        self.buses = tuple(sorted(set(self.buses) | set(table.buses)))
+        if table.df.height:
+            t = table.df["t_ns"]
+            if self.last_t is not None and int(t[0]) < self.last_t:
+                self.resort = True
+            self.last_t = max(int(t[-1]), self.last_t if self.last_t is not None else int(t[-1]))
+
+
+@dataclass
+class DecodeTotals:
+    """What a FrameDecoder decoded so far: the same fields summary_dict reads from a DecodeResult."""
+
+    messages: dict[str, MessageTotal] = field(default_factory=dict)
+    frames: int = 0
+    j1939: bool = False
+    allow_truncated: bool = False
+    warnings: list[str] = field(default_factory=list)
+    _unknown: dict[tuple[str, int, bool], int] = field(default_factory=dict)
+
+    @property
+    def unknown(self) -> pl.DataFrame:
+        rows = [(b, i, e, c) for (b, i, e), c in self._unknown.items()]
+        return pl.DataFrame(rows, schema=UNKNOWN_SCHEMA, orient="row").sort(
+            ["frames", "bus", "id"], descending=[True, False, False]
+        )
+
+    @property
+    def unknown_frames(self) -> int:
+        return sum(self._unknown.values())
+
+    @property
+    def decoded_frames(self) -> int:
+        return sum(m.counts.decoded for m in self.messages.values())
+
+
+class FrameDecoder:
+    """Decodes frames tables, one after the other (a recording, or the chunks of a long one), with one set
+    of DBCs: message table names, warnings and per-message totals are shared by all the tables.
+
+    `workers` threads decode messages in parallel (numpy releases the GIL in its array operations).
+    """
+
+    def __init__(self, dbcs: BusDbcs | LoadedDbc | Database | Mapping[str, Any], *, j1939: bool = False,
+                 allow_truncated: bool = False, workers: int | None = None) -> None:
+        self.bus_dbcs = as_bus_dbcs(dbcs)
+        self.j1939 = j1939
+        self.allow_truncated = allow_truncated
+        self.workers = workers if workers is not None else max(1, min(4, os.cpu_count() or 1))
+        self._resolver = _Resolver(self.bus_dbcs, j1939)
+        self._seen_warnings = 0
+        self.totals = DecodeTotals(j1939=j1939, allow_truncated=allow_truncated, warnings=list(self.bus_dbcs.warnings))
+
+    def decode(self, frames: pl.DataFrame, *, sink: Callable[[MessageTable], None] | None = None) -> DecodeResult:
+        """Decode one frames table; `sink(table)` is called (from a worker thread) as each message is done."""
+        f = _prepare(frames)
+        n = f.height
+        keys, flat, bounds = _frame_groups(f)
+        per_message: dict[str, list[np.ndarray]] = {}
+        targets: dict[str, _Target] = {}
+        buses: dict[str, set[str]] = {}
+        unknown_rows: list[tuple[str, int, bool, int]] = []
+        for g, (bus, fid, ext, count) in enumerate(keys):
+            t = self._resolver.resolve(bus, fid, ext or fid > 0x7FF)
+            if t is None:
+                unknown_rows.append((bus, fid, ext, count))
+                continue
+            per_message.setdefault(t.key, []).append(flat[bounds[g] : bounds[g + 1]])
+            targets[t.key] = t
+            buses.setdefault(t.key, set()).add(bus)
+
+        source = _Source(f, self.j1939)
+
+        def one(key: str) -> MessageTable:
+            parts = per_message[key]
+            rows = parts[0] if len(parts) == 1 else np.sort(np.concatenate(parts))
+            table = _decode_message(targets[key], rows, source, self.allow_truncated, tuple(sorted(buses[key])))
+            if sink is not None:
+                sink(table)
+            return table
+
+        names = sorted(per_message)
+        workers = min(self.workers, len(names))
+        if workers > 1 and n >= 50_000:
+            with ThreadPoolExecutor(max_workers=workers, thread_name_prefix="n2c-decode") as pool:
+                messages = dict(zip(names, pool.map(one, names), strict=True))
+        else:
+            messages = {k: one(k) for k in names}
+
+        unknown = pl.DataFrame(unknown_rows, schema=UNKNOWN_SCHEMA, orient="row").sort(
+            ["frames", "bus", "id"], descending=[True, False, False]
+        )
+        new_warnings = self._resolver.warnings[self._seen_warnings :]
+        self._seen_warnings = len(self._resolver.warnings)
+        self._add_totals(messages, unknown_rows, n, new_warnings)
+        warnings = list(self.bus_dbcs.warnings) + self._resolver.warnings
+        return DecodeResult(messages, unknown, n, j1939=self.j1939, allow_truncated=self.allow_truncated,
+                            warnings=warnings)
+
+    def _add_totals(self, messages: dict[str, MessageTable], unknown_rows: list, n: int, warnings: list[str]
+                    ) -> None:
+        tot = self.totals
+        tot.frames += n
+        tot.warnings.extend(warnings)
+        for bus, fid, ext, count in unknown_rows:
+            tot._unknown[(bus, fid, ext)] = tot._unknown.get((bus, fid, ext), 0) + count
+        for key, table in messages.items():
+            if key not in tot.messages:
+                tot.messages[key] = MessageTotal(key, table.plan, table.dbc)
+            tot.messages[key].add(table)
+        tot.messages = dict(sorted(tot.messages.items()))
 
 
 def decode_frames(
@@ -407,95 +647,53 @@ def decode_frames(
     tables of extended messages then carry a `j1939_sa` column. `allow_truncated`: decode short frames
     partially, like cantools' `allow_truncated=True`, instead of dropping them.
     """
-    bus_dbcs = as_bus_dbcs(dbcs)
-    f = _prepare(frames)
-    n = f.height
-    resolver = _Resolver(bus_dbcs, j1939)
-    groups = (
-        f.select("bus", "id", "extended")
-        .with_row_index("row")
-        .group_by(["bus", "id", "extended"], maintain_order=True)
-        .agg(pl.col("row"), pl.len().alias("n"))
-    )
-    flat = groups["row"].explode().to_numpy() if n else np.zeros(0, np.int64)
-    bounds = np.concatenate([[0], np.cumsum(groups["n"].to_numpy())]).astype(np.int64)
-    per_message: dict[str, list[np.ndarray]] = {}
-    targets: dict[str, _Target] = {}
-    buses: dict[str, set[str]] = {}
-    unknown_rows: list[tuple[str, int, bool, int]] = []
-    for g, (bus, fid, ext, count) in enumerate(groups.select("bus", "id", "extended", "n").iter_rows()):
-        t = resolver.resolve(bus, int(fid), bool(ext) or fid > 0x7FF)
-        if t is None:
-            unknown_rows.append((bus, int(fid), bool(ext), int(count)))
-            continue
-        per_message.setdefault(t.key, []).append(flat[bounds[g] : bounds[g + 1]])
-        targets[t.key] = t
-        buses.setdefault(t.key, set()).add(bus)
-
-    starts_all, ends_all, vals = payload_buffers(f["data"])
-    t_all = f["t_ns"].to_numpy()
-    bus_col = f["bus"]
-    id_all = f["id"].to_numpy() if j1939 else None
-
-    messages: dict[str, MessageTable] = {}
-    for key in sorted(per_message):
-        t = targets[key]
-        parts = per_message[key]
-        rows = parts[0] if len(parts) == 1 else np.sort(np.concatenate(parts))
-        messages[key] = _decode_message(
-            t, rows, starts_all, ends_all, vals, t_all, bus_col, id_all, allow_truncated, tuple(sorted(buses[key]))
-        )
-
-    unknown = pl.DataFrame(unknown_rows, schema=UNKNOWN_SCHEMA, orient="row").sort(
-        ["frames", "bus", "id"], descending=[True, False, False]
-    )
-    warnings = list(bus_dbcs.warnings) + resolver.warnings
-    return DecodeResult(messages, unknown, n, j1939=j1939, allow_truncated=allow_truncated, warnings=warnings)
+    return FrameDecoder(dbcs, j1939=j1939, allow_truncated=allow_truncated).decode(frames)
 
 
-def _decode_message(
-    t: _Target,
-    rows: np.ndarray,
-    starts_all: np.ndarray,
-    ends_all: np.ndarray,
-    vals: np.ndarray,
-    t_all: np.ndarray,
-    bus_col: pl.Series,
-    id_all: np.ndarray | None,
-    allow_truncated: bool,
-    buses: tuple[str, ...],
-) -> MessageTable:
+class _Source:
+    """The columns of a prepared frames table that message decoders gather from (read-only, shared)."""
+
+    def __init__(self, f: pl.DataFrame, j1939: bool) -> None:
+        self.payloads = _Payloads(f["data"])
+        self.t_ns = f["t_ns"].to_numpy()
+        self.bus = f["bus"]
+        self.ids = f["id"].to_numpy() if j1939 else None
+
+
+def _decode_message(t: _Target, rows: np.ndarray, src: _Source, allow_truncated: bool, buses: tuple[str, ...]
+                    ) -> MessageTable:
     plan = t.plan
-    starts = starts_all[rows]
-    lens = ends_all[rows] - starts
+    lens = src.payloads.lengths(rows)
     counts = MessageCounts(frames=len(rows))
     short = lens < plan.length
     counts.short = int(short.sum())
     counts.long = int((lens > plan.length).sum())
     if counts.short and not allow_truncated:
         keep = ~short
-        rows, starts, lens = rows[keep], starts[keep], lens[keep]
-    ts = t_all[rows]
+        rows, lens = rows[keep], lens[keep]
+    ts = src.t_ns[rows]
     if len(ts) > 1 and bool(np.any(ts[1:] < ts[:-1])):
         order = np.argsort(ts, kind="stable")
-        rows, starts, lens, ts = rows[order], starts[order], lens[order], ts[order]
+        rows, lens, ts = rows[order], lens[order], ts[order]
 
-    mat = payload_matrix(starts, lens, vals, plan.width)
+    mat = src.payloads.matrix(rows, lens, plan.width)
     columns, stats = decode_matrix(plan, mat, lens)
     counts.mux_unknown = stats["mux_unknown"]
     counts.cantools_undecodable = stats["cantools_undecodable"]
     counts.decoded = len(rows)
 
-    bus = pl.repeat(buses[0], len(rows), dtype=pl.String, eager=True) if len(buses) == 1 else bus_col.gather(rows)
-    head: dict[str, Any] = {"t_ns": pl.Series("t_ns", ts, dtype=pl.Int64), "bus": bus}
-    if id_all is not None and plan.extended:
-        head["j1939_sa"] = pl.Series("j1939_sa", (id_all[rows] & 0xFF).astype(np.uint8), dtype=pl.UInt8)
-    df = pl.DataFrame([*(s.alias(k) for k, s in head.items()),
-                       *(pl.Series(k, v) for k, v in columns.items())])
+    if len(buses) == 1:
+        bus = pl.Series("bus", buses[:1], pl.String).new_from_index(0, len(rows))
+    else:
+        bus = src.bus.gather(polars_from_numpy(rows.astype(np.int64, copy=False)))
+    head: list[pl.Series] = [polars_from_numpy(ts, "t_ns"), bus.alias("bus")]
+    if src.ids is not None and plan.extended:
+        head.append(polars_from_numpy((src.ids[rows] & 0xFF).astype(np.uint8), "j1939_sa"))
+    df = pl.DataFrame([*head, *columns.values()])
     return MessageTable(name=t.key, plan=plan, dbc=t.dbc, df=df, counts=counts, buses=buses)
 
 
-def summary_dict(result: DecodeResult, *, max_unknown: int = 50) -> dict[str, Any]:
+def summary_dict(result: DecodeResult | DecodeTotals, *, max_unknown: int = 50) -> dict[str, Any]:
     """A JSON-ready summary of a decode for the CLI: totals, per-message counters, top unknown ids, warnings."""
     counts = [m.counts for m in result.messages.values()]
     return {

@@ -19,9 +19,13 @@ from __future__ import annotations
 
 import contextlib
 import io
+import itertools
+import os
 import re
 import zlib
+from collections import deque
 from collections.abc import Iterator
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import BinaryIO, Literal
@@ -32,9 +36,10 @@ import polars as pl
 import pyarrow as pa
 from numpy.lib.stride_tricks import as_strided
 
+from pipeline._startup import polars_from_arrow, polars_from_numpy
 from pipeline.frames.schema import FRAMES_SCHEMA, FrameReadError, ParseReport, conform
 
-__all__ = ["read_candump_log", "read_candump_console", "sniff_candump"]
+__all__ = ["CandumpLogChunks", "iter_candump_log", "read_candump_log", "read_candump_console", "sniff_candump"]
 
 Source = str | Path | bytes | bytearray | memoryview
 
@@ -146,14 +151,31 @@ def _open_binary(source: Source, name: str | None) -> Iterator[tuple[BinaryIO, _
 
 @dataclass
 class _Chunk:
-    """Complete lines buf[lo:hi] (hi is one past the last '\\n'), first line number `first_line` (1-based)."""
+    """Complete lines buf[lo:hi] (hi is one past the last '\\n'), first line number `first_line` (1-based).
+
+    `line_start`/`line_end` (position of each line's '\\n') are found by `split()`, which a worker
+    thread may run; `first_line` is filled in by whoever knows how many lines came before.
+    """
 
     buf: np.ndarray
     lo: int
     hi: int
-    first_line: int
-    line_start: np.ndarray
-    line_end: np.ndarray  # position of each line's '\n'
+    first_line: int = 0
+    line_start: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    line_end: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+
+    def split(self) -> _Chunk:
+        """Find the line boundaries (idempotent); returns self."""
+        if self.line_end.shape[0] == 0 and self.hi > self.lo:
+            self.line_end = np.flatnonzero(self.buf[self.lo : self.hi] == 10) + self.lo
+            self.line_start = np.empty_like(self.line_end)
+            self.line_start[0] = self.lo
+            self.line_start[1:] = self.line_end[:-1] + 1
+        return self
+
+    @property
+    def lines(self) -> int:
+        return int(self.line_end.shape[0])
 
 
 def _rfind_newline(seg: np.ndarray) -> int:
@@ -168,13 +190,17 @@ def _rfind_newline(seg: np.ndarray) -> int:
     return -1
 
 
-def _iter_chunks(fobj: BinaryIO, state: _InputState, chunk_bytes: int | None = None) -> Iterator[_Chunk]:
-    """Read the stream into one reused buffer, yielding runs of whole lines (the last line gets a '\\n')."""
+def _read_chunks(fobj: BinaryIO, state: _InputState, chunk_bytes: int | None = None) -> Iterator[_Chunk]:
+    """Read the stream in runs of whole lines (the last line gets a '\\n'), each in a buffer of its own.
+
+    Lines are not split yet (see _Chunk.split) and `first_line` is 0: that is left to the consumer, so
+    chunks can be parsed in parallel. The pads around each run are zeroed (deterministic gathers).
+    """
     cap = chunk_bytes or _CHUNK_BYTES
-    buf = np.zeros(_PAD + cap + _PAD, np.uint8)
+    buf = np.empty(_PAD + cap + _PAD, np.uint8)
+    buf[:_PAD] = 0
     carry = 0
     eof = False
-    next_line = 1
     while True:
         filled = carry
         while not eof and filled < cap:
@@ -186,6 +212,7 @@ def _iter_chunks(fobj: BinaryIO, state: _InputState, chunk_bytes: int | None = N
             state.total_bytes += n
         if filled == 0:
             return
+        buf[_PAD + filled :] = 0
         if eof:
             hi = _PAD + filled
             if buf[hi - 1] != 10:
@@ -195,23 +222,31 @@ def _iter_chunks(fobj: BinaryIO, state: _InputState, chunk_bytes: int | None = N
             last = _rfind_newline(buf[_PAD : _PAD + filled])
             if last < 0:  # one line longer than the buffer: grow and keep reading
                 cap *= 2
-                bigger = np.zeros(_PAD + cap + _PAD, np.uint8)
+                bigger = np.empty(_PAD + cap + _PAD, np.uint8)
+                bigger[:_PAD] = 0
                 bigger[_PAD : _PAD + filled] = buf[_PAD : _PAD + filled]
                 buf = bigger
                 carry = filled
                 continue
             hi = _PAD + last + 1
-        line_end = np.flatnonzero(buf[_PAD:hi] == 10) + _PAD
-        line_start = np.empty_like(line_end)
-        line_start[0] = _PAD
-        line_start[1:] = line_end[:-1] + 1
-        yield _Chunk(buf, _PAD, hi, next_line, line_start, line_end)
-        next_line += line_end.shape[0]
+        yield _Chunk(buf, _PAD, hi)
         if eof:
             return
         rest = _PAD + filled - hi
-        buf[_PAD : _PAD + rest] = buf[hi : _PAD + filled].copy()
+        nxt = np.empty(_PAD + cap + _PAD, np.uint8)
+        nxt[:_PAD] = 0
+        nxt[_PAD : _PAD + rest] = buf[hi : _PAD + filled]
+        buf = nxt
         carry = rest
+
+
+def _iter_chunks(fobj: BinaryIO, state: _InputState, chunk_bytes: int | None = None) -> Iterator[_Chunk]:
+    """Sequential runs of whole lines with their boundaries and 1-based line numbers."""
+    next_line = 1
+    for chunk in _read_chunks(fobj, state, chunk_bytes):
+        chunk.split().first_line = next_line
+        next_line += chunk.lines
+        yield chunk
 
 
 def _rows(buf: np.ndarray, pos: np.ndarray, width: int) -> np.ndarray:
@@ -258,9 +293,9 @@ def _lines_frame(chunk: _Chunk, idx: np.ndarray | None) -> pl.DataFrame:
     return pl.DataFrame(
         {
             "line": line_no,
-            "text": pl.from_arrow(text_arr),
-            "raw": pl.from_arrow(raw_arr),
-            "nonascii": nonascii,
+            "text": polars_from_arrow(text_arr, "text"),
+            "raw": polars_from_arrow(raw_arr, "raw"),
+            "nonascii": polars_from_numpy(nonascii, "nonascii"),
         }
     )
 
@@ -804,9 +839,13 @@ class _Tally:
             self.tx += int(cls.filter(pl.col("kind") == "frame")["_tx"].sum())
         return cls.filter(pl.col("kind") == "frame")
 
-    def finish(self, df: pl.DataFrame, fmt: str) -> ParseReport:
+    def finish(self, df: pl.DataFrame | None, fmt: str, *, frames: int = 0, behind: int = 0) -> ParseReport:
+        """Fill in totals and notes: from the whole table `df`, or (df None) from counts kept while streaming."""
         r = self.report
-        r.frames = df.height
+        if df is not None:
+            frames = df.height
+            behind = _count_behind(df["t_ns"].to_numpy()) if df.height > 1 else 0
+        r.frames = frames
         r.records = r.frames + r.remote + r.error_frames + r.bad
         if self.comments:
             r.notes.append(f"{self.comments} comment lines ('#...') skipped")
@@ -821,14 +860,17 @@ class _Tally:
             r.notes.append(f"{self.tx} frames are marked as transmitted (T/TX) by the logging host")
         if r.records == 0 and r.bad == 0:
             r.notes.append(f"no CAN records in {fmt} input")
-        if df.height > 1:
-            t = df["t_ns"].to_numpy()
-            back = int((t[1:] < t[:-1]).sum())
-            if back:
-                r.notes.append(
-                    f"{back} frames have a timestamp earlier than the frame before them (file order kept)"
-                )
+        if behind:
+            r.notes.append(f"{behind} frames have a timestamp earlier than the frame before them (file order kept)")
         return r
+
+
+def _count_behind(t: np.ndarray, before: int | None = None) -> int:
+    """How many timestamps are smaller than the one before them (`before`: the last one of the previous chunk)."""
+    n = int(np.count_nonzero(t[1:] < t[:-1])) if t.shape[0] > 1 else 0
+    if before is not None and t.shape[0] and int(t[0]) < before:
+        n += 1
+    return n
 
 
 def _raise_if_nothing_parsed(report: ParseReport, frames: int, fmt: str) -> None:
@@ -870,7 +912,7 @@ def _frames_from_arrays(parts: list[_Parsed], with_line: bool) -> pl.DataFrame:
         views.append(v)
 
     def cat(attr: str) -> np.ndarray:
-        return np.concatenate([getattr(p, attr) for p in parts])
+        return getattr(parts[0], attr) if len(parts) == 1 else np.concatenate([getattr(p, attr) for p in parts])
 
     dlc = cat("dlc")
     n = dlc.shape[0]
@@ -879,20 +921,20 @@ def _frames_from_arrays(parts: list[_Parsed], with_line: bool) -> pl.DataFrame:
     if len(names) == 1:
         bus = pl.Series("bus", list(names), pl.String).new_from_index(0, n)
     elif n:
-        bus = pl.Series("bus", list(names), pl.String).gather(pl.Series(np.concatenate(codes)))
+        bus = pl.Series("bus", list(names), pl.String).gather(polars_from_numpy(np.concatenate(codes)))
     else:
         bus = pl.Series("bus", [], pl.String)
     cols = {
-        "t_ns": pl.Series("t_ns", cat("t_ns"), pl.Int64),
+        "t_ns": polars_from_numpy(cat("t_ns").astype(np.int64, copy=False), "t_ns"),
         "bus": bus,
-        "id": pl.Series("id", cat("can_id"), pl.UInt32),
-        "extended": pl.Series("extended", cat("extended"), pl.Boolean),
-        "fd": pl.Series("fd", cat("fd"), pl.Boolean),
-        "dlc": pl.Series("dlc", dlc, pl.UInt8),
-        "data": pl.from_arrow(data).alias("data"),
+        "id": polars_from_numpy(cat("can_id").astype(np.uint32, copy=False), "id"),
+        "extended": polars_from_numpy(cat("extended"), "extended"),
+        "fd": polars_from_numpy(cat("fd"), "fd"),
+        "dlc": polars_from_numpy(dlc.astype(np.uint8, copy=False), "dlc"),
+        "data": polars_from_arrow(data, "data"),
     }
     if with_line:
-        cols["line"] = pl.Series("line", cat("line"), pl.Int64)
+        cols["line"] = polars_from_numpy(cat("line").astype(np.int64, copy=False), "line")
     return pl.DataFrame(cols)
 
 
@@ -910,6 +952,127 @@ def _assemble(fast: list[_Parsed], slow: list[pl.DataFrame]) -> pl.DataFrame:
 
 # ------------------------------------------------------------------------------------- log reader
 
+_READ_WORKERS = max(1, min(4, os.cpu_count() or 1))
+
+
+def _parse_chunk(chunk: _Chunk) -> _Parsed:
+    """Worker: split a chunk into lines and parse it (line numbers relative to the chunk, 0-based)."""
+    return _parse_log_fast(chunk.split())
+
+
+def _parsed_chunks(fobj: BinaryIO, state: _InputState, workers: int = _READ_WORKERS
+                   ) -> Iterator[tuple[_Chunk, _Parsed]]:
+    """(chunk, parse) in file order with 1-based file line numbers; parsed `workers` at a time in threads.
+
+    numpy releases the GIL inside its array operations, so parallel chunks use several cores. A pool
+    is started only once a second chunk exists (small inputs stay single-threaded).
+    """
+    chunks = _read_chunks(fobj, state)
+    first = next(chunks, None)
+    if first is None:
+        return
+    second = next(chunks, None)
+    next_line = 1
+
+    def numbered(chunk: _Chunk, parsed: _Parsed) -> tuple[_Chunk, _Parsed]:
+        nonlocal next_line
+        chunk.first_line = next_line
+        parsed.line = parsed.line + next_line
+        next_line += chunk.lines
+        return chunk, parsed
+
+    if second is None or workers <= 1:
+        for chunk in (first,) if second is None else itertools.chain((first, second), chunks):
+            yield numbered(chunk, _parse_chunk(chunk))
+        return
+    with ThreadPoolExecutor(max_workers=workers, thread_name_prefix="n2c-candump") as pool:
+        pending: deque = deque()
+        for chunk in itertools.chain((first, second), chunks):
+            pending.append((chunk, pool.submit(_parse_chunk, chunk)))
+            if len(pending) > 2 * workers:
+                chunk0, fut = pending.popleft()
+                yield numbered(chunk0, fut.result())
+        while pending:
+            chunk0, fut = pending.popleft()
+            yield numbered(chunk0, fut.result())
+
+
+class CandumpLogChunks:
+    """The frames of a candump ``-l``/``-L`` log as tables of about `chunk_frames` rows each, in file order.
+
+    Iterate once. Each table is a frames table (see schema.py) of whole 2 MiB text chunks, so it holds
+    `chunk_frames` rows or a few ten thousand more (None: the whole file in one table). Line numbers in
+    `report` are file-global, and `report` is complete once the iteration has ended: it is exactly the
+    report `read_candump_log` gives for the same input (that function is the one-table case of this).
+    """
+
+    def __init__(self, source: Source, *, name: str | None = None, chunk_frames: int | None = None) -> None:
+        if chunk_frames is not None and chunk_frames < 1:
+            raise ValueError(f"chunk_frames must be >= 1 or None, got {chunk_frames}")
+        self._source = source
+        self._name = name
+        self.chunk_frames = chunk_frames
+        self.report = ParseReport(source=name or (str(source) if isinstance(source, str | Path) else "<bytes>"))
+        self._started = False
+
+    def __iter__(self) -> Iterator[pl.DataFrame]:
+        if self._started:
+            raise RuntimeError("a CandumpLogChunks can be iterated only once")
+        self._started = True
+        frames = behind = 0
+        last_t: int | None = None
+        first_t: int | None = None
+        with _open_binary(self._source, self._name) as (fobj, state):
+            report = self.report = ParseReport(source=state.label)
+            tally = _Tally(report)
+            fast: list[_Parsed] = []
+            slow: list[pl.DataFrame] = []
+            held = 0
+            for chunk, parsed in _parsed_chunks(fobj, state):
+                report.remote += parsed.remote
+                report.error_frames += parsed.error
+                tally.tx += parsed.tx
+                if parsed.residual.size:
+                    found = tally.add_residual(_classify_log_lines(_lines_frame(chunk, parsed.residual)))
+                    if found.height:
+                        slow.append(found.select("line", *FRAMES_SCHEMA))
+                        held += found.height
+                fast.append(parsed)
+                held += parsed.t_ns.shape[0]
+                if self.chunk_frames is not None and held >= self.chunk_frames:
+                    df = _assemble(fast, slow)
+                    fast, slow, held = [], [], 0
+                    t = df["t_ns"].to_numpy()
+                    frames, behind = frames + df.height, behind + _count_behind(t, last_t)
+                    first_t = int(t[0]) if first_t is None else first_t
+                    last_t = int(t[-1])
+                    yield df
+            df = _assemble(fast, slow) if fast else None
+        if df is not None and df.height:
+            t = df["t_ns"].to_numpy()
+            frames, behind = frames + df.height, behind + _count_behind(t, last_t)
+            first_t = int(t[0]) if first_t is None else first_t
+        _gzip_note(state, report)
+        _raise_if_nothing_parsed(report, frames, "a candump log")
+        tally.finish(None, "candump log", frames=frames, behind=behind)
+        if first_t is not None and first_t < 100_000_000 * _NS:
+            report.notes.append(
+                "timestamps are small (before 1973): the log was probably written with a relative clock "
+                "(candump -tz), so t_ns is not UTC epoch"
+            )
+        if df is not None and df.height:
+            yield df
+
+
+def iter_candump_log(source: Source, *, name: str | None = None, chunk_frames: int | None = 5_000_000
+                     ) -> CandumpLogChunks:
+    """The frames of a candump log in tables of about `chunk_frames` rows (memory bounded by the chunk).
+
+    Same parsing, line numbering and report as read_candump_log; the report (`.report` of the result)
+    is complete after the last table.
+    """
+    return CandumpLogChunks(source, name=name, chunk_frames=chunk_frames)
+
 
 def read_candump_log(source: Source, *, name: str | None = None) -> tuple[pl.DataFrame, ParseReport]:
     """Read a candump ``-l``/``-L`` log (``(1600000000.123456) can0 1F4#0011...``) into the frames table.
@@ -918,31 +1081,11 @@ def read_candump_log(source: Source, *, name: str | None = None) -> tuple[pl.Dat
     kept), the ``_<dlc>`` len8_dlc suffix, python-can's and ``candump -x``'s trailing `` R``/`` T``,
     CRLF, blank and ``#`` comment lines, ``DROPCOUNT`` lines (noted), and gzip input. Rows keep file order.
     """
-    with _open_binary(source, name) as (fobj, state):
-        report = ParseReport(source=state.label)
-        tally = _Tally(report)
-        fast: list[_Parsed] = []
-        slow: list[pl.DataFrame] = []
-        for chunk in _iter_chunks(fobj, state):
-            parsed = _parse_log_fast(chunk)
-            report.remote += parsed.remote
-            report.error_frames += parsed.error
-            tally.tx += parsed.tx
-            if parsed.residual.size:
-                frames = tally.add_residual(_classify_log_lines(_lines_frame(chunk, parsed.residual)))
-                if frames.height:
-                    slow.append(frames.select("line", *FRAMES_SCHEMA))
-            fast.append(parsed)
-    _gzip_note(state, report)
-    df = _assemble(fast, slow)
-    _raise_if_nothing_parsed(report, df.height, "a candump log")
-    tally.finish(df, "candump log")
-    if df.height and df["t_ns"][0] < 100_000_000 * _NS:
-        report.notes.append(
-            "timestamps are small (before 1973): the log was probably written with a relative clock "
-            "(candump -tz), so t_ns is not UTC epoch"
-        )
-    return df, report
+    chunks = CandumpLogChunks(source, name=name, chunk_frames=None)
+    tables = list(chunks)
+    if not tables:
+        return conform(pl.DataFrame(schema=FRAMES_SCHEMA)), chunks.report
+    return (tables[0] if len(tables) == 1 else pl.concat(tables)), chunks.report
 
 
 # ------------------------------------------------------------------------------------ console reader
