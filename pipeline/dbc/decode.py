@@ -102,21 +102,21 @@ UNKNOWN_SCHEMA = {"bus": pl.String, "id": pl.UInt32, "extended": pl.Boolean, "fr
 
 
 class _Windows:
-    """64-bit windows of a payload matrix, read once per (first byte, byte order) and shared by signals."""
+    """64-bit windows of a payload matrix, read once per (first byte, byte order) and shared by signals.
+
+    The matrix may be a strided view (rows apart, bytes of a row contiguous), e.g. into Arrow views.
+    """
 
     def __init__(self, mat: np.ndarray) -> None:
-        self.mat = np.ascontiguousarray(mat)
+        self.mat = mat if mat.ndim == 2 and mat.strides[1] == 1 else np.ascontiguousarray(mat)
         self._cache: dict[tuple[int, bool], np.ndarray] = {}
 
     def get(self, b0: int, big: bool) -> np.ndarray:
         key = (b0, big)
         w = self._cache.get(key)
         if w is None:
-            mat = self.mat
-            # A strided (possibly unaligned) view of 8 bytes per row, copied once into native uint64.
-            view = np.ndarray((mat.shape[0],), dtype=">u8" if big else "<u8", buffer=mat, offset=b0,
-                              strides=(mat.shape[1],))
-            w = view.astype(_U64)
+            # 8 bytes per row, read as one (possibly unaligned) big/little-endian word, copied to native uint64.
+            w = self.mat[:, b0 : b0 + 8].view(">u8" if big else "<u8")[:, 0].astype(_U64)
             self._cache[key] = w
         return w
 
@@ -333,9 +333,10 @@ class _Payloads:
     """The `data` column of a frames table, gathered into per-message payload matrices.
 
     polars stores binary data as Arrow binary views: 16 bytes per frame, the length and then up to 12
-    payload bytes inline (zero-padded, per the Arrow format). Classic CAN payloads are all inline, so a
-    message's matrix is one row gather straight from the views buffer, with no copy of the column.
-    Longer payloads (CAN FD) and nulls use the offsets of a large-binary copy, made once on demand.
+    payload bytes inline. Classic CAN payloads are all inline, so one gather of the 16-byte views of a
+    message's frames yields both the lengths and the payload matrix (a strided view into the gathered
+    views; bytes past a payload's length are never read into a decoded value). Longer payloads (CAN FD)
+    and nulls use the offsets of a large-binary copy of the column, made once on demand.
     """
 
     def __init__(self, data: pl.Series) -> None:
@@ -348,25 +349,25 @@ class _Payloads:
         if arr is not None and arr.type == pa.binary_view() and arr.null_count == 0 and len(arr):
             self._arr = arr  # keeps the buffer alive
             n = len(arr)
-            self.views = np.frombuffer(arr.buffers()[1], np.uint8, count=16 * n, offset=16 * arr.offset).reshape(n, 16)
-            self.lens = self.views[:, :4].view("<i4")[:, 0]
+            self.views = np.frombuffer(arr.buffers()[1], np.uint64, count=2 * n, offset=16 * arr.offset).reshape(n, 2)
 
     def _offsets(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         if self._generic is None:
             self._generic = payload_buffers(self._data)
         return self._generic
 
-    def lengths(self, rows: np.ndarray) -> np.ndarray:
-        """Payload byte counts of the frames at `rows` (int64)."""
+    def gather(self, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+        """(payload lengths as int64, the gathered [n, 2] uint64 views or None) of the frames at `rows`."""
         if self.views is not None:
-            return self.lens[rows].astype(np.int64)
+            v = np.take(self.views, rows, axis=0)  # ~7x faster than views[rows] for 2-d rows
+            return (v[:, 0] & _U64(0xFFFFFFFF)).astype(np.int64), v
         starts, ends, _ = self._offsets()
-        return ends[rows] - starts[rows]
+        return ends[rows] - starts[rows], None
 
-    def matrix(self, rows: np.ndarray, lens: np.ndarray, width: int) -> np.ndarray:
-        """[len(rows), width] uint8: each frame's first `width` payload bytes, zero-padded."""
-        if self.views is not None and width <= _INLINE and (not len(rows) or int(lens.max()) <= _INLINE):
-            return self.views[:, 4 : 4 + width][rows]
+    def matrix(self, rows: np.ndarray, views: np.ndarray | None, lens: np.ndarray, width: int) -> np.ndarray:
+        """[len(rows), width] uint8 payload bytes of the frames at `rows` (`views`: their gathered views)."""
+        if views is not None and width <= _INLINE and (not len(rows) or int(lens.max()) <= _INLINE):
+            return views.view(np.uint8).reshape(-1, 16)[:, 4 : 4 + width]
         starts, _, vals = self._offsets()
         return payload_matrix(starts[rows], lens, vals, width)
 
@@ -434,7 +435,6 @@ class _Resolver:
 
 
 REQUIRED = {"t_ns": pl.Int64, "bus": pl.String, "id": pl.UInt32, "extended": pl.Boolean, "data": pl.Binary}
-_FEW_BUSES = 16
 
 
 def _prepare(frames: pl.DataFrame) -> pl.DataFrame:
@@ -448,60 +448,22 @@ def _prepare(frames: pl.DataFrame) -> pl.DataFrame:
     return f
 
 
-def _bus_codes(bus: pl.Series) -> tuple[np.ndarray, list[str]]:
-    """Per-frame code (uint64) of the bus name and the names, numbered in order of first appearance.
-
-    A log has a handful of interfaces. Names of up to 12 bytes sit whole in their 16-byte Arrow string
-    view, so equal names have equal views: one vectorised comparison per distinct name, no hashing.
-    """
-    n = len(bus)
-    arr = bus.rechunk().to_arrow(compat_level=pl.CompatLevel.newest())
-    if isinstance(arr, pa.ChunkedArray):
-        arr = arr.chunk(0) if arr.num_chunks == 1 else None
-    if n and arr is not None and arr.type == pa.string_view() and arr.null_count == 0:
-        views = np.frombuffer(arr.buffers()[1], np.uint64, count=2 * n, offset=16 * arr.offset).reshape(n, 2)
-        lo, hi = views[:, 0], views[:, 1]
-        if int((lo & _U64(0xFFFFFFFF)).max()) <= _INLINE:
-            codes = np.zeros(n, _U64)
-            done = np.zeros(n, bool)
-            names: list[str] = []
-            i = 0
-            while len(names) < _FEW_BUSES:
-                same = (lo == lo[i]) & (hi == hi[i])
-                codes[same] = len(names)
-                done |= same
-                names.append(bus[i])
-                i = int(np.argmin(done))
-                if done[i]:
-                    return codes, names
-    uniq = bus.unique(maintain_order=True)
-    codes = bus.replace_strict(uniq, pl.Series(np.arange(len(uniq), dtype=np.uint64)), return_dtype=pl.UInt64)
-    return codes.to_numpy(), uniq.to_list()
-
-
 def _frame_groups(f: pl.DataFrame) -> tuple[list[tuple[str, int, bool, int]], np.ndarray, np.ndarray]:
     """Frames grouped by (bus, id, extended) in order of first appearance: the keys with their frame
     counts, the row numbers of all groups one after the other (each group in file order), and bounds."""
-    n = f.height
-    if n == 0:
+    if f.height == 0:
         return [], np.zeros(0, np.int64), np.zeros(1, np.int64)
-    codes, names = _bus_codes(f["bus"])
-    ext = f["extended"].to_numpy()
-    ids = f["id"].to_numpy()
-    key = (codes << _U64(33)) | (ext.astype(_U64) << _U64(32)) | ids.astype(_U64)
     groups = (
-        pl.DataFrame([polars_from_numpy(key, "k")])
+        f.select("bus", "id", "extended")
         .with_row_index("row")
-        .group_by("k", maintain_order=True)
+        .group_by(["bus", "id", "extended"], maintain_order=True)
         .agg(pl.col("row"), pl.len().alias("n"))
     )
-    flat = groups["row"].explode().to_numpy()
+    flat = groups["row"].explode().to_numpy().astype(np.intp)  # numpy gathers twice as fast with intp
     counts = groups["n"].to_numpy()
     bounds = np.zeros(len(counts) + 1, np.int64)
     np.cumsum(counts, out=bounds[1:])
-    k = groups["k"].to_numpy()
-    keys = [(names[int(c)], int(i), bool(e), int(m)) for c, e, i, m in
-            zip(k >> _U64(33), (k >> _U64(32)) & _U64(1), k & _U64(0xFFFFFFFF), counts, strict=True)]
+    keys = [(b, int(i), bool(e), int(m)) for b, i, e, m in groups.select("bus", "id", "extended", "n").iter_rows()]
     return keys, flat, bounds
 
 
@@ -663,7 +625,7 @@ class _Source:
 def _decode_message(t: _Target, rows: np.ndarray, src: _Source, allow_truncated: bool, buses: tuple[str, ...]
                     ) -> MessageTable:
     plan = t.plan
-    lens = src.payloads.lengths(rows)
+    lens, views = src.payloads.gather(rows)
     counts = MessageCounts(frames=len(rows))
     short = lens < plan.length
     counts.short = int(short.sum())
@@ -671,12 +633,14 @@ def _decode_message(t: _Target, rows: np.ndarray, src: _Source, allow_truncated:
     if counts.short and not allow_truncated:
         keep = ~short
         rows, lens = rows[keep], lens[keep]
+        views = None if views is None else views[keep]
     ts = src.t_ns[rows]
     if len(ts) > 1 and bool(np.any(ts[1:] < ts[:-1])):
         order = np.argsort(ts, kind="stable")
         rows, lens, ts = rows[order], lens[order], ts[order]
+        views = None if views is None else views[order]
 
-    mat = src.payloads.matrix(rows, lens, plan.width)
+    mat = src.payloads.matrix(rows, views, lens, plan.width)
     columns, stats = decode_matrix(plan, mat, lens)
     counts.mux_unknown = stats["mux_unknown"]
     counts.cantools_undecodable = stats["cantools_undecodable"]

@@ -352,6 +352,8 @@ def _pair_table() -> np.ndarray:
 
 
 _HEXPAIR = _pair_table()
+# per count 0..8 of hex pairs to keep: the two uint64 masks over 8 uint16 pair values
+_PAIR_KEEP = np.array([[(1 << (16 * min(k, 4))) - 1, (1 << (16 * max(k - 4, 0))) - 1] for k in range(9)], np.uint64)
 
 
 def _hex_pairs(chars: np.ndarray) -> np.ndarray:
@@ -456,18 +458,62 @@ def _group_keys(keys: np.ndarray, few: int = 32) -> tuple[np.ndarray, np.ndarray
     return codes, np.array(uniq, dtype=keys.dtype).reshape(-1, 2)
 
 
+def _decimal_pair_table() -> np.ndarray:
+    """65536-entry table: two ASCII decimal digits (as a little-endian uint16) -> 0..99, 0xFFFF if not digits."""
+    idx = np.arange(65536)
+    d0, d1 = (idx & 0xFF) - 48, (idx >> 8) - 48
+    ok = (d0 >= 0) & (d0 <= 9) & (d1 >= 0) & (d1 <= 9)
+    return np.where(ok, d0 * 10 + d1, 0xFFFF).astype(np.uint16)
+
+
+_DECPAIR = _decimal_pair_table()
+
+
+def _time_10_6(rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """t_ns and validity for candump's own ``(%010lu.%06lu)`` layout, read as 64-bit lanes in place.
+
+    Seconds: digits 1..8 as one SWAR lane, then digits 9..10 by table; microseconds: bytes 11..18
+    (``.dddddd)``) as one lane with the '.' and ')' (checked by the header test) counted as '0'.
+    """
+    sec8, bad_a = _swar_digits(rows[:, 1:9].view("<u8")[:, 0])
+    lane = rows[:, 11:19].view("<u8")[:, 0] & _U64(0x00FFFFFFFFFFFF00)
+    lane |= _U64(0x3000000000000030)
+    us10, bad_b = _swar_digits(lane)  # microseconds x 10
+    d2 = np.take(_DECPAIR, rows[:, 9:11].view("<u2")[:, 0])
+    sec = sec8 * _U64(100)
+    sec += d2
+    ok = ((bad_a | bad_b) == 0) & (d2 != 0xFFFF) & (sec <= _U64(_MAX_SEC))
+    t = sec * _U64(_NS)
+    t += us10 * _U64(100)
+    t[~ok] = 0
+    return t.view(np.int64), ok
+
+
+def _name_groups(keys: np.ndarray, length: int) -> tuple[np.ndarray, list[bytes]]:
+    """Codes and distinct names of interface-name keys ([n, 2] uint64, zero-padded `length` bytes)."""
+    codes, uniq = _group_keys(keys)
+    return codes, [k.view(np.uint8).tobytes()[:length] for k in uniq]
+
+
+def _valid_name(name: bytes) -> bool:
+    """An interface name candump can print: printable ASCII without space, '#', '(' and ')'."""
+    return all(32 < b < 127 and b not in (35, 40, 41) for b in name)
+
+
 def _template_pass(
     buf: np.ndarray, idx: np.ndarray, s: np.ndarray, e: np.ndarray, ws: int, wf: int, pad: int, iface: bytes
 ):
     """Parse the lines [s, e) (e = their '\\n') that follow the template; return (result, matched mask).
 
     `pad` is the number of spaces before the interface name (candump right-aligns names with "%*s").
+    Most lines are plain classic frames (hex payload, no CR, direction or len8 suffix): those take a
+    short path; the others (CAN FD, remote ``R``, `` T``/`` R``, ``\\r``, ``_<dlc>``) the full checks.
     """
     L = len(iface)
     name_at = 3 + ws + wf + pad
     c = name_at + L + 1  # offset of the CAN id
     length = e - s
-    rows = _rows(buf, s, c + 9)
+    rows = _rows(buf, s, c + 10)
     ok = length >= c + 4
     checks = [(0, 40), (1 + ws, 46), (2 + ws + wf, 41), (c - 1, 32)]
     checks += [(3 + ws + wf + k, 32) for k in range(pad)]
@@ -476,59 +522,85 @@ def _template_pass(
     std = rows[:, c + 3] == 35
     ext = ~std & (rows[:, c + 8] == 35) & (length >= c + 9)
     ok &= std | ext
-    t_ns, t_ok = _template_time(rows, ws, wf)
+    t_ns, t_ok = _time_10_6(rows) if (ws, wf) == (10, 6) else _template_time(rows, ws, wf)
     ok &= t_ok
 
     # interface: compare with the template's name; lines with another name of the same length get codes
-    name_cols = rows[:, name_at : name_at + L]
-    keys = _as_u64_keys(name_cols)
-    tkey = _as_u64_keys(np.frombuffer(iface, np.uint8)[None, :])[0]
-    other = (keys[:, 0] != tkey[0]) | (keys[:, 1] != tkey[1])
-    bus_code = np.zeros(s.shape[0], np.int32)
+    if L <= 8:
+        key = rows[:, name_at : name_at + 8].view("<u8")[:, 0]
+        if L < 8:
+            key = key & _U64((1 << (8 * L)) - 1)
+        tkey = int.from_bytes(iface, "little")
+        other = key != _U64(tkey)
+    else:
+        keys2 = _as_u64_keys(rows[:, name_at : name_at + L])
+        tkey2 = _as_u64_keys(np.frombuffer(iface, np.uint8)[None, :])[0]
+        other = (keys2[:, 0] != tkey2[0]) | (keys2[:, 1] != tkey2[1])
+    m = s.shape[0]
+    bus_code = np.zeros(m, np.int32)
     names = [iface.decode("utf-8", "replace")]
-    if other.any():
-        oi = np.flatnonzero(other & ok)
-        nc = name_cols[oi]
-        ok[oi] &= ((nc > 32) & (nc < 127) & (nc != 35) & (nc != 40) & (nc != 41)).all(axis=1)
-        oi = oi[ok[oi]]
-        if oi.size:
-            codes, uniq = _group_keys(keys[oi])
-            bus_code[oi] = codes + 1
-            names += [k.view(np.uint8).tobytes().rstrip(b"\0").decode("utf-8", "replace") for k in uniq]
+    oi = np.flatnonzero(other & ok)
+    if oi.size:
+        if L <= 8:
+            okeys = np.zeros((oi.size, 2), _U64)
+            okeys[:, 0] = key[oi]
+        else:
+            okeys = keys2[oi]
+        codes, uniq = _name_groups(okeys, L)
+        valid = np.array([_valid_name(u) for u in uniq])
+        number = np.cumsum(valid).astype(np.int32)  # 1-based code among the valid names
+        ok[oi] &= valid[codes]
+        bus_code[oi] = number[codes]
+        names += [u.decode("utf-8", "replace") for u, v in zip(uniq, valid, strict=True) if v]
 
     # CAN id: 3 digits (standard) or 8 (extended, flags in the top bits)
-    m = s.shape[0]
-    id3 = np.full((m, 4), 48, np.uint8)
-    id3[:, 1:] = rows[:, c : c + 3]
-    p3 = _hex_pairs(id3)
-    id8 = _hex_pairs(rows[:, c : c + 8])
-    bad3 = p3.view(np.uint32)[:, 0] & 0xFF00FF00
-    bad8 = id8.view(np.uint64)[:, 0] & _U64(0xFF00FF00FF00FF00)
-    ok &= np.where(std, (bad3 == 0) & (p3[:, 0] <= 7), bad8 == 0)  # standard ids are 11 bits
-    id8 = id8.astype(np.uint32)
-    raw_id = np.where(
-        std,
-        (p3[:, 0].astype(np.uint32) << 8) | p3[:, 1],
-        (id8[:, 0] << 24) | (id8[:, 1] << 16) | (id8[:, 2] << 8) | id8[:, 3],
-    )
+    w3 = rows[:, c - 1 : c + 3].view("<u4")[:, 0] & np.uint32(0xFFFFFF00)  # " XYZ" -> "0XYZ"
+    w3 |= np.uint32(0x30)
+    p3 = np.take(_HEXPAIR, w3.view(np.uint16)).reshape(m, 2)
+    std_ok = ((p3.view(np.uint32)[:, 0] & 0xFF00FF00) == 0) & (p3[:, 0] <= 7)  # standard ids are 11 bits
+    raw_id = (p3[:, 0].astype(np.uint32) << 8) | p3[:, 1]
+    if ext.any():
+        id8 = _hex_pairs(rows[:, c : c + 8])
+        ok8 = (id8.view(np.uint64)[:, 0] & _U64(0xFF00FF00FF00FF00)) == 0
+        id8 = id8.astype(np.uint32)
+        raw_id = np.where(std, raw_id, (id8[:, 0] << 24) | (id8[:, 1] << 16) | (id8[:, 2] << 8) | id8[:, 3])
+        ok &= np.where(std, std_ok, ok8)
+    else:
+        ok &= std_ok
     error = ext & ((raw_id & CAN_ERR_FLAG) != 0)
 
     # payload: [##<flags>] hex [_<dlc>] or R[<len>], then an optional " R"/" T" and "\r"
-    ds = s + c + 4 + 5 * ext
-    cend = e - (buf[e - 1] == 13)
-    tail = buf[cend - 1] | 32
-    has_dir = (buf[cend - 2] == 32) & ((tail == 114) | (tail == 116)) & (cend - 2 >= ds)
-    de = cend - 2 * has_dir
-    is_fd = (buf[ds] == 35) & (ds < de)
-    ok &= ~is_fd | ((_HEXVAL[buf[ds + 1]] < 16) & (ds + 2 <= de))
-    ds = ds + 2 * is_fd
+    ds = s + (c + 4) + 5 * ext
+    first = np.where(ext, rows[:, c + 9], rows[:, c + 4])  # buf[ds]
+    simple = (_HEXVAL[buf[e - 1]] < 16) & (_HEXVAL[first] < 16) & (buf[e - 2] != 95)
+    de = e.copy()
+    is_fd = np.zeros(m, bool)
+    rtr_text = np.zeros(m, bool)
+    has_dir = np.zeros(m, bool)
+    tail = np.zeros(m, np.uint8)
+    odd = np.flatnonzero(~simple & ok)
+    if odd.size:
+        so_e, so_ds = e[odd], ds[odd]
+        cend = so_e - (buf[so_e - 1] == 13)
+        tl = buf[cend - 1] | 32
+        hd = (buf[cend - 2] == 32) & ((tl == 114) | (tl == 116)) & (cend - 2 >= so_ds)
+        d_end = cend - 2 * hd
+        fd = (buf[so_ds] == 35) & (so_ds < d_end)
+        okk = ~fd | ((_HEXVAL[buf[so_ds + 1]] < 16) & (so_ds + 2 <= d_end))
+        so_ds = so_ds + 2 * fd
+        plen = d_end - so_ds
+        rt = ~fd & (plen >= 1) & ((buf[so_ds] | 32) == 114)
+        okk &= ~rt | (plen == 1) | ((plen == 2) & (buf[so_ds + 1] - np.uint8(48) <= 8))
+        ok[odd] &= okk
+        de[odd], ds[odd], is_fd[odd], rtr_text[odd], has_dir[odd], tail[odd] = d_end, so_ds, fd, rt, hd, tl
     plen = de - ds
-    first = buf[ds] | 32
-    rtr_text = ~is_fd & (plen >= 1) & (first == 114)
-    ok &= ~rtr_text | (plen == 1) | ((plen == 2) & (buf[ds + 1] - np.uint8(48) <= 8))
     remote = rtr_text | (ext & ~error & ((raw_id & CAN_RTR_FLAG) != 0))
-    len8 = ~is_fd & ~remote & (plen == 18) & (buf[de - 2] == 95) & (_HEXVAL[buf[de - 1]] < 16)
-    hex_len = plen - 2 * len8
+    hex_len = plen
+    if odd.size:  # the len8_dlc suffix "_<dlc>" (never on a simple line)
+        d_end = de[odd]
+        len8 = ~is_fd[odd] & ~remote[odd] & (plen[odd] == 18) & (buf[d_end - 2] == 95) & (_HEXVAL[buf[d_end - 1]] < 16)
+        hex_len = plen.copy()
+        hex_len[odd] -= 2 * len8
     nbytes = hex_len // 2
     ok &= remote | error | ((hex_len % 2 == 0) & (nbytes <= np.where(is_fd, 64, 8)))
 
@@ -574,31 +646,38 @@ def _decode_payloads(buf: np.ndarray, start: np.ndarray, nbytes: np.ndarray):
     chars): one fixed-width gather and one table lookup per block, so a classic frame costs one block.
     """
     n = start.shape[0]
-    views = np.zeros((n, 16), np.uint8)
-    views[:, :4] = nbytes.astype("<i4").view(np.uint8).reshape(n, 4)
     nblk = (nbytes.astype(np.int64) + 7) // 8
     if n == 0 or int(nblk.max(initial=0)) == 0:
+        views = np.zeros((n, 16), np.uint8)
+        views[:, :4] = nbytes.astype("<i4").view(np.uint8).reshape(n, 4)
         return views, np.zeros(0, np.uint8), np.zeros(n, bool)
     single = int(nblk.max()) == 1
     if single:
         blk_pos = start
-        remaining = nbytes.astype(np.int64)
+        remaining = nbytes.astype(np.intp)
     else:
         blk_line = np.repeat(np.arange(n), nblk)
         k = np.arange(blk_line.shape[0]) - (np.cumsum(nblk) - nblk)[blk_line]
         blk_pos = start[blk_line] + 16 * k
-        remaining = np.minimum(nbytes[blk_line].astype(np.int64) - 8 * k, 8)
-    vals = _hex_pairs(_rows(buf, blk_pos, 16))
-    mask = np.arange(8)[None, :] < remaining[:, None]
-    vals[~mask] = 0
-    bad_blk = (vals.view(np.uint64)[:, :2] & _U64(0xFF00FF00FF00FF00)).any(axis=1)
+        remaining = np.minimum(nbytes[blk_line].astype(np.intp) - 8 * k, 8)
+    vals = _hex_pairs(_rows(buf, blk_pos, 16))  # (blocks, 8) byte values, 0xFFxx where not hex
+    pairs = vals.view(_U64)  # four values per word
+    pairs &= np.take(_PAIR_KEEP, remaining, axis=0)  # drop the characters past each payload's end
+    bad_blk = ((pairs[:, 0] | pairs[:, 1]) & _U64(0xFF00FF00FF00FF00)) != 0
     bytes8 = vals.astype(np.uint8)
-    if single:  # every payload fits inline (<= 8 bytes)
-        views[:, 4:12] = bytes8
+    if single:  # every payload fits inline (<= 8 bytes): view = length, bytes 0..3 | bytes 4..7, 0
+        word = bytes8.view(_U64)[:, 0]
+        out = np.empty((n, 2), _U64)
+        np.left_shift(word, _U64(32), out=out[:, 0])
+        out[:, 0] |= nbytes.astype(_U64)
+        np.right_shift(word, _U64(32), out=out[:, 1])
         bad = bad_blk
         if bad.any():
-            views[bad] = 0
-        return views, np.zeros(0, np.uint8), bad
+            out[bad] = 0
+        return out.view(np.uint8).reshape(n, 16), np.zeros(0, np.uint8), bad
+    mask = np.arange(8)[None, :] < remaining[:, None]
+    views = np.zeros((n, 16), np.uint8)
+    views[:, :4] = nbytes.astype("<i4").view(np.uint8).reshape(n, 4)
     bad = np.zeros(n, bool)
     bad[blk_line[bad_blk]] = True
     flat = bytes8[mask]  # all payloads concatenated
@@ -640,7 +719,10 @@ def _parse_log_fast(chunk: _Chunk) -> _Parsed:
     buf = chunk.buf
     starts, ends = chunk.line_start, chunk.line_end
     length = ends - starts
-    blank = (length == 0) | ((length == 1) & (buf[np.maximum(ends - 1, 0)] == 13))
+    blank = length == 0
+    one = np.flatnonzero(length == 1)
+    if one.size:
+        blank[one] = buf[ends[one] - 1] == 13
     todo = np.flatnonzero(~blank)
     residual = [np.zeros(0, np.int64)]
     passes: list[_PassResult] = []
