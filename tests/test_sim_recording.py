@@ -178,3 +178,20 @@ def test_timeline_matches_truth_within_quantisation_plus_interpolation(drive, tm
     ft = dict(zip(frames["frame"].to_list(), frames["t_ns"].to_list(), strict=True))
     gap = np.abs(joined["t_ns"].to_numpy() - np.array([ft[f] for f in joined["frame"].to_list()]))
     assert joined.height > 0.9 * frames.height and gap.max() <= 25_000_000
+
+
+def test_quality_report_counts_exactly_the_injected_drops(tmp_path):
+    from pipeline.quality import can_quality
+
+    rec = RecordingParams(camera={"width": 32, "height": 16}, drop_rate=0.01, corrupt_rate=0.0)
+    spec = DriveSpec(scenario="test", seed=3, duration_s=30.0, start_utc="2021-03-04T05:06:07Z", length_m=600.0)
+    meta = simulate_and_record("q", spec, VEHICLE, rec, tmp_path / "q", dataset="kia")
+    frames, report = read_frames(tmp_path / "q" / "can.log")
+    q = can_quality(frames, report, {"*": DB})
+    lost = {f"{r['bus']}:{r['id']:03X}": r["counter"]["frames_lost"] for r in q["ids"] if r["counter"]}
+    injected = meta["can"]["dropped_per_id"]
+    # every message with a rolling counter (SAS11, ESP12, MDPS12) shows exactly the frames the recorder dropped
+    assert set(lost) == {"can0:2B0", "can0:220", "can0:251"}
+    assert all(lost[k] == injected.get(k, 0) for k in lost), (lost, injected)
+    assert sum(lost.values()) > 0
+    assert q["totals"]["checksum_failures"] == 0 and q["totals"]["magic_mismatches"] == 0
