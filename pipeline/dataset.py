@@ -24,7 +24,7 @@ TIMELINE_REPORT = "timeline_report.json"
 
 def write_json(obj: Any, path: Path) -> None:
     """Write JSON atomically (temp file, then rename), keys in insertion order, floats as written."""
-    from pipeline.timeline import write_text_atomic
+    from pipeline.atomic import write_text_atomic
 
     write_text_atomic(json.dumps(obj, indent=2, default=_json_default) + "\n", path)
 

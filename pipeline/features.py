@@ -221,7 +221,7 @@ def invert_norm(values: np.ndarray, norm: Mapping[str, Any], part: str = "target
 
 def save_norm_json(norm: Mapping[str, Any], path: str | Path) -> Path:
     """Write normalisation statistics as JSON atomically (stable, byte-identical for equal input)."""
-    from pipeline.timeline import write_text_atomic
+    from pipeline.atomic import write_text_atomic
 
     _check_norm(norm, str(path))
     return write_text_atomic(json.dumps(norm, indent=2) + "\n", path)

@@ -26,7 +26,7 @@ def merge_params(base: Mapping[str, Any], override: Mapping[str, Any]) -> dict[s
 
 def apply_profile(params_path: Path, profile_path: Path) -> dict[str, Any]:
     """Rewrite params_path as itself merged with the profile (atomically); returns the merged params."""
-    from pipeline.timeline import write_text_atomic
+    from pipeline.atomic import write_text_atomic
 
     if not profile_path.exists():
         names = sorted(p.stem for p in profile_path.parent.glob("*.yaml"))

@@ -40,6 +40,7 @@ from typing import Any
 import numpy as np
 import polars as pl
 
+from pipeline.atomic import write_atomic
 from pipeline.frames.schema import ParseReport
 from pipeline.inspect import frame_stats
 from pipeline.sim.can_encode import CHECKSUMS, EncodeError, message_roles
@@ -762,21 +763,6 @@ def drive_quality(
             "video": video,
         }
     )
-
-
-def write_atomic(path: Path, write: Any) -> Path:
-    """Run `write(tmp)` on a temp file beside `path`, then move it onto `path` (never half a file)."""
-    from pipeline.timeline import temp_path
-
-    tmp = temp_path(path)
-    try:
-        write(tmp)
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-    return path
 
 
 def _write_json(obj: Any, path: Path) -> Path:

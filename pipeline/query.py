@@ -24,7 +24,7 @@ from typing import Any, Literal
 
 import polars as pl
 
-from pipeline.quality import write_atomic
+from pipeline.atomic import write_atomic
 
 Layout = Literal["timeline", "decoded", "windows"]
 LAYOUTS: tuple[str, ...] = ("timeline", "decoded", "windows")

@@ -27,8 +27,6 @@ once its sample is stale, nothing is ever interpolated or held across a gap that
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -40,6 +38,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from pipeline import features
+from pipeline.atomic import temp_path, write_table_atomic, write_text_atomic  # noqa: F401 (re-exported)
 
 NS_PER_S = 1_000_000_000
 NO_MATCH = -1  # nearest_join: no event within tolerance
@@ -500,41 +499,6 @@ def with_units(df: pl.DataFrame, units: Mapping[str, str], metadata: Mapping[str
     fields = [f.with_metadata({b"unit": units[f.name].encode()}) for f in table.schema]
     meta = encode_metadata({c: units[c] for c in df.columns}, metadata)
     return table.cast(pa.schema(fields, metadata=meta))
-
-
-def temp_path(path: str | Path) -> Path:
-    """A new empty temp file beside `path` (same directory, so os.replace onto `path` is atomic)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    return Path(tmp)
-
-
-def write_table_atomic(table: pa.Table, path: str | Path, *, compression: str = "zstd") -> Path:
-    """Write a Parquet file atomically: temp file in the same directory, then os.replace."""
-    path = Path(path)
-    tmp = temp_path(path)
-    try:
-        pq.write_table(table, tmp, compression=compression)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
-
-
-def write_text_atomic(text: str, path: str | Path) -> Path:
-    """Write a text file atomically (temp file in the same directory, then os.replace)."""
-    path = Path(path)
-    tmp = temp_path(path)
-    try:
-        tmp.write_text(text, encoding="utf-8")
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
 
 
 def write_timeline(

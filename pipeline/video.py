@@ -30,6 +30,8 @@ import numpy as np
 import polars as pl
 import pyarrow.parquet as pq
 
+from pipeline.atomic import write_atomic
+
 DEFAULT_FOURCC = "mp4v"
 FALLBACK_CODECS = (("mp4v", ".mp4"), ("MJPG", ".avi"))
 FRAME_INDEX_COLUMNS = ("frame", "t_ns")
@@ -432,7 +434,7 @@ def write_frame_index(
     _check_increasing(times, "t_ns", path)
     if len(frames) and frames[0] < 0:
         raise ValueError(f"{path}: frame indices must be >= 0 (row 1 has {frames[0]})")
-    _atomic_write(path, lambda tmp: pl.DataFrame({"frame": frames, "t_ns": times}).write_csv(tmp))
+    write_atomic(path, lambda tmp: pl.DataFrame({"frame": frames, "t_ns": times}).write_csv(tmp))
     return len(frames)
 
 
@@ -462,18 +464,6 @@ def _check_increasing(a: np.ndarray, name: str, path: Path) -> None:
         raise ValueError(
             f"{path}: {name} must strictly increase; data row {i + 1} has {a[i]} after {a[i - 1]}"
         )
-
-
-def _atomic_write(path: Path, write) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
 
 
 # -------------------------------------------------------------------------------------- frame shards
@@ -633,7 +623,7 @@ def write_frame_shards(
     arrow = arrow.replace_schema_metadata(
         {**(arrow.schema.metadata or {}), _META_KEY: json.dumps(meta).encode()}
     )
-    _atomic_write(root / INDEX_NAME, lambda tmp: pq.write_table(arrow, tmp))
+    write_atomic(root / INDEX_NAME, lambda tmp: pq.write_table(arrow, tmp))
     keep = set(files)
     for p in root.iterdir():
         if SHARD_RE.match(p.name) and p.name not in keep:

@@ -23,6 +23,7 @@ import polars as pl
 import yaml
 
 from pipeline import __version__
+from pipeline.atomic import write_bytes_atomic
 from pipeline.sim.camera import CameraParams, Lighting, RoadScene
 from pipeline.sim.can_encode import (
     candump_lines,
@@ -258,14 +259,6 @@ def record_camera(result: SimResult, rec: RecordingParams, out_dir: Path, rng: n
             "lighting": rec.lighting}
 
 
-def _atomic_write(path: Path, data: bytes) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
-    with os.fdopen(fd, "wb") as f:
-        f.write(data)
-    os.chmod(tmp, 0o644)
-    os.replace(tmp, path)
-
-
 def normalised_noise_floor(noise_rms: Mapping[str, float], vehicle: Vehicle) -> dict[str, float]:
     """The driver-noise RMS in the units the models predict (throttle, brake in [0,1], torque in [-1,1])."""
     ch = vehicle.channels
@@ -290,7 +283,7 @@ def write_drive(result: SimResult, vehicle: Vehicle, out_dir: Path, *, rec: Reco
                                                  np.random.SeedSequence([seed, 0xCA7]).spawn(4))
         frames, clipped = encode_can(result, vehicle, rec, rng_can)
         log, faults = inject_faults(frames, rec, rng_fault)
-        _atomic_write(tmp / "can.log", log)
+        write_bytes_atomic(log, tmp / "can.log")
         if rec.mcap:
             from pipeline.frames.mcap_frames import write_mcap_frames
 

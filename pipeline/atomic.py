@@ -1,0 +1,52 @@
+"""Atomic file writes: write a temp file beside the target, then rename it into place.
+
+A crash (or Ctrl-C) never leaves half a file under the final name; the temp file is removed.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from collections.abc import Callable
+from pathlib import Path
+
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+
+def temp_path(path: str | Path) -> Path:
+    """A new empty temp file beside `path` (same directory, so os.replace onto `path` is atomic)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    return Path(tmp)
+
+
+def write_atomic(path: str | Path, write: Callable[[Path], object]) -> Path:
+    """Run `write(tmp)` on a temp file beside `path`, then move it onto `path` (mode 644)."""
+    path = Path(path)
+    tmp = temp_path(path)
+    try:
+        write(tmp)
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    return path
+
+
+def write_text_atomic(text: str, path: str | Path) -> Path:
+    """Write a UTF-8 text file atomically."""
+    return write_atomic(path, lambda tmp: tmp.write_text(text, encoding="utf-8"))
+
+
+def write_bytes_atomic(data: bytes, path: str | Path) -> Path:
+    """Write a binary file atomically."""
+    return write_atomic(path, lambda tmp: tmp.write_bytes(data))
+
+
+def write_table_atomic(table: pa.Table, path: str | Path, *, compression: str = "zstd") -> Path:
+    """Write an Arrow table as Parquet atomically."""
+    return write_atomic(path, lambda tmp: pq.write_table(table, tmp, compression=compression))
