@@ -47,6 +47,7 @@ simulate:
     gnss_heading_noise_rad: 0.002   # INS heading noise, std (rad)
     origin_lat_deg: 35.2285         # local plane origin, latitude (deg)
     origin_lon_deg: 126.8430        # local plane origin, longitude (deg)
+    render_workers: null            # camera render processes (null: one per core for drives over 1,500 frames)
 
 timeline:                           # resampling onto a uniform clock (rules per channel: dbc/<vehicle>.yaml)
   rate_hz: 50.0                     # timeline rate (Hz)

@@ -24,7 +24,7 @@ import yaml
 
 from pipeline import __version__
 from pipeline.atomic import write_bytes_atomic
-from pipeline.sim.camera import CameraParams, Lighting, RoadScene
+from pipeline.sim.camera import CameraParams, Lighting
 from pipeline.sim.can_encode import (
     candump_lines,
     clip_to_signal_ranges,
@@ -32,6 +32,7 @@ from pipeline.sim.can_encode import (
     encode_frames,
     message_roles,
 )
+from pipeline.sim.render_pool import render_frames_parallel
 from pipeline.sim.simulate import SimResult
 from pipeline.vehicles import Vehicle
 from pipeline.video import write_frame_index, write_video
@@ -61,6 +62,7 @@ class RecordingParams:
     gnss_heading_noise_rad: float = 0.002  # std of INS heading noise
     origin_lat_deg: float = 35.2285  # local plane origin (GIST campus, Gwangju, where the paper's testbed drove)
     origin_lon_deg: float = 126.8430
+    render_workers: int | None = None  # camera render processes (None: one per core for long drives)
 
     @classmethod
     def from_dict(cls, d: Mapping | None) -> RecordingParams:
@@ -247,12 +249,12 @@ def record_camera(result: SimResult, rec: RecordingParams, out_dir: Path, rng: n
     s = _sample_truth(result.truth, times)
     road = result.road
     cam = CameraParams(**rec.camera)
-    scene = RoadScene(road.x_m, road.y_m, road.heading_rad, road.lane_width_m,
-                      lighting=Lighting(kind=rec.lighting, brightness=rec.brightness, seed=seed))
+    lighting = Lighting(kind=rec.lighting, brightness=rec.brightness, seed=seed)
     # the camera is mounted relative to the rear axle; the truth pose is the centre of gravity
     b = cg_to_rear_m(result)
     rear_x, rear_y = s["x_m"] - b * np.cos(s["yaw_rad"]), s["y_m"] - b * np.sin(s["yaw_rad"])
-    frames = scene.render_many(rear_x, rear_y, s["yaw_rad"], cam, 0)
+    frames = render_frames_parallel((road.x_m, road.y_m, road.heading_rad, road.lane_width_m), lighting,
+                                    rear_x, rear_y, s["yaw_rad"], cam, workers=rec.render_workers)
     n = write_video(frames, out_dir / "front.mp4", fps=rec.camera_hz)
     write_frame_index(out_dir / "front.frames.csv", np.arange(n), times[:n])
     return {"frames": int(n), "fps": rec.camera_hz, "width": cam.width, "height": cam.height,
