@@ -19,7 +19,6 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
 import polars as pl
 
 from pipeline.frames.schema import ParseReport
@@ -52,17 +51,19 @@ def read_inputs(paths: list[Path], *, fmt: str = "auto", period_s: float | None 
 
 
 class _InputTables:
-    """One input as frames tables in file order, each stable-sorted by t_ns, with read_frames' report.
+    """One input as decoder input, in file order, with read_frames' report for it.
 
-    Candump logs come in chunks of about `chunk_frames` frames; other formats as one table. `report` is
-    complete once iteration has ended and equals read_frames' report for the same file.
+    Candump logs come as lists of GroupedFrames (frames grouped by key in the parsing threads, about
+    `chunk_frames` frames per item); other formats as one frames table, sorted by t_ns as read_frames
+    sorts it. For grouped frames the decoder restores time order per message, which is the order the
+    sorted table gives. `report` is complete once iteration has ended and equals read_frames' report.
     """
 
     def __init__(self, path: Path, fmt: str, period_s: float | None, tz: str, chunk_frames: int | None) -> None:
         self.path, self.fmt, self.period_s, self.tz, self.chunk_frames = path, fmt, period_s, tz, chunk_frames
         self.report: ParseReport | None = None
 
-    def __iter__(self) -> Iterator[pl.DataFrame]:
+    def __iter__(self) -> Iterator[pl.DataFrame | list]:
         from pipeline.frames.read import detect_format, read_frames
 
         fmt = detect_format(self.path) if self.fmt == "auto" else self.fmt
@@ -71,30 +72,21 @@ class _InputTables:
             yield df
             return
         from pipeline.frames.candump import CandumpLogChunks
-        from pipeline.frames.schema import conform
 
-        chunks = CandumpLogChunks(self.path, name=str(self.path), chunk_frames=self.chunk_frames)
-        behind, last_t = 0, None
-        for df in chunks:
-            df = conform(df)
-            t = df["t_ns"].to_numpy()
-            back = int(np.count_nonzero(t[1:] < t[:-1])) + int(last_t is not None and int(t[0]) < last_t)
-            behind += back
-            last_t = int(t[-1])
-            if back:
-                df = df.sort("t_ns", maintain_order=True)
-            yield df
+        chunks = CandumpLogChunks(self.path, name=str(self.path), chunk_frames=self.chunk_frames, grouped=True)
+        yield from chunks
         report = chunks.report
-        if behind:  # the note read_frames' sort_by_time writes for the whole table
+        if chunks.behind:  # the note read_frames' sort_by_time writes for the whole table
             report.notes.append(
-                f"{behind} frames arrived earlier in time than the frame before them; table stable-sorted by t_ns"
+                f"{chunks.behind} frames arrived earlier in time than the frame before them; "
+                "table stable-sorted by t_ns"
             )
         if self.fmt == "auto":
             report.notes.insert(0, f"format detected: {fmt}")
         self.report = report
 
 
-def _prefetch(items: Iterator[pl.DataFrame], depth: int = 1) -> Iterator[pl.DataFrame]:
+def _prefetch(items: Iterator, depth: int = 1) -> Iterator:
     """Iterate `items` in a background thread, up to `depth` items ahead (exceptions re-raised here)."""
     q: queue.Queue = queue.Queue(maxsize=depth)
     done = object()
@@ -146,7 +138,7 @@ def decode_files(paths: list[Path], dbcs, out_dir: Path, *, fmt: str = "auto", p
     decoder = FrameDecoder(dbcs, j1939=j1939)
     label = source if source is not None else ",".join(str(p) for p in paths)
 
-    def tables() -> Iterator[pl.DataFrame]:
+    def tables() -> Iterator:
         for inp in inputs:
             yield from inp
 
@@ -155,7 +147,10 @@ def decode_files(paths: list[Path], dbcs, out_dir: Path, *, fmt: str = "auto", p
         for i, frames in enumerate(_prefetch(tables())):
             if i == 0:
                 tick("decode")
-            decoder.decode(frames, sink=files.add)
+            if isinstance(frames, pl.DataFrame):
+                decoder.decode(frames, sink=files.add)
+            else:
+                decoder.decode_grouped(frames, sink=files.add)
             del frames
         tick("write")
         written = files.commit(decoder.totals)

@@ -16,7 +16,7 @@ for every frame cantools decodes. Frames cantools refuses are handled like this,
 from __future__ import annotations
 
 import os
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any
@@ -329,49 +329,6 @@ def payload_matrix(starts: np.ndarray, lens: np.ndarray, vals: np.ndarray, width
 _INLINE = 12  # Arrow binary views hold payloads of up to 12 bytes inline
 
 
-class _Payloads:
-    """The `data` column of a frames table, gathered into per-message payload matrices.
-
-    polars stores binary data as Arrow binary views: 16 bytes per frame, the length and then up to 12
-    payload bytes inline. Classic CAN payloads are all inline, so one gather of the 16-byte views of a
-    message's frames yields both the lengths and the payload matrix (a strided view into the gathered
-    views; bytes past a payload's length are never read into a decoded value). Longer payloads (CAN FD)
-    and nulls use the offsets of a large-binary copy of the column, made once on demand.
-    """
-
-    def __init__(self, data: pl.Series) -> None:
-        self._data = data
-        self._generic: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
-        self.views: np.ndarray | None = None
-        arr = data.rechunk().to_arrow(compat_level=pl.CompatLevel.newest())  # zero-copy views
-        if isinstance(arr, pa.ChunkedArray):
-            arr = arr.chunk(0) if arr.num_chunks == 1 else None
-        if arr is not None and arr.type == pa.binary_view() and arr.null_count == 0 and len(arr):
-            self._arr = arr  # keeps the buffer alive
-            n = len(arr)
-            self.views = np.frombuffer(arr.buffers()[1], np.uint64, count=2 * n, offset=16 * arr.offset).reshape(n, 2)
-
-    def _offsets(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        if self._generic is None:
-            self._generic = payload_buffers(self._data)
-        return self._generic
-
-    def gather(self, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
-        """(payload lengths as int64, the gathered [n, 2] uint64 views or None) of the frames at `rows`."""
-        if self.views is not None:
-            v = np.take(self.views, rows, axis=0)  # ~7x faster than views[rows] for 2-d rows
-            return (v[:, 0] & _U64(0xFFFFFFFF)).astype(np.int64), v
-        starts, ends, _ = self._offsets()
-        return ends[rows] - starts[rows], None
-
-    def matrix(self, rows: np.ndarray, views: np.ndarray | None, lens: np.ndarray, width: int) -> np.ndarray:
-        """[len(rows), width] uint8 payload bytes of the frames at `rows` (`views`: their gathered views)."""
-        if views is not None and width <= _INLINE and (not len(rows) or int(lens.max()) <= _INLINE):
-            return views.view(np.uint8).reshape(-1, 16)[:, 4 : 4 + width]
-        starts, _, vals = self._offsets()
-        return payload_matrix(starts[rows], lens, vals, width)
-
-
 # ---------------------------------------------------------------------------------------------- lookup
 
 
@@ -448,23 +405,132 @@ def _prepare(frames: pl.DataFrame) -> pl.DataFrame:
     return f
 
 
-def _frame_groups(f: pl.DataFrame) -> tuple[list[tuple[str, int, bool, int]], np.ndarray, np.ndarray]:
-    """Frames grouped by (bus, id, extended) in order of first appearance: the keys with their frame
-    counts, the row numbers of all groups one after the other (each group in file order), and bounds."""
+class _TablePayloads:
+    """The `data` column of a frames table, gathered into per-group payloads.
+
+    polars stores binary data as Arrow binary views: 16 bytes per frame, the length and then up to 12
+    payload bytes inline. Classic CAN payloads are all inline, so one gather of the 16-byte views of a
+    group's frames yields both the lengths and the payload bytes. Longer payloads (CAN FD) and nulls use
+    the offsets of a large-binary copy of the column, made once on demand.
+    """
+
+    def __init__(self, data: pl.Series) -> None:
+        self._data = data
+        self._generic: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self.views: np.ndarray | None = None
+        arr = data.rechunk().to_arrow(compat_level=pl.CompatLevel.newest())  # zero-copy views
+        if isinstance(arr, pa.ChunkedArray):
+            arr = arr.chunk(0) if arr.num_chunks == 1 else None
+        if arr is not None and arr.type == pa.binary_view() and arr.null_count == 0 and len(arr):
+            self._arr = arr  # keeps the buffer alive
+            n = len(arr)
+            self.views = np.frombuffer(arr.buffers()[1], np.uint64, count=2 * n, offset=16 * arr.offset).reshape(n, 2)
+
+    def take(self, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
+        """(lengths, inline views or None, zero-padded byte matrix or None) of the frames at `rows`."""
+        if self.views is not None:
+            v = np.take(self.views, rows, axis=0)  # ~7x faster than views[rows] for 2-d rows
+            lens = (v[:, 0] & _U64(0xFFFFFFFF)).astype(np.int64)
+            if not len(rows) or int(lens.max()) <= _INLINE:
+                return lens, v, None
+        if self._generic is None:
+            self._generic = payload_buffers(self._data)
+        starts, ends, vals = self._generic
+        lens = ends[rows] - starts[rows]
+        return lens, None, payload_matrix(starts[rows], lens, vals, max(1, int(lens.max(initial=0))))
+
+
+@dataclass
+class _Group:
+    """The frames of one (bus, id, extended) key in file order; arrays are gathered on first use."""
+
+    bus: str
+    frame_id: int
+    extended: bool
+    first: int  # file position of the first frame: groups resolve in order of first appearance
+    count: int
+    load: Callable[[], tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None, np.ndarray | None]]
+    # load() -> (ordinal, t_ns, lens, views, mat); ordinal: file position of each frame
+
+
+def _table_groups(frames: pl.DataFrame) -> list[_Group]:
+    """The groups of a frames table (ordinal = row number)."""
+    f = _prepare(frames)
     if f.height == 0:
-        return [], np.zeros(0, np.int64), np.zeros(1, np.int64)
-    groups = (
+        return []
+    g = (
         f.select("bus", "id", "extended")
         .with_row_index("row")
         .group_by(["bus", "id", "extended"], maintain_order=True)
         .agg(pl.col("row"), pl.len().alias("n"))
     )
-    flat = groups["row"].explode().to_numpy().astype(np.intp)  # numpy gathers twice as fast with intp
-    counts = groups["n"].to_numpy()
+    flat = g["row"].explode().to_numpy().astype(np.intp)  # numpy gathers twice as fast with intp
+    counts = g["n"].to_numpy()
     bounds = np.zeros(len(counts) + 1, np.int64)
     np.cumsum(counts, out=bounds[1:])
-    keys = [(b, int(i), bool(e), int(m)) for b, i, e, m in groups.select("bus", "id", "extended", "n").iter_rows()]
-    return keys, flat, bounds
+    t_all = f["t_ns"].to_numpy()
+    payloads = _TablePayloads(f["data"])
+
+    def loader(rows: np.ndarray):  # noqa: ANN202
+        def load():  # noqa: ANN202
+            lens, views, mat = payloads.take(rows)
+            return rows.astype(np.int64), t_all[rows], lens, views, mat
+        return load
+
+    return [_Group(b, int(i), bool(e), int(flat[bounds[k]]), int(m), loader(flat[bounds[k] : bounds[k + 1]]))
+            for k, (b, i, e, m) in enumerate(g.select("bus", "id", "extended", "n").iter_rows())]
+
+
+def _grouped_groups(parts: Iterable[Any]) -> tuple[list[_Group], int]:
+    """The groups of pre-grouped frames (pipeline.frames.candump.GroupedFrames), and their frame count."""
+    out: list[_Group] = []
+    n = 0
+    for p in parts:
+        n += int(p.bounds[-1])
+
+        def loader(p: Any, a: int, b: int):  # noqa: ANN202
+            def load():  # noqa: ANN202
+                return (p.line[a:b], p.t_ns[a:b], p.lens[a:b], None if p.views is None else p.views[a:b],
+                        None if p.mat is None else p.mat[a:b])
+            return load
+
+        for k, (bus, fid, ext) in enumerate(p.keys):
+            a, b = int(p.bounds[k]), int(p.bounds[k + 1])
+            out.append(_Group(bus, int(fid), bool(ext), int(p.first[k]), b - a, loader(p, a, b)))
+    return out, n
+
+
+def _as_matrix(views: np.ndarray | None, mat: np.ndarray | None, width: int) -> np.ndarray:
+    """Payload bytes [n, >= width] from inline views or a zero-padded matrix (row-contiguous, maybe strided)."""
+    if views is not None:
+        inline = views.view(np.uint8).reshape(-1, 16)[:, 4:16]
+        if width <= _INLINE:
+            return inline
+        mat = inline
+    assert mat is not None
+    if mat.shape[1] >= width:
+        return mat
+    out = np.zeros((mat.shape[0], width), np.uint8)
+    out[:, : mat.shape[1]] = mat
+    return out
+
+
+def _message_arrays(groups: list[_Group], width: int):  # noqa: ANN202
+    """One message's frames from its groups, merged into file order: (t_ns, lens, views, mat, group index)."""
+    loaded = [g.load() for g in groups]
+    if len(loaded) == 1:
+        _, t, lens, views, mat = loaded[0]
+        return t, lens, views, mat, None
+    ordinal = np.concatenate([x[0] for x in loaded])
+    order = np.argsort(ordinal, kind="stable")
+    t = np.concatenate([x[1] for x in loaded])[order]
+    lens = np.concatenate([x[2] for x in loaded])[order]
+    which = np.repeat(np.arange(len(loaded), dtype=np.int64), [g.count for g in groups])[order]
+    if all(x[3] is not None for x in loaded):
+        return t, lens, np.concatenate([x[3] for x in loaded])[order], None, which
+    w = max(width, *(x[4].shape[1] for x in loaded if x[4] is not None))
+    mats = [_as_matrix(x[3], x[4], w)[:, :w] for x in loaded]
+    return t, lens, None, np.concatenate(mats)[order], which
 
 
 @dataclass
@@ -522,7 +588,10 @@ class FrameDecoder:
     """Decodes frames tables, one after the other (a recording, or the chunks of a long one), with one set
     of DBCs: message table names, warnings and per-message totals are shared by all the tables.
 
-    `workers` threads decode messages in parallel (numpy releases the GIL in its array operations).
+    `decode` takes a frames table; `decode_grouped` takes frames the reader already grouped by key
+    (pipeline.frames.candump.GroupedFrames: the candump fast path, no frames table in between). Both give
+    the same result for the same frames. `workers` threads decode messages in parallel (numpy releases the
+    GIL in its array operations).
     """
 
     def __init__(self, dbcs: BusDbcs | LoadedDbc | Database | Mapping[str, Any], *, j1939: bool = False,
@@ -537,28 +606,28 @@ class FrameDecoder:
 
     def decode(self, frames: pl.DataFrame, *, sink: Callable[[MessageTable], None] | None = None) -> DecodeResult:
         """Decode one frames table; `sink(table)` is called (from a worker thread) as each message is done."""
-        f = _prepare(frames)
-        n = f.height
-        keys, flat, bounds = _frame_groups(f)
-        per_message: dict[str, list[np.ndarray]] = {}
-        targets: dict[str, _Target] = {}
-        buses: dict[str, set[str]] = {}
-        unknown_rows: list[tuple[str, int, bool, int]] = []
-        for g, (bus, fid, ext, count) in enumerate(keys):
-            t = self._resolver.resolve(bus, fid, ext or fid > 0x7FF)
-            if t is None:
-                unknown_rows.append((bus, fid, ext, count))
-                continue
-            per_message.setdefault(t.key, []).append(flat[bounds[g] : bounds[g + 1]])
-            targets[t.key] = t
-            buses.setdefault(t.key, set()).add(bus)
+        return self._decode(_table_groups(frames), frames.height, sink)
 
-        source = _Source(f, self.j1939)
+    def decode_grouped(self, parts: Iterable[Any], *, sink: Callable[[MessageTable], None] | None = None
+                       ) -> DecodeResult:
+        """Decode frames grouped by key (GroupedFrames parts of one stretch of a log, in file order)."""
+        return self._decode(*_grouped_groups(parts), sink)
+
+    def _decode(self, groups: list[_Group], n: int, sink: Callable[[MessageTable], None] | None) -> DecodeResult:
+        per_message: dict[str, list[_Group]] = {}
+        targets: dict[str, _Target] = {}
+        unknown: dict[tuple[str, int, bool], int] = {}
+        for g in sorted(groups, key=lambda g: g.first):  # resolve in order of first appearance
+            t = self._resolver.resolve(g.bus, g.frame_id, g.extended or g.frame_id > 0x7FF)
+            if t is None:
+                k = (g.bus, g.frame_id, g.extended)
+                unknown[k] = unknown.get(k, 0) + g.count
+                continue
+            per_message.setdefault(t.key, []).append(g)
+            targets[t.key] = t
 
         def one(key: str) -> MessageTable:
-            parts = per_message[key]
-            rows = parts[0] if len(parts) == 1 else np.sort(np.concatenate(parts))
-            table = _decode_message(targets[key], rows, source, self.allow_truncated, tuple(sorted(buses[key])))
+            table = _decode_message(targets[key], per_message[key], self.allow_truncated, self.j1939)
             if sink is not None:
                 sink(table)
             return table
@@ -571,14 +640,15 @@ class FrameDecoder:
         else:
             messages = {k: one(k) for k in names}
 
-        unknown = pl.DataFrame(unknown_rows, schema=UNKNOWN_SCHEMA, orient="row").sort(
+        unknown_rows = [(b, i, e, c) for (b, i, e), c in unknown.items()]
+        unknown_df = pl.DataFrame(unknown_rows, schema=UNKNOWN_SCHEMA, orient="row").sort(
             ["frames", "bus", "id"], descending=[True, False, False]
         )
         new_warnings = self._resolver.warnings[self._seen_warnings :]
         self._seen_warnings = len(self._resolver.warnings)
         self._add_totals(messages, unknown_rows, n, new_warnings)
         warnings = list(self.bus_dbcs.warnings) + self._resolver.warnings
-        return DecodeResult(messages, unknown, n, j1939=self.j1939, allow_truncated=self.allow_truncated,
+        return DecodeResult(messages, unknown_df, n, j1939=self.j1939, allow_truncated=self.allow_truncated,
                             warnings=warnings)
 
     def _add_totals(self, messages: dict[str, MessageTable], unknown_rows: list, n: int, warnings: list[str]
@@ -612,47 +682,43 @@ def decode_frames(
     return FrameDecoder(dbcs, j1939=j1939, allow_truncated=allow_truncated).decode(frames)
 
 
-class _Source:
-    """The columns of a prepared frames table that message decoders gather from (read-only, shared)."""
-
-    def __init__(self, f: pl.DataFrame, j1939: bool) -> None:
-        self.payloads = _Payloads(f["data"])
-        self.t_ns = f["t_ns"].to_numpy()
-        self.bus = f["bus"]
-        self.ids = f["id"].to_numpy() if j1939 else None
-
-
-def _decode_message(t: _Target, rows: np.ndarray, src: _Source, allow_truncated: bool, buses: tuple[str, ...]
-                    ) -> MessageTable:
+def _decode_message(t: _Target, groups: list[_Group], allow_truncated: bool, j1939: bool) -> MessageTable:
     plan = t.plan
-    lens, views = src.payloads.gather(rows)
-    counts = MessageCounts(frames=len(rows))
+    ts, lens, views, mat, which = _message_arrays(groups, plan.width)
+    counts = MessageCounts(frames=len(ts))
     short = lens < plan.length
     counts.short = int(short.sum())
     counts.long = int((lens > plan.length).sum())
+    keep: np.ndarray | None = None
     if counts.short and not allow_truncated:
-        keep = ~short
-        rows, lens = rows[keep], lens[keep]
-        views = None if views is None else views[keep]
-    ts = src.t_ns[rows]
-    if len(ts) > 1 and bool(np.any(ts[1:] < ts[:-1])):
-        order = np.argsort(ts, kind="stable")
-        rows, lens, ts = rows[order], lens[order], ts[order]
-        views = None if views is None else views[order]
+        keep = np.flatnonzero(~short)
+    if len(ts) > 1:
+        tk = ts if keep is None else ts[keep]
+        if bool(np.any(tk[1:] < tk[:-1])):
+            order = np.argsort(tk, kind="stable")
+            keep = order if keep is None else keep[order]
+    if keep is not None:
+        ts, lens = ts[keep], lens[keep]
+        views = None if views is None else np.take(views, keep, axis=0)
+        mat = None if mat is None else np.take(mat, keep, axis=0)
+        which = None if which is None else which[keep]
 
-    mat = src.payloads.matrix(rows, views, lens, plan.width)
-    columns, stats = decode_matrix(plan, mat, lens)
+    payload = _as_matrix(views, mat, plan.width)[:, : plan.width]
+    columns, stats = decode_matrix(plan, payload, lens)
     counts.mux_unknown = stats["mux_unknown"]
     counts.cantools_undecodable = stats["cantools_undecodable"]
-    counts.decoded = len(rows)
+    counts.decoded = len(ts)
 
-    if len(buses) == 1:
-        bus = pl.Series("bus", buses[:1], pl.String).new_from_index(0, len(rows))
+    buses = tuple(sorted({g.bus for g in groups}))
+    n = len(ts)
+    if which is None or len(buses) == 1:
+        bus = pl.Series("bus", buses[:1], pl.String).new_from_index(0, n) if buses else pl.Series("bus", [], pl.String)
     else:
-        bus = src.bus.gather(polars_from_numpy(rows.astype(np.int64, copy=False)))
+        bus = pl.Series("bus", [g.bus for g in groups], pl.String).gather(polars_from_numpy(which))
     head: list[pl.Series] = [polars_from_numpy(ts, "t_ns"), bus.alias("bus")]
-    if src.ids is not None and plan.extended:
-        head.append(polars_from_numpy((src.ids[rows] & 0xFF).astype(np.uint8), "j1939_sa"))
+    if j1939 and plan.extended:
+        sa = np.array([g.frame_id & 0xFF for g in groups], np.uint8)
+        head.append(polars_from_numpy(np.full(n, sa[0], np.uint8) if which is None else sa[which], "j1939_sa"))
     df = pl.DataFrame([*head, *columns.values()])
     return MessageTable(name=t.key, plan=plan, dbc=t.dbc, df=df, counts=counts, buses=buses)
 

@@ -28,7 +28,7 @@ from collections.abc import Iterator
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import BinaryIO, Literal
+from typing import Any, BinaryIO, Literal
 from zoneinfo import ZoneInfo, ZoneInfoNotFoundError
 
 import numpy as np
@@ -39,7 +39,7 @@ from numpy.lib.stride_tricks import as_strided
 from pipeline._startup import polars_from_arrow, polars_from_numpy
 from pipeline.frames.schema import FRAMES_SCHEMA, FrameReadError, ParseReport, conform
 
-__all__ = ["CandumpLogChunks", "iter_candump_log", "read_candump_log", "read_candump_console", "sniff_candump"]
+__all__ = ["CandumpLogChunks", "GroupedFrames", "iter_candump_log", "read_candump_log", "read_candump_console", "sniff_candump"]
 
 Source = str | Path | bytes | bytearray | memoryview
 
@@ -712,6 +712,7 @@ class _Parsed:
     error: int = 0
     tx: int = 0
     residual: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    grouped: GroupedFrames | None = None
 
 
 def _parse_log_fast(chunk: _Chunk) -> _Parsed:
@@ -1032,17 +1033,163 @@ def _assemble(fast: list[_Parsed], slow: list[pl.DataFrame]) -> pl.DataFrame:
     return conform(pl.concat(both).sort("line", maintain_order=True))
 
 
+# ------------------------------------------------------------------------------ grouped hand-off
+
+
+@dataclass
+class GroupedFrames:
+    """The frames of one stretch of a log sorted by key (bus, id, extended): group g is rows
+    ``bounds[g]:bounds[g+1]`` of every array, its frames in file order. What FrameDecoder.decode_grouped
+    takes: the frames reach the decoder without a frames table or a string group-by in between.
+
+    `first` holds each group's first line number; payloads are either inline Arrow binary views
+    (`views`, [n, 2] uint64, when every payload has <= 12 bytes) or a zero-padded byte matrix (`mat`).
+    """
+
+    keys: list[tuple[str, int, bool]]
+    first: np.ndarray
+    bounds: np.ndarray
+    line: np.ndarray
+    t_ns: np.ndarray
+    lens: np.ndarray
+    views: np.ndarray | None
+    mat: np.ndarray | None
+
+    def shift_lines(self, offset: int) -> None:
+        """Make chunk-relative line numbers file-global."""
+        self.line = self.line + offset
+        self.first = self.first + offset
+
+
+def _byte_matrix(flat: np.ndarray, starts: np.ndarray, lens: np.ndarray, width: int) -> np.ndarray:
+    """[n, width] uint8: the bytes flat[starts[i] : starts[i] + lens[i]] of each row, zero-padded."""
+    cols = np.arange(width, dtype=np.int64)
+    ok = cols[None, :] < lens[:, None]
+    idx = np.where(ok, starts[:, None] + cols, 0)
+    return np.where(ok, flat[idx] if flat.size else np.uint8(0), np.uint8(0)).astype(np.uint8)
+
+
+def _views_payloads(views16: np.ndarray, long_data: np.ndarray, lens: np.ndarray, width: int) -> np.ndarray:
+    """[n, width] payload bytes of parser views: inline bytes, or `long_data` at the view's offset."""
+    n = views16.shape[0]
+    rows16 = np.arange(n, dtype=np.int64) * 16 + 4
+    inline = lens <= 12
+    starts = np.where(inline, rows16, 0)
+    mat = _byte_matrix(views16.reshape(-1), starts, np.where(inline, lens, 0), width)
+    lg = np.flatnonzero(~inline)
+    if lg.size:
+        off = np.ascontiguousarray(views16[lg, 12:16]).view("<i4")[:, 0].astype(np.int64)
+        mat[lg] = _byte_matrix(long_data, off, lens[lg], width)
+    return mat
+
+
+def _group_frames(line: np.ndarray, t_ns: np.ndarray, bus_code: np.ndarray, names: list[str], can_id: np.ndarray,
+                  extended: np.ndarray, lens: np.ndarray, views: np.ndarray | None, mat: np.ndarray | None
+                  ) -> GroupedFrames:
+    """Sort frames by (bus, extended, id) key, stably, so each key's frames are contiguous in file order.
+
+    Standard ids get dense codes by table lookup over bus x 2048 and the sort is numpy's radix sort
+    (counting, O(n)); extended ids (29 bits) fall back to np.unique.
+    """
+    nb = max(1, len(names))
+    code64 = bus_code.astype(np.int64) * 2048 + can_id.astype(np.int64)
+    if extended.any():
+        ext_key = nb * 2048 + bus_code.astype(np.int64) * (1 << 29) + can_id.astype(np.int64)
+        code64 = np.where(extended, ext_key, code64)
+        uniq, code = np.unique(code64, return_inverse=True)
+        code = code.ravel()
+    else:
+        present = np.zeros(nb * 2048, bool)
+        present[code64] = True
+        uniq = np.flatnonzero(present)
+        lut = np.cumsum(present) - 1
+        code = lut[code64]
+    ngroups = uniq.shape[0]
+    order = np.argsort(code.astype(np.uint16) if ngroups <= 65535 else code, kind="stable")
+    counts = np.bincount(code, minlength=ngroups)
+    bounds = np.zeros(ngroups + 1, np.int64)
+    np.cumsum(counts, out=bounds[1:])
+    keys: list[tuple[str, int, bool]] = []
+    for k in uniq.tolist():
+        if k < nb * 2048:
+            keys.append((names[k // 2048], k % 2048, False))
+        else:
+            k -= nb * 2048
+            keys.append((names[k >> 29], k & ((1 << 29) - 1), True))
+    line_o = line[order]
+    return GroupedFrames(
+        keys=keys,
+        first=line_o[bounds[:-1]] if ngroups else np.zeros(0, np.int64),
+        bounds=bounds,
+        line=line_o,
+        t_ns=t_ns[order],
+        lens=lens[order],
+        views=None if views is None else np.take(views, order, axis=0),
+        mat=None if mat is None else np.take(mat, order, axis=0),
+    )
+
+
+def _group_parsed(p: _Parsed) -> GroupedFrames:
+    """Group the frames of one parsed chunk (worker side; line numbers relative to the chunk)."""
+    lens = p.dlc.astype(np.int64)
+    if not lens.size or int(lens.max()) <= 12:
+        views, mat = p.views.view(np.uint64).reshape(-1, 2), None
+    else:
+        views, mat = None, _views_payloads(p.views, p.long_data, lens, int(lens.max()))
+    return _group_frames(p.line, p.t_ns, p.bus_code, p.bus_names, p.can_id, p.extended, lens, views, mat)
+
+
+def _group_with_slow(p: _Parsed, slow: pl.DataFrame) -> tuple[GroupedFrames, np.ndarray]:
+    """Group a chunk's fast-path frames together with its tolerant-path frames (`slow`, with `line`).
+
+    Returns the groups and the chunk's timestamps in file order (for the back-in-time counts)."""
+    names = list(p.bus_names)
+    index = {nm: i for i, nm in enumerate(names)}
+    slow_names = slow["bus"].to_list()
+    for nm in dict.fromkeys(slow_names):
+        index.setdefault(nm, len(index))
+    names = list(index)
+    slow_code = np.array([index[nm] for nm in slow_names], np.int32)
+    data = slow["data"].to_arrow()
+    if isinstance(data, pa.ChunkedArray):
+        data = pa.concat_arrays(data.chunks) if data.num_chunks != 1 else data.chunk(0)
+    bufs = data.buffers()
+    offs = np.frombuffer(bufs[1], np.int64, count=len(data) + 1, offset=8 * data.offset)
+    flat = np.frombuffer(bufs[2], np.uint8) if bufs[2] is not None else np.zeros(0, np.uint8)
+    slow_lens = np.diff(offs).astype(np.int64)
+    fast_lens = p.dlc.astype(np.int64)
+    lens = np.concatenate([fast_lens, slow_lens])
+    width = max(1, int(lens.max(initial=0)))
+    mat = np.zeros((lens.shape[0], width), np.uint8)
+    mat[: fast_lens.shape[0]] = _views_payloads(p.views, p.long_data, fast_lens, width)
+    mat[fast_lens.shape[0] :] = _byte_matrix(flat, offs[:-1], slow_lens, width)
+    line = np.concatenate([p.line, slow["line"].to_numpy().astype(np.int64)])
+    order = np.argsort(line, kind="stable")
+    t = np.concatenate([p.t_ns, slow["t_ns"].to_numpy().astype(np.int64)])[order]
+    g = _group_frames(
+        line[order], t, np.concatenate([p.bus_code, slow_code])[order], names,
+        np.concatenate([p.can_id, slow["id"].to_numpy().astype(np.uint32)])[order],
+        np.concatenate([p.extended, slow["extended"].to_numpy().astype(bool)])[order],
+        lens[order], None, mat[order],
+    )
+    return g, t
+
+
 # ------------------------------------------------------------------------------------- log reader
 
 _READ_WORKERS = max(1, min(4, os.cpu_count() or 1))
 
 
-def _parse_chunk(chunk: _Chunk) -> _Parsed:
-    """Worker: split a chunk into lines and parse it (line numbers relative to the chunk, 0-based)."""
-    return _parse_log_fast(chunk.split())
+def _parse_chunk(chunk: _Chunk, grouped: bool = False) -> _Parsed:
+    """Worker: split a chunk into lines and parse it (line numbers relative to the chunk, 0-based),
+    and with `grouped` also group its frames by key while they are still in cache."""
+    parsed = _parse_log_fast(chunk.split())
+    if grouped:
+        parsed.grouped = _group_parsed(parsed)
+    return parsed
 
 
-def _parsed_chunks(fobj: BinaryIO, state: _InputState, workers: int = _READ_WORKERS
+def _parsed_chunks(fobj: BinaryIO, state: _InputState, workers: int = _READ_WORKERS, grouped: bool = False
                    ) -> Iterator[tuple[_Chunk, _Parsed]]:
     """(chunk, parse) in file order with 1-based file line numbers; parsed `workers` at a time in threads.
 
@@ -1060,17 +1207,19 @@ def _parsed_chunks(fobj: BinaryIO, state: _InputState, workers: int = _READ_WORK
         nonlocal next_line
         chunk.first_line = next_line
         parsed.line = parsed.line + next_line
+        if parsed.grouped is not None:
+            parsed.grouped.shift_lines(next_line)
         next_line += chunk.lines
         return chunk, parsed
 
     if second is None or workers <= 1:
         for chunk in (first,) if second is None else itertools.chain((first, second), chunks):
-            yield numbered(chunk, _parse_chunk(chunk))
+            yield numbered(chunk, _parse_chunk(chunk, grouped))
         return
     with ThreadPoolExecutor(max_workers=workers, thread_name_prefix="n2c-candump") as pool:
         pending: deque = deque()
         for chunk in itertools.chain((first, second), chunks):
-            pending.append((chunk, pool.submit(_parse_chunk, chunk)))
+            pending.append((chunk, pool.submit(_parse_chunk, chunk, grouped)))
             if len(pending) > 2 * workers:
                 chunk0, fut = pending.popleft()
                 yield numbered(chunk0, fut.result())
@@ -1086,64 +1235,97 @@ class CandumpLogChunks:
     `chunk_frames` rows or a few ten thousand more (None: the whole file in one table). Line numbers in
     `report` are file-global, and `report` is complete once the iteration has ended: it is exactly the
     report `read_candump_log` gives for the same input (that function is the one-table case of this).
+    With `grouped=True` each item is instead a list of GroupedFrames (one per text chunk, grouped by
+    key in the parsing threads) for FrameDecoder.decode_grouped. `behind` counts frames whose timestamp
+    is earlier than the one before them in file order (complete after the iteration, like `report`).
     """
 
-    def __init__(self, source: Source, *, name: str | None = None, chunk_frames: int | None = None) -> None:
+    def __init__(self, source: Source, *, name: str | None = None, chunk_frames: int | None = None,
+                 grouped: bool = False) -> None:
         if chunk_frames is not None and chunk_frames < 1:
             raise ValueError(f"chunk_frames must be >= 1 or None, got {chunk_frames}")
         self._source = source
         self._name = name
         self.chunk_frames = chunk_frames
+        self.grouped = grouped
         self.report = ParseReport(source=name or (str(source) if isinstance(source, str | Path) else "<bytes>"))
+        self.behind = 0
         self._started = False
 
-    def __iter__(self) -> Iterator[pl.DataFrame]:
+    def __iter__(self) -> Iterator[Any]:
         if self._started:
             raise RuntimeError("a CandumpLogChunks can be iterated only once")
         self._started = True
         frames = behind = 0
         last_t: int | None = None
         first_t: int | None = None
+        grouped = self.grouped
+
+        def seen(t: np.ndarray) -> None:  # file-order timestamps of the next frames
+            nonlocal frames, behind, last_t, first_t
+            if t.shape[0]:
+                frames += t.shape[0]
+                behind += _count_behind(t, last_t)
+                first_t = int(t[0]) if first_t is None else first_t
+                last_t = int(t[-1])
+
         with _open_binary(self._source, self._name) as (fobj, state):
             report = self.report = ParseReport(source=state.label)
             tally = _Tally(report)
             fast: list[_Parsed] = []
             slow: list[pl.DataFrame] = []
+            parts: list[GroupedFrames] = []
             held = 0
-            for chunk, parsed in _parsed_chunks(fobj, state):
+            for chunk, parsed in _parsed_chunks(fobj, state, grouped=grouped):
                 report.remote += parsed.remote
                 report.error_frames += parsed.error
                 tally.tx += parsed.tx
+                found = None
                 if parsed.residual.size:
                     found = tally.add_residual(_classify_log_lines(_lines_frame(chunk, parsed.residual)))
-                    if found.height:
-                        slow.append(found.select("line", *FRAMES_SCHEMA))
+                    found = found.select("line", *FRAMES_SCHEMA) if found.height else None
+                if grouped:
+                    if found is None:
+                        part = parsed.grouped
+                        seen(parsed.t_ns)
+                    else:
+                        part, t = _group_with_slow(parsed, found)
+                        seen(t)
+                    parts.append(part)
+                    held += int(part.bounds[-1])
+                else:
+                    if found is not None:
+                        slow.append(found)
                         held += found.height
-                fast.append(parsed)
-                held += parsed.t_ns.shape[0]
+                    fast.append(parsed)
+                    held += parsed.t_ns.shape[0]
                 if self.chunk_frames is not None and held >= self.chunk_frames:
+                    if grouped:
+                        out, parts, held = parts, [], 0
+                        yield out
+                        continue
                     df = _assemble(fast, slow)
                     fast, slow, held = [], [], 0
-                    t = df["t_ns"].to_numpy()
-                    frames, behind = frames + df.height, behind + _count_behind(t, last_t)
-                    first_t = int(t[0]) if first_t is None else first_t
-                    last_t = int(t[-1])
+                    seen(df["t_ns"].to_numpy())
                     yield df
-            df = _assemble(fast, slow) if fast else None
-        if df is not None and df.height:
-            t = df["t_ns"].to_numpy()
-            frames, behind = frames + df.height, behind + _count_behind(t, last_t)
-            first_t = int(t[0]) if first_t is None else first_t
+            last: Any = None
+            if grouped:
+                last = parts if held else None
+            elif fast:
+                df = _assemble(fast, slow)
+                seen(df["t_ns"].to_numpy())
+                last = df if df.height else None
         _gzip_note(state, report)
         _raise_if_nothing_parsed(report, frames, "a candump log")
         tally.finish(None, "candump log", frames=frames, behind=behind)
+        self.behind = behind
         if first_t is not None and first_t < 100_000_000 * _NS:
             report.notes.append(
                 "timestamps are small (before 1973): the log was probably written with a relative clock "
                 "(candump -tz), so t_ns is not UTC epoch"
             )
-        if df is not None and df.height:
-            yield df
+        if last is not None:
+            yield last
 
 
 def iter_candump_log(source: Source, *, name: str | None = None, chunk_frames: int | None = 5_000_000
