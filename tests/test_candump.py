@@ -696,3 +696,34 @@ def test_console_records_in_a_minority_timestamp_mode_are_bad():
     assert df["t_ns"].to_list() == [1_558_952_478_000_001_000, 1_558_952_478_000_002_000]
     assert rep.bad_lines == [3, 4, 5]
     assert rep.bad_examples == lines[2:]  # verbatim, fetched again for lines whose text was not kept
+
+
+def test_log_chunks_concatenate_to_the_whole_read(pycan_log, monkeypatch):
+    """CandumpLogChunks (tables and grouped) give the frames and report of read_candump_log."""
+    path, msgs = pycan_log
+    lines = path.read_text().splitlines(keepends=True)
+    lines.insert(100, "garbage line\n")
+    lines.insert(2500, "(1600000000.5) can0 12#\n")  # tolerant path: a 2-digit id
+    data = "".join(lines).encode()
+    whole, rep = read_candump_log(data)
+    monkeypatch.setattr(candump, "_CHUNK_BYTES", 2048)
+    chunks = candump.CandumpLogChunks(data, chunk_frames=250)
+    tables = list(chunks)
+    assert len(tables) > 5 and all(t.height >= 250 for t in tables[:-1])
+    assert_frames_equal(pl.concat(tables), whole)
+    assert chunks.report.to_dict() == rep.to_dict() and rep.bad_lines == [101]
+
+    grouped = candump.CandumpLogChunks(data, chunk_frames=250, grouped=True)
+    parts = [p for item in grouped for p in item]
+    assert grouped.report.to_dict() == rep.to_dict()
+    rows = []  # back to one table in file order: every group is contiguous and in file order
+    for p in parts:
+        for g, (bus, fid, ext) in enumerate(p.keys):
+            a, b = p.bounds[g], p.bounds[g + 1]
+            assert p.first[g] == p.line[a] and (p.line[a:b][1:] > p.line[a:b][:-1]).all()
+            for k in range(a, b):
+                n = int(p.lens[k])
+                raw = p.views[k].view(np.uint8)[4 : 4 + n] if p.views is not None else p.mat[k, :n]
+                rows.append((int(p.line[k]), int(p.t_ns[k]), bus, fid, ext, bytes(raw)))
+    rows.sort()
+    assert [r[1:] for r in rows] == list(whole.select("t_ns", "bus", "id", "extended", "data").iter_rows())

@@ -15,6 +15,7 @@ for every frame cantools decodes. Frames cantools refuses are handled like this,
 
 from __future__ import annotations
 
+import itertools
 import os
 from collections.abc import Callable, Iterable, Mapping
 from concurrent.futures import ThreadPoolExecutor
@@ -521,16 +522,23 @@ def _message_arrays(groups: list[_Group], width: int):  # noqa: ANN202
     if len(loaded) == 1:
         _, t, lens, views, mat = loaded[0]
         return t, lens, views, mat, None
-    ordinal = np.concatenate([x[0] for x in loaded])
-    order = np.argsort(ordinal, kind="stable")
-    t = np.concatenate([x[1] for x in loaded])[order]
-    lens = np.concatenate([x[2] for x in loaded])[order]
-    which = np.repeat(np.arange(len(loaded), dtype=np.int64), [g.count for g in groups])[order]
+    # Groups come in order of their first frame; they interleave only when one message has several keys
+    # (buses, or J1939 source addresses) within one stretch: only then is a merge sort needed.
+    ordered = all(int(a[0][-1]) < int(b[0][0]) for a, b in itertools.pairwise(loaded))  # groups are never empty
+    order = None if ordered else np.argsort(np.concatenate([x[0] for x in loaded]), kind="stable")
+
+    def cat(parts: list[np.ndarray]) -> np.ndarray:
+        out = np.concatenate(parts)
+        return out if order is None else np.take(out, order, axis=0)
+
+    t = cat([x[1] for x in loaded])
+    lens = cat([x[2] for x in loaded])
+    keys = {(g.bus, g.frame_id & 0xFF) for g in groups}
+    which = cat([np.full(g.count, i, np.int64) for i, g in enumerate(groups)]) if len(keys) > 1 else None
     if all(x[3] is not None for x in loaded):
-        return t, lens, np.concatenate([x[3] for x in loaded])[order], None, which
+        return t, lens, cat([x[3] for x in loaded]), None, which
     w = max(width, *(x[4].shape[1] for x in loaded if x[4] is not None))
-    mats = [_as_matrix(x[3], x[4], w)[:, :w] for x in loaded]
-    return t, lens, None, np.concatenate(mats)[order], which
+    return t, lens, None, cat([_as_matrix(x[3], x[4], w)[:, :w] for x in loaded]), which
 
 
 @dataclass

@@ -1,0 +1,230 @@
+"""`decode_files`: chunked (streaming) decoding gives exactly the files of a whole-recording decode.
+
+The log is written by python-can's CanutilsLogWriter (independent producer) with frames on two buses,
+CAN FD and extended ids, remote and error frames, ids no DBC knows, and then gets junk, comment, blank
+and CRLF lines at known line numbers and a stretch whose clock jumps back. Tiny text chunks and chunk
+sizes force many chunks (and the threaded parser); the result must equal both the whole-file decode and
+the frames-table path (read_inputs -> decode_frames -> write_messages), file by file and value by value,
+with the bad-line numbers where they were put.
+"""
+
+from __future__ import annotations
+
+import random
+from pathlib import Path
+
+import can
+import cantools
+import polars as pl
+import pyarrow.parquet as pq
+import pytest
+from cantools.database.can import Database, Message, Signal
+from cantools.database.conversion import BaseConversion
+
+from pipeline.dbc import decode_frames, load_dbcs, summary_dict, write_messages
+from pipeline.decode_files import decode_files, read_inputs
+from pipeline.frames import candump
+
+T0 = 1_700_000_000.0
+JUNK = ["this is not a frame", "(1700000000.000001) can0 12G#00", "(1700000000.000001) can0 123#0"]
+
+
+def _dbc(path: Path) -> Path:
+    msgs = [
+        Message(0x100, "SPEED", 8, [Signal("speed", 0, 16, conversion=BaseConversion.factory(0.01, 0), unit="m/s"), Signal("gear", 16, 3)]),
+        Message(0x101, "BRAKE", 4, [Signal("pressure", 7, 12, byte_order="big_endian", is_signed=True)]),
+        Message(0x18FEF100, "ENGINE", 8, [Signal("rpm", 0, 16, conversion=BaseConversion.factory(0.125, 0))], is_extended_frame=True),
+        Message(0x300, "FDMSG", 64, [Signal("a", 0, 32), Signal("b", 480, 32, is_signed=True)], is_fd=True),
+        Message(0x200, "MUXED", 8, [
+            Signal("sel", 0, 4, is_multiplexer=True),
+            Signal("x", 8, 8, multiplexer_ids=[1], multiplexer_signal="sel"),
+            Signal("y", 8, 16, multiplexer_ids=[2], multiplexer_signal="sel",
+               conversion=BaseConversion.factory(0.5, 0)),
+        ]),
+    ]
+    text = Database(msgs).as_dbc_string()
+    cantools.database.load_string(text, database_format="dbc")  # it must load strictly
+    path.write_text(text)
+    return path
+
+
+def _messages(rng: random.Random, n: int) -> list[can.Message]:
+    out, t = [], T0
+    for _ in range(n):
+        t += rng.uniform(1e-5, 2e-3)
+        ch = rng.choice(["can0", "can1"])
+        r = rng.random()
+        if r < 0.02:
+            out.append(can.Message(timestamp=t, channel=ch, is_error_frame=True))
+        elif r < 0.04:
+            out.append(can.Message(timestamp=t, channel=ch, arbitration_id=0x100, is_extended_id=False,
+                                   is_remote_frame=True, dlc=8))
+        elif r < 0.10:
+            out.append(can.Message(timestamp=t, channel=ch, arbitration_id=0x300, is_extended_id=False, is_fd=True,
+                                   data=bytes(rng.randrange(256) for _ in range(64))))
+        elif r < 0.18:
+            out.append(can.Message(timestamp=t, channel=ch, arbitration_id=0x18FEF100, is_extended_id=True,
+                                   data=bytes(rng.randrange(256) for _ in range(8))))
+        else:
+            fid = rng.choice([0x100, 0x100, 0x101, 0x200, 0x555])
+            n_bytes = {0x101: 4}.get(fid, 8) if rng.random() > 0.03 else rng.randrange(9)  # some DLC mismatches
+            data = bytes(rng.randrange(256) for _ in range(n_bytes))
+            if fid == 0x200:
+                data = bytes([rng.choice([1, 2, 3])]) + data[1:]
+            out.append(can.Message(timestamp=t, channel=ch, arbitration_id=fid, is_extended_id=False, data=data))
+    return out
+
+
+def _write_log(path: Path, msgs: list[can.Message], rng: random.Random) -> list[int]:
+    """Write with python-can, then add junk/comment/blank/CRLF lines and drop most direction columns;
+    returns the junk lines' numbers."""
+    raw = path.with_suffix(".raw")
+    with can.CanutilsLogWriter(str(raw)) as writer:
+        for m in msgs:
+            writer.on_message_received(m)
+    lines = raw.read_text().splitlines()
+    raw.unlink()
+    out, bad = [], []
+    for ln in lines:
+        r = rng.random()
+        if r < 0.004:
+            out.append(rng.choice(JUNK))
+            bad.append(len(out))
+        elif r < 0.008:
+            out.append("# a comment")
+        elif r < 0.012:
+            out.append("")
+        if ln.endswith((" R", " T")) and rng.random() < 0.7:  # python-can writes the direction; candump does not
+            ln = ln[:-2]
+        out.append(ln + ("\r" if rng.random() < 0.01 else ""))
+    path.write_bytes(("\n".join(out) + "\n").encode())
+    return bad
+
+
+@pytest.fixture(scope="module")
+def setup(tmp_path_factory):
+    d = tmp_path_factory.mktemp("decode_files")
+    rng = random.Random(5)
+    msgs = _messages(rng, 6000)
+    # a stretch whose clock jumps back 0.5 s: later chunks start before earlier ones end
+    back = [can.Message(timestamp=m.timestamp - 0.5, channel=m.channel, arbitration_id=m.arbitration_id,
+                        is_extended_id=m.is_extended_id, is_fd=m.is_fd, data=m.data,
+                        is_remote_frame=m.is_remote_frame, is_error_frame=m.is_error_frame, dlc=m.dlc)
+            for m in msgs[4000:4600]]
+    log = d / "drive.log"
+    bad = _write_log(log, msgs[:4600] + back + msgs[4600:], rng)
+    dbcs = load_dbcs([str(_dbc(d / "test.dbc"))])
+    return d, log, bad, dbcs
+
+
+def _files(out: Path) -> dict[str, tuple[pl.DataFrame, dict, dict]]:
+    got = {}
+    for p in sorted(out.iterdir()):
+        assert p.suffix == ".parquet" and not p.name.startswith("."), p  # no temporary files left
+        schema = pq.read_schema(p)
+        fields = {f.name: dict(f.metadata or {}) for f in schema}
+        got[p.name] = (pl.read_parquet(p), dict(schema.metadata), fields)
+    return got
+
+
+def _assert_same_files(a: Path, b: Path) -> None:
+    fa, fb = _files(a), _files(b)
+    assert sorted(fa) == sorted(fb)
+    for name in fa:
+        assert fa[name][0].equals(fb[name][0]), name
+        assert fa[name][1] == fb[name][1], name  # file metadata, n2c.counts included
+        assert fa[name][2] == fb[name][2], name  # units and the other column metadata
+
+
+def test_chunked_equals_whole_and_table_path(setup, tmp_path, monkeypatch):
+    d, log, bad, dbcs = setup
+    import pipeline.dbc.write as write
+
+    resorted: list[Path] = []
+    real_resort = write._resort_by_time
+    monkeypatch.setattr(write, "_resort_by_time", lambda src, dst, opts: (resorted.append(src),
+                                                                           real_resort(src, dst, opts)))
+    whole = decode_files([log], dbcs, tmp_path / "whole", chunk_frames=None)
+    assert resorted == []  # one chunk: every message is time-sorted as it is decoded
+    monkeypatch.setattr(candump, "_CHUNK_BYTES", 4096)  # ~90 lines per text chunk: many chunks, threads
+    chunked = decode_files([log], dbcs, tmp_path / "chunked", chunk_frames=500)
+    assert len(resorted) >= 3  # the clock jump made later chunks start before earlier ones ended
+    _assert_same_files(tmp_path / "whole", tmp_path / "chunked")
+    assert chunked.summary == whole.summary and chunked.frames == whole.frames
+    assert [r.to_dict() for r in chunked.reports] == [r.to_dict() for r in whole.reports]
+    rep = chunked.reports[0]
+    assert rep.bad_lines == bad  # file-global line numbers, where the junk was put
+    assert any("stable-sorted by t_ns" in n for n in rep.notes)
+
+    # the frames-table path: read_frames (global time sort) -> decode_frames -> write_messages
+    frames, reports = read_inputs([log])
+    res = decode_frames(frames, dbcs)
+    write_messages(res, tmp_path / "table", dbc_sha256=dbcs.sha256, source=str(log))
+    _assert_same_files(tmp_path / "whole", tmp_path / "table")
+    assert summary_dict(res) == whole.summary
+    assert reports[0].to_dict() == rep.to_dict()
+    assert set(whole.summary["by_message"]) == {"SPEED", "BRAKE", "ENGINE", "FDMSG", "MUXED"}
+    speed = pl.read_parquet(tmp_path / "chunked" / "SPEED.parquet")
+    assert speed["bus"].unique().sort().to_list() == ["can0", "can1"]  # one message, two buses, merged
+    assert speed["t_ns"].is_sorted()
+
+
+def test_counts_in_metadata_are_totals(setup, tmp_path, monkeypatch):
+    d, log, bad, dbcs = setup
+    monkeypatch.setattr(candump, "_CHUNK_BYTES", 8192)
+    out = decode_files([log], dbcs, tmp_path / "o", chunk_frames=700)
+    import json
+
+    for name, m in out.summary["by_message"].items():
+        meta = pq.read_schema(tmp_path / "o" / f"{name}.parquet").metadata
+        counts = json.loads(meta[b"n2c.counts"])
+        assert counts == {k: m[k] for k in counts}
+        assert pq.read_metadata(tmp_path / "o" / f"{name}.parquet").num_rows == m["decoded"]
+
+
+def test_several_inputs_chunked_equal_the_concatenated_table(setup, tmp_path, monkeypatch):
+    d, log, bad, dbcs = setup
+    second = tmp_path / "second.log"
+    rng = random.Random(9)
+    _write_log(second, _messages(rng, 1500), rng)
+    monkeypatch.setattr(candump, "_CHUNK_BYTES", 4096)
+    out = decode_files([log, second], dbcs, tmp_path / "chunked", chunk_frames=400)
+    frames, reports = read_inputs([log, second])
+    res = decode_frames(frames, dbcs)
+    write_messages(res, tmp_path / "table", dbc_sha256=dbcs.sha256, source=f"{log},{second}")
+    _assert_same_files(tmp_path / "chunked", tmp_path / "table")
+    assert out.summary == summary_dict(res)
+    assert [r.to_dict() for r in out.reports] == [r.to_dict() for r in reports]
+
+
+def test_failure_leaves_nothing_behind(setup, tmp_path, monkeypatch):
+    d, log, bad, dbcs = setup
+    from pipeline.dbc.decode import FrameDecoder
+
+    calls = {"n": 0}
+    real = FrameDecoder.decode_grouped
+
+    def failing(self, parts, **kw):
+        calls["n"] += 1
+        if calls["n"] == 3:
+            raise RuntimeError("disk full (simulated)")
+        return real(self, parts, **kw)
+
+    monkeypatch.setattr(FrameDecoder, "decode_grouped", failing)
+    monkeypatch.setattr(candump, "_CHUNK_BYTES", 4096)
+    out = tmp_path / "out"
+    with pytest.raises(RuntimeError, match="simulated"):
+        decode_files([log], dbcs, out, chunk_frames=300)
+    assert calls["n"] == 3
+    assert list(out.iterdir()) == []  # earlier chunks were written to temporary files, now removed
+
+
+def test_bad_input_is_a_clear_error_and_writes_nothing(tmp_path, setup):
+    d, log, bad, dbcs = setup
+    junk = tmp_path / "junk.log"
+    junk.write_text("\n".join(JUNK) + "\n")
+    from pipeline.frames.schema import FrameReadError
+
+    with pytest.raises(FrameReadError, match="junk.log: no line parses as a candump log"):
+        decode_files([junk], dbcs, tmp_path / "out", fmt="candump", chunk_frames=10)
+    assert list((tmp_path / "out").iterdir()) == []
