@@ -114,6 +114,8 @@ def main(argv: list[str] | None = None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--frames", type=int, default=2_000_000)
     ap.add_argument("--keep", action="store_true", help="keep the generated log and outputs")
+    ap.add_argument("--repeat", type=int, default=1, metavar="N",
+                    help="run both N times, alternating, and report each one's best (the machine is shared)")
     args = ap.parse_args(argv)
     work = Path(tempfile.mkdtemp(prefix="n2c-bench-"))
     log = work / "kia.log"
@@ -122,14 +124,22 @@ def main(argv: list[str] | None = None) -> dict:
     print(f"decode bench: {n:,} frames, {size_mb:.0f} MiB candump log ({work})", flush=True)
     n2c = ["decode", "--quiet", "--dbc", str(DBC), str(log), "--out", str(work / "ours")]
     peer = [str(log), str(DBC), str(work / "peer")]
-    t_ours, m_ours = run_measured("pipeline.cli", n2c)
-    print(f"  n2c decode : {t_ours:7.2f} s  {n / t_ours:12,.0f} frames/s  peak {m_ours:7.0f} MiB", flush=True)
-    t_peer, m_peer = run_measured("bench.peer_decode", peer)
-    print(f"  peer       : {t_peer:7.2f} s  {n / t_peer:12,.0f} frames/s  peak {m_peer:7.0f} MiB", flush=True)
+    ours_runs, peer_runs = [], []
+    for _ in range(max(1, args.repeat)):
+        t_ours, m_ours = run_measured("pipeline.cli", n2c)
+        ours_runs.append(t_ours)
+        print(f"  n2c decode : {t_ours:7.2f} s  {n / t_ours:12,.0f} frames/s  peak {m_ours:7.0f} MiB", flush=True)
+        t_peer, m_peer = run_measured("bench.peer_decode", peer)
+        peer_runs.append(t_peer)
+        print(f"  peer       : {t_peer:7.2f} s  {n / t_peer:12,.0f} frames/s  peak {m_peer:7.0f} MiB", flush=True)
+    t_ours, t_peer = min(ours_runs), min(peer_runs)
     compared, bad = compare(work / "peer", work / "ours")
     ratio = t_peer / t_ours
+    if len(ours_runs) > 1:
+        print(f"  best of {len(ours_runs)}  : n2c {t_ours:.2f} s, peer {t_peer:.2f} s")
     print(f"  ratio      : {ratio:.1f}x the peer (whole process); {compared:,} values compared, {bad} mismatches")
     result = {"frames": n, "log_mib": round(size_mb, 1), "n2c_s": round(t_ours, 3), "peer_s": round(t_peer, 3),
+              "n2c_runs_s": [round(t, 3) for t in ours_runs], "peer_runs_s": [round(t, 3) for t in peer_runs],
               "n2c_fps": round(n / t_ours), "peer_fps": round(n / t_peer), "ratio": round(ratio, 1),
               "n2c_peak_mib": round(m_ours), "peer_peak_mib": round(m_peer), "values_compared": compared,
               "mismatches": bad}

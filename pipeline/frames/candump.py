@@ -190,15 +190,26 @@ def _rfind_newline(seg: np.ndarray) -> int:
     return -1
 
 
-def _read_chunks(fobj: BinaryIO, state: _InputState, chunk_bytes: int | None = None) -> Iterator[_Chunk]:
+def _read_chunks(fobj: BinaryIO, state: _InputState, chunk_bytes: int | None = None,
+                 spare: deque | None = None) -> Iterator[_Chunk]:
     """Read the stream in runs of whole lines (the last line gets a '\\n'), each in a buffer of its own.
 
     Lines are not split yet (see _Chunk.split) and `first_line` is 0: that is left to the consumer, so
     chunks can be parsed in parallel. The pads around each run are zeroed (deterministic gathers).
+    Buffers the consumer put back into `spare` are reused (fresh memory costs a page fault per 4 KiB).
     """
     cap = chunk_bytes or _CHUNK_BYTES
-    buf = np.empty(_PAD + cap + _PAD, np.uint8)
-    buf[:_PAD] = 0
+
+    def new_buffer() -> np.ndarray:
+        while spare:
+            b = spare.pop()
+            if b.shape[0] == _PAD + cap + _PAD:
+                return b
+        b = np.empty(_PAD + cap + _PAD, np.uint8)
+        b[:_PAD] = 0
+        return b
+
+    buf = new_buffer()
     carry = 0
     eof = False
     while True:
@@ -233,8 +244,7 @@ def _read_chunks(fobj: BinaryIO, state: _InputState, chunk_bytes: int | None = N
         if eof:
             return
         rest = _PAD + filled - hi
-        nxt = np.empty(_PAD + cap + _PAD, np.uint8)
-        nxt[:_PAD] = 0
+        nxt = new_buffer()
         nxt[_PAD : _PAD + rest] = buf[hi : _PAD + filled]
         buf = nxt
         carry = rest
@@ -1194,9 +1204,11 @@ def _parsed_chunks(fobj: BinaryIO, state: _InputState, workers: int = _READ_WORK
     """(chunk, parse) in file order with 1-based file line numbers; parsed `workers` at a time in threads.
 
     numpy releases the GIL inside its array operations, so parallel chunks use several cores. A pool
-    is started only once a second chunk exists (small inputs stay single-threaded).
+    is started only once a second chunk exists (small inputs stay single-threaded). A chunk's buffer is
+    reused once the next item is requested: consumers copy what they keep.
     """
-    chunks = _read_chunks(fobj, state)
+    spare: deque = deque()  # buffers of chunks the consumer is done with
+    chunks = _read_chunks(fobj, state, spare=spare)
     first = next(chunks, None)
     if first is None:
         return
@@ -1215,6 +1227,7 @@ def _parsed_chunks(fobj: BinaryIO, state: _InputState, workers: int = _READ_WORK
     if second is None or workers <= 1:
         for chunk in (first,) if second is None else itertools.chain((first, second), chunks):
             yield numbered(chunk, _parse_chunk(chunk, grouped))
+            spare.append(chunk.buf)
         return
     with ThreadPoolExecutor(max_workers=workers, thread_name_prefix="n2c-candump") as pool:
         pending: deque = deque()
@@ -1223,9 +1236,11 @@ def _parsed_chunks(fobj: BinaryIO, state: _InputState, workers: int = _READ_WORK
             if len(pending) > 2 * workers:
                 chunk0, fut = pending.popleft()
                 yield numbered(chunk0, fut.result())
+                spare.append(chunk0.buf)
         while pending:
             chunk0, fut = pending.popleft()
             yield numbered(chunk0, fut.result())
+            spare.append(chunk0.buf)
 
 
 class CandumpLogChunks:
