@@ -588,7 +588,7 @@ def _template_pass(
     rtr_text = np.zeros(m, bool)
     has_dir = np.zeros(m, bool)
     tail = np.zeros(m, np.uint8)
-    odd = np.flatnonzero(~simple & ok)
+    odd = np.flatnonzero(~simple & ok) if not simple.all() else np.zeros(0, np.intp)
     if odd.size:
         so_e, so_ds = e[odd], ds[odd]
         cend = so_e - (buf[so_e - 1] == 13)
@@ -614,9 +614,7 @@ def _template_pass(
     nbytes = hex_len // 2
     ok &= remote | error | ((hex_len % 2 == 0) & (nbytes <= np.where(is_fd, 64, 8)))
 
-    sel = np.flatnonzero(ok)
-    if sel.size == m:
-        sel = slice(None)
+    sel = slice(None) if ok.all() else np.flatnonzero(ok)
     kind = np.where(error[sel], 2, np.where(remote[sel], 1, 0)).astype(np.int8)
     res = _PassResult(
         idx=idx[sel],
@@ -734,19 +732,22 @@ def _parse_log_fast(chunk: _Chunk) -> _Parsed:
     one = np.flatnonzero(length == 1)
     if one.size:
         blank[one] = buf[ends[one] - 1] == 13
-    todo = np.flatnonzero(~blank)
+    todo = np.flatnonzero(~blank) if blank.any() else np.arange(length.shape[0])
     residual = [np.zeros(0, np.int64)]
     passes: list[_PassResult] = []
     for _ in range(_MAX_TEMPLATES):
         if todo.size == 0:
             break
-        tmpl, hopeless = _find_template(buf, starts[todo], ends[todo])
+        everything = todo.size == starts.size  # todo is every line: no gathers needed
+        s_todo, e_todo = (starts, ends) if everything else (starts[todo], ends[todo])
+        tmpl, hopeless = _find_template(buf, s_todo, e_todo)
         if hopeless.size:
             residual.append(todo[hopeless])
             todo = np.delete(todo, hopeless)
+            s_todo, e_todo = starts[todo], ends[todo]
         if tmpl is None:
             break
-        res, ok = _template_pass(buf, todo, starts[todo], ends[todo], *tmpl)
+        res, ok = _template_pass(buf, todo, s_todo, e_todo, *tmpl)
         if not ok[0]:  # the template's own line failed a later check: set it aside so passes progress
             ok[0] = True
             residual.append(todo[:1])
@@ -772,9 +773,7 @@ def _parse_log_fast(chunk: _Chunk) -> _Parsed:
         order = np.argsort(fields["idx"], kind="stable")
         fields = {k: v[order] for k, v in fields.items()}
     kind = fields["kind"]
-    keep = np.flatnonzero(kind == 0)
-    if keep.size == kind.size:
-        keep = slice(None)
+    keep = slice(None) if not kind.any() else np.flatnonzero(kind == 0)
     views, long_data, bad_hex = _decode_payloads(buf, fields["data_start"][keep], fields["nbytes"][keep])
     if bad_hex.any():  # rare: those lines go to the tolerant path (which will count them as bad)
         keep = np.flatnonzero(kind == 0)
@@ -789,9 +788,9 @@ def _parse_log_fast(chunk: _Chunk) -> _Parsed:
         bus_code=fields["bus_code"][keep],
         bus_names=list(names),
         can_id=fields["can_id"][keep],
-        extended=fields["extended"][keep].astype(bool),
-        fd=fields["fd"][keep].astype(bool),
-        dlc=fields["nbytes"][keep].astype(np.uint8),
+        extended=fields["extended"][keep].astype(bool, copy=False),
+        fd=fields["fd"][keep].astype(bool, copy=False),
+        dlc=fields["nbytes"][keep].astype(np.uint8, copy=False),
         views=views,
         long_data=long_data,
         remote=int((kind == 1).sum()),
@@ -1141,7 +1140,7 @@ def _group_frames(line: np.ndarray, t_ns: np.ndarray, bus_code: np.ndarray, name
 
 def _group_parsed(p: _Parsed) -> GroupedFrames:
     """Group the frames of one parsed chunk (worker side; line numbers relative to the chunk)."""
-    lens = p.dlc.astype(np.int64)
+    lens = p.dlc  # uint8
     if not lens.size or int(lens.max()) <= 12:
         views, mat = p.views.view(np.uint64).reshape(-1, 2), None
     else:
