@@ -7,7 +7,8 @@ DBCs of the decode), ``n2c.choices`` (JSON column -> {value: label}), ``n2c.coun
 
 Encodings (all zstd): `t_ns` delta-encoded (timestamps rise steadily), `bus`, `j1939_sa` and signals of
 at most 12 raw bits dictionary-encoded (few distinct values), wider float signals BYTE_STREAM_SPLIT
-(byte planes compress well and encode fast), wider integer signals plain. Every file is written to a
+(byte planes compress well and encode fast), wider integer signals plain; min/max statistics on every
+column but `bus`. Every file is written to a
 temporary file in the output directory and renamed into place, so no partial file survives a crash.
 
 `write_messages` writes a whole DecodeResult at once; `MessageFiles` appends the tables of a decode in
@@ -107,7 +108,11 @@ def parquet_options(schema: pa.Schema, plan: MessagePlan) -> dict[str, Any]:
             encoding[f.name] = "BYTE_STREAM_SPLIT"
         else:
             encoding[f.name] = "PLAIN"
-    return {"compression": "zstd", "use_dictionary": dictionary, "column_encoding": encoding}
+    # min/max statistics for every column but `bus`: string statistics cost a comparison per row (a
+    # tenth of the write) and say little about a column of a few interface names
+    statistics = [f.name for f in schema if f.name != "bus"]
+    return {"compression": "zstd", "use_dictionary": dictionary, "column_encoding": encoding,
+            "write_statistics": statistics}
 
 
 def _check_names(names) -> None:  # noqa: ANN001
