@@ -643,8 +643,12 @@ class FrameDecoder:
         names = sorted(per_message)
         workers = min(self.workers, len(names))
         if workers > 1 and n >= 50_000:
+            # biggest messages first, so no thread is left with a big one at the end
+            cost = {k: sum(g.count for g in per_message[k]) * (len(targets[k].plan.signals) + 2) for k in names}
             with ThreadPoolExecutor(max_workers=workers, thread_name_prefix="n2c-decode") as pool:
-                messages = dict(zip(names, pool.map(one, names), strict=True))
+                done = dict(zip(sorted(names, key=lambda k: -cost[k]),
+                                pool.map(one, sorted(names, key=lambda k: -cost[k])), strict=True))
+            messages = {k: done[k] for k in names}
         else:
             messages = {k: one(k) for k in names}
 

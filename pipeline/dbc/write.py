@@ -219,6 +219,7 @@ class MessageFiles:
         self.source = source
         self._lock = threading.Lock()
         self._open: dict[str, tuple[pq.ParquetWriter, Path, pa.Schema, dict[str, Any]]] = {}
+        self._chunks: dict[str, int] = {}
 
     def __enter__(self) -> MessageFiles:
         return self
@@ -238,6 +239,7 @@ class MessageFiles:
                 options = parquet_options(at.schema, table.plan)
                 entry = (pq.ParquetWriter(tmp, at.schema, **options), tmp, at.schema, options)
                 self._open[table.name] = entry
+            self._chunks[table.name] = self._chunks.get(table.name, 0) + 1
         writer, _, schema, _ = entry
         if not at.schema.equals(schema, check_metadata=False):
             raise ValueError(f"{table.name}: chunk schema {at.schema} differs from the first chunk's {schema}")
@@ -255,7 +257,8 @@ class MessageFiles:
                 final = schema.with_metadata(_file_meta(name, total, total.counts, self.dbc_sha256, self.source))
                 if total.resort:
                     (resort or _resort_by_time)(tmp, tmp, options)
-                _replace_footer(tmp, final, options)
+                if self._chunks[name] > 1 or not final.equals(schema, check_metadata=True):
+                    _replace_footer(tmp, final, options)  # (one chunk: its metadata is already the total)
                 written[name] = self.out / f"{name}.parquet"
             for name in sorted(self._open):
                 os.replace(self._open[name][1], written[name])
