@@ -599,7 +599,7 @@ class FrameDecoder:
     `decode` takes a frames table; `decode_grouped` takes frames the reader already grouped by key
     (pipeline.frames.candump.GroupedFrames: the candump fast path, no frames table in between). Both give
     the same result for the same frames. `workers` threads decode messages in parallel (numpy releases the
-    GIL in its array operations).
+    GIL in its array operations); by default one more than there are cores.
     """
 
     def __init__(self, dbcs: BusDbcs | LoadedDbc | Database | Mapping[str, Any], *, j1939: bool = False,
@@ -607,7 +607,8 @@ class FrameDecoder:
         self.bus_dbcs = as_bus_dbcs(dbcs)
         self.j1939 = j1939
         self.allow_truncated = allow_truncated
-        self.workers = workers if workers is not None else max(1, min(4, os.cpu_count() or 1))
+        # one thread more than cores: while one writes (pyarrow, no GIL) the others keep numpy busy
+        self.workers = workers if workers is not None else min(4, (os.cpu_count() or 1) + 1)
         self._resolver = _Resolver(self.bus_dbcs, j1939)
         self._seen_warnings = 0
         self.totals = DecodeTotals(j1939=j1939, allow_truncated=allow_truncated, warnings=list(self.bus_dbcs.warnings))

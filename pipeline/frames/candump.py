@@ -485,14 +485,19 @@ def _time_10_6(rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     Seconds: digits 1..8 as one SWAR lane, then digits 9..10 by table; microseconds: bytes 11..18
     (``.dddddd)``) as one lane with the '.' and ')' (checked by the header test) counted as '0'.
     """
-    sec8, bad_a = _swar_digits(rows[:, 1:9].view("<u8")[:, 0])
+    lane_a = rows[:, 1:9].view("<u8")[:, 0]
+    if lane_a.shape[0] and bool((lane_a == lane_a[0]).all()):  # the top 8 digits change every 100 s
+        v, b = _swar_digits(lane_a[:1].copy())
+        sec8, bad_a = v[0], b[0]
+    else:
+        sec8, bad_a = _swar_digits(lane_a)
     lane = rows[:, 11:19].view("<u8")[:, 0] & _U64(0x00FFFFFFFFFFFF00)
     lane |= _U64(0x3000000000000030)
     us10, bad_b = _swar_digits(lane)  # microseconds x 10
     d2 = np.take(_DECPAIR, rows[:, 9:11].view("<u2")[:, 0])
-    sec = sec8 * _U64(100)
-    sec += d2
-    ok = ((bad_a | bad_b) == 0) & (d2 != 0xFFFF) & (sec <= _U64(_MAX_SEC))
+    sec = d2.astype(_U64)
+    sec += sec8 * _U64(100)
+    ok = ((bad_b | bad_a) == 0) & (d2 != 0xFFFF) & (sec <= _U64(_MAX_SEC))
     t = sec * _U64(_NS)
     t += us10 * _U64(100)
     t[~ok] = 0
