@@ -228,3 +228,30 @@ def test_bad_input_is_a_clear_error_and_writes_nothing(tmp_path, setup):
     with pytest.raises(FrameReadError, match="junk.log: no line parses as a candump log"):
         decode_files([junk], dbcs, tmp_path / "out", fmt="candump", chunk_frames=10)
     assert list((tmp_path / "out").iterdir()) == []
+
+
+def test_j1939_source_addresses_merge_like_the_table_path(tmp_path, monkeypatch):
+    """One PGN from several source addresses: several keys per message, merged in file order, with j1939_sa."""
+    db = Database([Message(0x18FEF100, "EEC1", 8, [Signal("rpm", 24, 16, conversion=BaseConversion.factory(0.125, 0))],
+                           is_extended_frame=True)])
+    dbc = tmp_path / "j.dbc"
+    dbc.write_text(db.as_dbc_string())
+    rng = random.Random(3)
+    msgs, t = [], T0
+    for _ in range(3000):
+        t += rng.uniform(1e-5, 1e-3)
+        fid = 0x18FEF100 | rng.choice([0x00, 0x17, 0x3D]) | (rng.choice([3, 6]) << 26)  # priority, SA vary
+        msgs.append(can.Message(timestamp=t, channel="can0", arbitration_id=fid & 0x1FFFFFFF, is_extended_id=True,
+                                data=bytes(rng.randrange(256) for _ in range(8))))
+    log = tmp_path / "j.log"
+    _write_log(log, msgs, rng)
+    dbcs = load_dbcs([str(dbc)])
+    monkeypatch.setattr(candump, "_CHUNK_BYTES", 4096)
+    out = decode_files([log], dbcs, tmp_path / "chunked", j1939=True, chunk_frames=300)
+    frames, _ = read_inputs([log])
+    res = decode_frames(frames, dbcs, j1939=True)
+    write_messages(res, tmp_path / "table", dbc_sha256=dbcs.sha256, source=str(log))
+    _assert_same_files(tmp_path / "chunked", tmp_path / "table")
+    assert out.summary == summary_dict(res)
+    got = pl.read_parquet(tmp_path / "chunked" / "EEC1.parquet")
+    assert sorted(got["j1939_sa"].unique().to_list()) == [0x00, 0x17, 0x3D] and got.height == len(msgs)
