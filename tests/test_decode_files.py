@@ -121,6 +121,7 @@ def _files(out: Path) -> dict[str, tuple[pl.DataFrame, dict, dict]]:
     got = {}
     for p in sorted(out.iterdir()):
         assert p.suffix == ".parquet" and not p.name.startswith("."), p  # no temporary files left
+        assert p.stat().st_mode & 0o777 == 0o644, oct(p.stat().st_mode)  # readable, like pipeline.atomic's
         schema = pq.read_schema(p)
         fields = {f.name: dict(f.metadata or {}) for f in schema}
         got[p.name] = (pl.read_parquet(p), dict(schema.metadata), fields)

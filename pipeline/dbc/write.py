@@ -22,7 +22,6 @@ import json
 import os
 import re
 import struct
-import tempfile
 import threading
 from collections.abc import Callable, Mapping
 from concurrent.futures import ThreadPoolExecutor
@@ -32,6 +31,7 @@ from typing import Any
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from pipeline.atomic import temp_path, write_atomic
 from pipeline.dbc.decode import DecodeResult, DecodeTotals, MessageCounts, MessageTable, MessageTotal
 from pipeline.dbc.plan import MessagePlan
 
@@ -121,27 +121,13 @@ def _check_names(names) -> None:  # noqa: ANN001
             raise ValueError(f"message name {name!r} is not usable as a file name")
 
 
-def _temp_path(out: Path, name: str) -> Path:
-    fd, tmp = tempfile.mkstemp(prefix=f".{name}.", suffix=".parquet.tmp", dir=out)
-    os.close(fd)
-    return Path(tmp)
-
-
 def write_message_file(table: MessageTable, out_dir: str | os.PathLike[str], *,
                        dbc_sha256: Mapping[str, str] | None = None, source: str = "") -> Path:
     """Write one decoded message to `<out_dir>/<name>.parquet` atomically (temp file, then rename)."""
-    out = Path(out_dir)
     _check_names([table.name])
     at = message_arrow_table(table, dbc_sha256=dbc_sha256, source=source)
-    path = out / f"{table.name}.parquet"
-    tmp = _temp_path(out, table.name)
-    try:
-        pq.write_table(at, tmp, **parquet_options(at.schema, table.plan))
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-    return path
+    options = parquet_options(at.schema, table.plan)
+    return write_atomic(Path(out_dir) / f"{table.name}.parquet", lambda tmp: pq.write_table(at, tmp, **options))
 
 
 def write_messages(
@@ -235,7 +221,7 @@ class MessageFiles:
         with self._lock:
             entry = self._open.get(table.name)
             if entry is None:
-                tmp = _temp_path(self.out, table.name)
+                tmp = temp_path(self.out / f"{table.name}.parquet")
                 options = parquet_options(at.schema, table.plan)
                 entry = (pq.ParquetWriter(tmp, at.schema, **options), tmp, at.schema, options)
                 self._open[table.name] = entry
@@ -261,7 +247,9 @@ class MessageFiles:
                     _replace_footer(tmp, final, options)  # (one chunk: its metadata is already the total)
                 written[name] = self.out / f"{name}.parquet"
             for name in sorted(self._open):
-                os.replace(self._open[name][1], written[name])
+                tmp = self._open[name][1]
+                os.chmod(tmp, 0o644)  # as pipeline.atomic does: mkstemp files are private (0600)
+                os.replace(tmp, written[name])
         except BaseException:
             self.abort()
             raise
