@@ -3,7 +3,11 @@
 Frames are grouped by (bus, id, extended); each message's payloads become a uint8 matrix [n, width] and
 every signal is pulled out with uint64 bit arithmetic over whole columns (a Python loop runs per message
 and per signal, never per frame). Values equal ``db.decode_message(id, data, decode_choices=False)``
-for every frame cantools decodes. Frames cantools refuses are handled like this, and always counted:
+for every frame cantools decodes. `decode_frames` decodes one frames table; `FrameDecoder` decodes a
+recording in chunks (frames tables, or frames the candump reader grouped already) with shared message
+names, warnings and totals (`DecodeTotals`), messages in parallel threads, each handed to an optional
+sink (the Parquet writer) as soon as it is done. Frames cantools refuses are handled like this, and
+always counted:
 
 * payload shorter than the DBC length: dropped (cantools raises), or with ``allow_truncated=True`` decoded
   like ``decode_message(..., allow_truncated=True)``: signals not fully inside the payload are null;

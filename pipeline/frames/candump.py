@@ -1,12 +1,18 @@
 """Vectorised readers for can-utils' candump text: the ``-l``/``-L`` log format and the console format.
 
 The log reader is n2c's hot path and never loops over lines in Python. The file is read in chunks
-of a few MiB cut at newlines; in each chunk the lines that share a header layout (timestamp widths
-and interface name, usually all of them) are parsed together with numpy: one fixed-width gather
-per line fetches the header, timestamps are converted eight digits at a time in uint64 lanes, and
-payloads are decoded two hex digits per table lookup straight into Arrow binary views. Lines in
-any other layout (padded interface names, tabs, dotted data, ...) fall through to a tolerant polars
-regex pass that accepts what can-utils' ``parse_canframe`` accepts and counts everything else as bad.
+of 2 MiB cut at newlines, parsed by a pool of threads (numpy releases the GIL in its array operations);
+in each chunk the lines that share a header layout (timestamp widths and interface name, usually all of
+them) are parsed together with numpy: one fixed-width gather per line fetches the header, timestamps
+are converted eight digits at a time in uint64 lanes, and payloads are decoded two hex digits per table
+lookup straight into Arrow binary views. Lines in any other layout (padded interface names, tabs,
+dotted data, ...) fall through to a tolerant polars regex pass that accepts what can-utils'
+``parse_canframe`` accepts and counts everything else as bad.
+
+`read_candump_log` gives one frames table; `CandumpLogChunks` (`iter_candump_log`) the same frames as
+tables of a bounded size, or, with ``grouped=True``, as `GroupedFrames` sorted by (bus, id) in the
+parsing threads, which FrameDecoder.decode_grouped decodes without a frames table in between. Line
+numbers, reports and back-in-time counts are file-global in every mode.
 
 The console reader parses candump's screen output (``candump -ta/-tA/-td/-tz``, ``-x``, ``-a``,
 ``-8``, ``-e``, ``-c``) with polars regexes.
