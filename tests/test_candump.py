@@ -723,7 +723,12 @@ def test_log_chunks_concatenate_to_the_whole_read(pycan_log, monkeypatch):
             assert p.first[g] == p.line[a] and (p.line[a:b][1:] > p.line[a:b][:-1]).all()
             for k in range(a, b):
                 n = int(p.lens[k])
-                raw = p.views[k].view(np.uint8)[4 : 4 + n] if p.views is not None else p.mat[k, :n]
+                if p.views is None:
+                    raw = p.mat[k, :n]
+                elif p.views.ndim == 1:  # classic CAN: the payload as one 8-byte word
+                    raw = p.views[k : k + 1].view(np.uint8)[:n]
+                else:
+                    raw = p.views[k].view(np.uint8)[4 : 4 + n]
                 rows.append((int(p.line[k]), int(p.t_ns[k]), bus, fid, ext, bytes(raw)))
     rows.sort()
     assert [r[1:] for r in rows] == list(whole.select("t_ns", "bus", "id", "extended", "data").iter_rows())

@@ -506,10 +506,11 @@ def _grouped_groups(parts: Iterable[Any]) -> tuple[list[_Group], int]:
 
 
 def _as_matrix(views: np.ndarray | None, mat: np.ndarray | None, width: int) -> np.ndarray:
-    """Payload bytes [n, >= width] from inline views or a zero-padded matrix (row-contiguous, maybe strided)."""
+    """Payload bytes [n, >= width] from inline views ([n, 2] uint64), 8-byte payload words ([n] uint64)
+    or a zero-padded matrix; the result may be a strided view (rows apart, bytes of a row contiguous)."""
     if views is not None:
-        inline = views.view(np.uint8).reshape(-1, 16)[:, 4:16]
-        if width <= _INLINE:
+        inline = views.view(np.uint8).reshape(-1, 8) if views.ndim == 1 else views.view(np.uint8).reshape(-1, 16)[:, 4:16]
+        if width <= inline.shape[1]:
             return inline
         mat = inline
     assert mat is not None
@@ -539,7 +540,7 @@ def _message_arrays(groups: list[_Group], width: int):  # noqa: ANN202
     lens = cat([x[2] for x in loaded])
     keys = {(g.bus, g.frame_id & 0xFF) for g in groups}
     which = cat([np.full(g.count, i, np.int64) for i, g in enumerate(groups)]) if len(keys) > 1 else None
-    if all(x[3] is not None for x in loaded):
+    if all(x[3] is not None and x[3].ndim == loaded[0][3].ndim for x in loaded):
         return t, lens, cat([x[3] for x in loaded]), None, which
     w = max(width, *(x[4].shape[1] for x in loaded if x[4] is not None))
     return t, lens, None, cat([_as_matrix(x[3], x[4], w)[:, :w] for x in loaded]), which

@@ -1062,8 +1062,9 @@ class GroupedFrames:
     ``bounds[g]:bounds[g+1]`` of every array, its frames in file order. What FrameDecoder.decode_grouped
     takes: the frames reach the decoder without a frames table or a string group-by in between.
 
-    `first` holds each group's first line number; payloads are either inline Arrow binary views
-    (`views`, [n, 2] uint64, when every payload has <= 12 bytes) or a zero-padded byte matrix (`mat`).
+    `first` holds each group's first line number; payloads are either the first 8 bytes as one
+    little-endian word (`views`, [n] uint64, when every payload has <= 8 bytes: classic CAN), or inline
+    Arrow binary views (`views`, [n, 2] uint64, <= 12 bytes), or a zero-padded byte matrix (`mat`).
     """
 
     keys: list[tuple[str, int, bool]]
@@ -1152,7 +1153,13 @@ def _group_frames(line: np.ndarray, t_ns: np.ndarray, bus_code: np.ndarray, name
 def _group_parsed(p: _Parsed) -> GroupedFrames:
     """Group the frames of one parsed chunk (worker side; line numbers relative to the chunk)."""
     lens = p.dlc  # uint8
-    if not lens.size or int(lens.max()) <= 12:
+    longest = int(lens.max()) if lens.size else 0
+    if longest <= 8:  # classic CAN: the payload bytes as one word (half the memory of a view)
+        v = p.views.view(np.uint64).reshape(-1, 2)
+        word = v[:, 0] >> _U64(32)
+        word |= v[:, 1] << _U64(32)
+        views, mat = word, None
+    elif longest <= 12:
         views, mat = p.views.view(np.uint64).reshape(-1, 2), None
     else:
         views, mat = None, _views_payloads(p.views, p.long_data, lens, int(lens.max()))
