@@ -5,7 +5,8 @@ about 0.5 s before the first frame is read; python-can itself costs ~60 ms and c
 for ``cantools.tester``. `preload_can_without_mf4()` imports cantools with its tester made lazy and
 arranges that python-can, whenever something does import it, comes without asammdf, so a process that
 reads no BLF/ASC/TRC/MF4 file pays for neither; `mf4_module()` restores python-can's MF4 support on demand.
-Library users who import `pipeline` are not affected.
+It also tunes CPython's garbage collector for a batch process (`tune_gc_for_batch`). Library users who
+import `pipeline` are not affected.
 
 `polars_from_arrow` / `polars_from_numpy` hand Arrow buffers to polars through the Arrow C data
 interface, zero-copy: `pl.from_arrow` would import pyarrow.compute, `pl.Series(ndarray)` numpy.ma, and
@@ -14,6 +15,8 @@ interface, zero-copy: `pl.from_arrow` would import pyarrow.compute, `pl.Series(n
 
 from __future__ import annotations
 
+import atexit
+import gc
 import importlib
 import importlib.machinery
 import sys
@@ -73,8 +76,33 @@ class _LazyTester(ModuleType):
         return getattr(real, name)
 
 
+_GC_GEN0 = 20_000
+_gc_tuned = False
+
+
+def tune_gc_for_batch() -> None:
+    """Garbage-collector settings for n2c's own short-lived batch processes (idempotent).
+
+    Importing polars, pyarrow, numpy and cantools creates a few hundred thousand long-lived objects and
+    almost no cyclic garbage (numpy arrays are not even tracked): collecting generation 0 every 20 000
+    container allocations instead of 700 saves ~140 collections (~20 ms) per run, and skipping the final
+    collection at exit (a traversal of every object, ~50 ms; the OS takes the memory back anyway)
+    shortens every command by as much. Objects are still freed by reference counting as usual.
+    """
+    global _gc_tuned
+    if _gc_tuned:
+        return
+    _gc_tuned = True
+    g0, g1, g2 = gc.get_threshold()
+    if g0:  # 0: collection disabled by the user; leave it so
+        gc.set_threshold(max(g0, _GC_GEN0), g1, g2)
+    atexit.register(gc.freeze)  # registered before the heavy imports: runs after their exit handlers
+
+
 def preload_can_without_mf4() -> None:
-    """Import cantools (tester lazy) and make any later `import can` hide asammdf (no-op if either is loaded)."""
+    """Import cantools (tester lazy) and make any later `import can` hide asammdf (no-op if either is loaded);
+    tune the garbage collector for a batch process (tune_gc_for_batch)."""
+    tune_gc_for_batch()
     if "can" in sys.modules or "asammdf" in sys.modules or "cantools" in sys.modules:
         return
     if not any(isinstance(f, _CanWithoutMf4Finder) for f in sys.meta_path):

@@ -256,3 +256,29 @@ def test_j1939_source_addresses_merge_like_the_table_path(tmp_path, monkeypatch)
     assert out.summary == summary_dict(res)
     got = pl.read_parquet(tmp_path / "chunked" / "EEC1.parquet")
     assert sorted(got["j1939_sa"].unique().to_list()) == [0x00, 0x17, 0x3D] and got.height == len(msgs)
+
+
+def test_process_start_up_defers_python_can_pandas_and_asammdf():
+    """What `n2c decode` start-up leaves out: python-can (until cantools.tester or a BLF/ASC/TRC/MF4 reader
+    needs it, then without asammdf), pandas and pyarrow.compute (the Arrow -> polars hand-off avoids them)."""
+    import subprocess
+    import sys
+
+    code = """
+import gc, sys
+from pipeline._startup import polars_from_numpy, preload_can_without_mf4
+preload_can_without_mf4()
+assert "cantools" in sys.modules and "can" not in sys.modules
+import numpy as np
+s = polars_from_numpy(np.arange(5), "x", valid=np.array([1, 1, 0, 1, 1], bool))
+assert s.name == "x" and s.to_list() == [0, 1, None, 3, 4]
+assert "pandas" not in sys.modules and "pyarrow.compute" not in sys.modules and "numpy.ma" not in sys.modules
+import cantools
+assert cantools.tester.Tester.__name__ == "Tester"  # the lazy tester loads on first use ...
+assert "can" in sys.modules and "asammdf" not in sys.modules  # ... and python-can comes without asammdf
+assert gc.get_threshold()[0] >= 20000
+print("ok")
+"""
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         cwd=Path(__file__).resolve().parents[1])
+    assert out.returncode == 0 and out.stdout.strip() == "ok", out.stderr
