@@ -282,3 +282,25 @@ print("ok")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          cwd=Path(__file__).resolve().parents[1])
     assert out.returncode == 0 and out.stdout.strip() == "ok", out.stderr
+
+
+def test_decoding_leaves_no_reference_cycles(setup, tmp_path, monkeypatch):
+    """Decoded columns must be freed by reference counting as each chunk is done: a reference cycle (say, a
+    recursive closure holding them) would keep every chunk alive until the cyclic collector happens to run."""
+    import gc
+
+    d, log, bad, dbcs = setup
+    monkeypatch.setattr(candump, "_CHUNK_BYTES", 8192)
+    gc.collect()
+    gc.disable()
+    gc.set_debug(gc.DEBUG_SAVEALL)
+    try:
+        decode_files([log], dbcs, tmp_path / "o", chunk_frames=500)
+        gc.collect()
+        ours = [o for o in gc.garbage
+                if callable(o) and getattr(o, "__module__", "") and o.__module__.startswith("pipeline")]
+    finally:
+        gc.set_debug(0)
+        gc.garbage.clear()
+        gc.enable()
+    assert ours == [], [getattr(o, "__qualname__", o) for o in ours]

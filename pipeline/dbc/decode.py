@@ -222,6 +222,46 @@ def _and(a: np.ndarray | None, b: np.ndarray | None) -> np.ndarray | None:
     return a & b
 
 
+class _Presence:
+    """Where each signal of a message is decoded, filled in by walking its multiplex tree (_walk)."""
+
+    def __init__(self, n: int, signals: int, values: list[np.ndarray], avail: list[np.ndarray | None]) -> None:
+        self.values, self.avail = values, avail
+        self.everywhere = np.ones(n, dtype=bool)
+        self.present: list[np.ndarray | None] = [None] * signals  # rows where the signal is decoded
+        self.full: list[bool] = [False] * signals  # decoded in every row
+        self.unknown = np.zeros(n, dtype=bool)
+        self.undecodable = np.zeros(n, dtype=bool)
+
+
+def _walk(node: CodecPlan, reach: np.ndarray | None, st: _Presence) -> None:
+    """Mark the rows `reach` (None: all) of the node's signals as present and recurse into its muxes.
+
+    A module-level function, not a closure: a recursive closure is a reference cycle that would keep the
+    decoded columns alive until the cyclic garbage collector runs.
+    """
+    if not node.cantools_ok:
+        st.undecodable |= st.everywhere if reach is None else reach
+    for i in node.signals:
+        r = _and(reach, st.avail[i])
+        if r is None:
+            st.full[i] = True
+        elif not st.full[i]:
+            st.present[i] = r.copy() if st.present[i] is None else (st.present[i] | r)
+    for mux in node.muxes:
+        mreach = _and(reach, st.avail[mux.signal])
+        keys, ok = _mux_numbers(st.values[mux.signal])
+        valid = _isin(keys, mux.valid_ids)
+        if ok is not None:
+            valid &= ok
+        st.unknown |= ~valid if mreach is None else (mreach & ~valid)
+        for ids, child in mux.branches:
+            sel = _isin(keys, ids)
+            if ok is not None:
+                sel &= ok
+            _walk(child, sel if mreach is None else (mreach & sel), st)
+
+
 def decode_matrix(plan: MessagePlan, mat: np.ndarray, nbytes: np.ndarray) -> tuple[dict[str, Any], dict[str, int]]:
     """Decode all rows of a payload matrix [n, plan.width]: column -> values (numpy/arrow, nulls where absent).
 
@@ -237,36 +277,10 @@ def decode_matrix(plan: MessagePlan, mat: np.ndarray, nbytes: np.ndarray) -> tup
         values.append(scale_values(s, raw_values(s, extract_raw(s, win))))
         avail.append(None if s.need_bits <= min_bits else (nbytes.astype(np.int64) * 8 >= s.need_bits))
 
-    everywhere = np.ones(n, dtype=bool)
-    present: list[np.ndarray | None] = [None] * len(plan.signals)  # rows where the signal is decoded
-    full: list[bool] = [False] * len(plan.signals)  # decoded in every row
-    unknown = np.zeros(n, dtype=bool)
-    undecodable = np.zeros(n, dtype=bool)
-
-    def walk(node: CodecPlan, reach: np.ndarray | None) -> None:
-        if not node.cantools_ok:
-            undecodable[...] |= everywhere if reach is None else reach
-        for i in node.signals:
-            r = _and(reach, avail[i])
-            if r is None:
-                full[i] = True
-            elif not full[i]:
-                present[i] = r.copy() if present[i] is None else (present[i] | r)
-        for mux in node.muxes:
-            mreach = _and(reach, avail[mux.signal])
-            keys, ok = _mux_numbers(values[mux.signal])
-            valid = _isin(keys, mux.valid_ids)
-            if ok is not None:
-                valid &= ok
-            bad = ~valid if mreach is None else (mreach & ~valid)
-            unknown[...] |= bad
-            for ids, child in mux.branches:
-                sel = _isin(keys, ids)
-                if ok is not None:
-                    sel &= ok
-                walk(child, sel if mreach is None else (mreach & sel))
-
-    walk(plan.root, None)
+    state = _Presence(n, len(plan.signals), values, avail)
+    _walk(plan.root, None, state)
+    everywhere, present, full = state.everywhere, state.present, state.full
+    unknown, undecodable = state.unknown, state.undecodable
 
     out: dict[str, Any] = {}
     for i, s in enumerate(plan.signals):

@@ -320,6 +320,7 @@ def compile_message(msg: Message) -> MessagePlan:
 
     mux_cache: dict[str, MuxPlan | None] = {}
     all_ok = [True]
+    calls: dict[str, Any] = {}  # node <-> mux recursion
 
     def node(members: list[int], stack: tuple[str, ...]) -> CodecPlan:
         ok = _cantools_can_unpack([signals[i] for i in members], length)
@@ -327,7 +328,7 @@ def compile_message(msg: Message) -> MessagePlan:
         muxes = []
         for i in members:
             if signals[i].is_multiplexer and i in index_of:
-                mp = mux(i, stack)
+                mp = calls["mux"](i, stack)
                 if mp is not None:
                     muxes.append(mp)
         return CodecPlan(signals=tuple(index_of[i] for i in members if i in index_of), cantools_ok=ok,
@@ -350,12 +351,14 @@ def compile_message(msg: Message) -> MessagePlan:
         groups: dict[tuple[int, ...], list[int]] = {}
         for k in sorted(ids):
             groups.setdefault(tuple(j for j in children if k in child_ids.get(j, ())), []).append(k)
-        branches = tuple((tuple(k), node(list(members), (*stack, name))) for members, k in groups.items())
+        branches = tuple((tuple(k), calls["node"](list(members), (*stack, name))) for members, k in groups.items())
         plan = MuxPlan(signal=index_of[i], branches=branches, valid_ids=tuple(sorted(ids)))
         mux_cache[name] = plan
         return plan
 
+    calls.update(node=node, mux=mux)
     root = node([i for i, s in enumerate(signals) if s.multiplexer_signal is None], ())
+    calls.clear()  # the two closures reach each other through `calls`: break that cycle for reference counting
     if not all_ok[0]:
         warnings.append(
             "cantools cannot decode some frames of this message (overlapping signals or signals past its "
