@@ -11,7 +11,7 @@ from bench import dataset_bench, decode_bench, sim_bench, timeline_bench
 
 def main() -> int:
     results = {
-        "decode": decode_bench.main(sys.argv[1:]),
+        "decode": decode_bench.main(sys.argv[1:] or ["--repeat", "3"]),
         "dataset": dataset_bench.main(),
         "timeline": timeline_bench.main([]),
         "simulate": sim_bench.main(),

@@ -19,7 +19,7 @@ def _fmt_int(n: int) -> str:
     return f"{n:,}"
 
 
-def _progress(total: int, desc: str, enabled: bool):
+def _progress(total: int | None, desc: str, enabled: bool):
     """A tqdm bar on stderr for long work (disabled for short inputs or when asked)."""
     from tqdm import tqdm
 
@@ -68,7 +68,7 @@ def cmd_decode(args: argparse.Namespace) -> int:
     dbcs = _load_dbcs(args.dbc)
     for w in dbcs.warnings:
         print(f"warning: {w}", file=sys.stderr)
-    bar = _progress(3, "decode", enabled=big and not args.quiet)
+    bar = _progress(None, "decode", enabled=big and not args.quiet)
 
     def step(name: str) -> None:
         if name != "read":
@@ -77,7 +77,7 @@ def cmd_decode(args: argparse.Namespace) -> int:
 
     try:
         out = decode_files(paths, dbcs, Path(args.out), fmt=args.format, period_s=args.period, tz=args.tz,
-                           j1939=args.j1939, progress=step)
+                           j1939=args.j1939, progress=step, chunk_frames=args.chunk_frames)
     except _frame_errors() as exc:
         raise CliError(str(exc)) from exc
     bar.update(1)
@@ -209,6 +209,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, metavar="DIR", help="output directory: DIR/<MESSAGE>.parquet")
     p.add_argument("--j1939", action="store_true", help="match messages by J1939 PGN")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--chunk-frames", type=int, default=5_000_000, metavar="N",
+                   help="decode candump logs N frames at a time (memory grows with N, not the file)")
     _add_input_options(p)
     p.set_defaults(func=cmd_decode)
 

@@ -147,8 +147,7 @@ def decode_files(paths: list[Path], dbcs, out_dir: Path, *, fmt: str = "auto", p
     tick("read")
     with MessageFiles(out_dir, dbc_sha256=dbcs.sha256, source=label) as files:
         for i, frames in enumerate(_prefetch(tables())):
-            if i == 0:
-                tick("decode")
+            tick(f"decode chunk {i + 1}")
             if isinstance(frames, pl.DataFrame):
                 decoder.decode(frames, sink=files.add)
             else:
