@@ -14,6 +14,8 @@ $(STAMP): pyproject.toml
 	# torch first, by exact version, so pip takes the CPU wheel and never a CUDA build
 	$(BIN)/python -m pip install --quiet torch==2.13.0
 	$(BIN)/python -m pip install --quiet -e '.[dev]'
+	# byte-compile the editable package as pip does for installed ones (start-up of every n2c command)
+	$(BIN)/python -m compileall -q pipeline stages bench
 	touch $(STAMP)
 
 # `make repro PROFILE=paper` applies profiles/paper.yaml to params.yaml first (git checkout params.yaml to undo)
