@@ -12,6 +12,7 @@ simulate:
     camera: {width: 64, height: 32}
   recording:
     camera: {width: 64, height: 32}
+    render_workers: 2               # exercise the camera's process pool from the real stage script
 frames:
   width: 32
   height: 16

@@ -1,4 +1,4 @@
-"""DVC stage `simulate`: the embedded default data (simulated KIA Soul EV drives + a Udacity-format drive)."""
+"""DVC stage `simulate`: the embedded default data (simulated KIA Soul EV drives + Udacity-format drives)."""
 
 import sys
 
@@ -8,17 +8,22 @@ from _params import ROOT, params
 from pipeline.sim.recorder import DriveSpec, RecordingParams, simulate_and_record, simulate_udacity
 from pipeline.vehicles import load_vehicle
 
-p = params()["simulate"]
-vehicle = load_vehicle(ROOT / p["kia_vehicle"])
-rec = RecordingParams.from_dict(p["recording"])
-for name, spec in p["kia"].items():
-    meta = simulate_and_record(name, DriveSpec.from_dict(name, spec), vehicle, rec,
-                               ROOT / "data/raw/kia" / name, dataset="kia", dt_s=p["dt_s"])
-    print(f"kia/{name}: {meta['duration_s']:.0f} s, {meta['distance_m']:.0f} m, "
-          f"{meta['can']['lines_written']:,} CAN lines, {meta['camera']['frames']} frames", file=sys.stderr)
 
-mkz = yaml.safe_load((ROOT / p["udacity_vehicle"]).read_text())["constants"]
-for name, spec in p.get("udacity", {}).items():
-    meta = simulate_udacity(name, DriveSpec.from_dict(name, spec), mkz, p["udacity_export"],
-                            ROOT / "data/raw/udacity" / name, dt_s=p["dt_s"])
-    print(f"udacity/{name}: {meta['duration_s']:.0f} s (Udacity export format)", file=sys.stderr)
+def main() -> None:
+    p = params()["simulate"]
+    vehicle = load_vehicle(ROOT / p["kia_vehicle"])
+    rec = RecordingParams.from_dict(p["recording"])
+    for name, spec in p["kia"].items():
+        meta = simulate_and_record(name, DriveSpec.from_dict(name, spec), vehicle, rec,
+                                   ROOT / "data/raw/kia" / name, dataset="kia", dt_s=p["dt_s"])
+        print(f"kia/{name}: {meta['duration_s']:.0f} s, {meta['distance_m']:.0f} m, "
+              f"{meta['can']['lines_written']:,} CAN lines, {meta['camera']['frames']} frames", file=sys.stderr)
+    mkz = yaml.safe_load((ROOT / p["udacity_vehicle"]).read_text())["constants"]
+    for name, spec in p.get("udacity", {}).items():
+        meta = simulate_udacity(name, DriveSpec.from_dict(name, spec), mkz, p["udacity_export"],
+                                ROOT / "data/raw/udacity" / name, dt_s=p["dt_s"])
+        print(f"udacity/{name}: {meta['duration_s']:.0f} s (Udacity export format)", file=sys.stderr)
+
+
+if __name__ == "__main__":  # the camera renderer's worker processes import this module
+    main()

@@ -33,7 +33,11 @@ def _render(args: tuple[np.ndarray, np.ndarray, np.ndarray, CameraParams, int]) 
 
 
 def default_workers(n_frames: int) -> int:
-    """One process per core for long drives; in-process for short ones (a worker costs ~1 s to start)."""
+    """One process per core for long drives; in-process for short ones (a worker costs ~1 s to start).
+
+    Worker processes are spawned: they import the `__main__` module, so a script that renders must keep
+    its work under `if __name__ == "__main__":`.
+    """
     return 1 if n_frames < 1500 else max(1, min(os.cpu_count() or 1, 8))
 
 
