@@ -8,12 +8,15 @@ from pathlib import Path
 
 import yaml
 
-ROOT = Path(__file__).resolve().parents[1]
+# Stages run from the repository root with repo-relative paths, so what they record (sources in reports and
+# Parquet metadata) is the same on every machine.
+os.chdir(Path(__file__).resolve().parents[1])
+ROOT = Path(".")
 
 
 def params() -> dict:
     """The active parameter set (params.yaml; a profile is a complete copy of it, see profiles/)."""
-    path = Path(os.environ.get("N2C_PARAMS", ROOT / "params.yaml"))
+    path = Path(os.environ.get("N2C_PARAMS", "params.yaml"))
     with open(path, encoding="utf-8") as fh:
         return yaml.safe_load(fh)
 
