@@ -284,7 +284,7 @@ def encode_payloads(
     return payload
 
 
-def _binary_series(payload: np.ndarray) -> pl.Series:
+def binary_series(payload: np.ndarray) -> pl.Series:
     """An (n, width) uint8 matrix as a polars Binary column, without a Python loop."""
     n, length = payload.shape
     fixed = pa.FixedSizeBinaryArray.from_buffers(
@@ -326,7 +326,7 @@ def encode_frames(
             "extended": pl.Series("extended", np.full(n, bool(message.is_extended_frame)), dtype=pl.Boolean),
             "fd": pl.Series("fd", np.full(n, bool(message.is_fd)), dtype=pl.Boolean),
             "dlc": pl.Series("dlc", np.full(n, message.length, dtype=np.uint8), dtype=pl.UInt8),
-            "data": _binary_series(payload),
+            "data": binary_series(payload),
         },
         schema=FRAMES_SCHEMA,
     )

@@ -26,6 +26,7 @@ from pipeline import __version__
 from pipeline.atomic import write_bytes_atomic
 from pipeline.sim.camera import CameraParams, Lighting
 from pipeline.sim.can_encode import (
+    binary_series,
     candump_lines,
     clip_to_signal_ranges,
     concat_frames,
@@ -171,7 +172,7 @@ def encode_can(result: SimResult, vehicle: Vehicle, rec: RecordingParams, rng: n
                 "t_ns": times, "bus": ["can0"] * len(times), "id": np.full(len(times), fid, np.uint32),
                 "extended": np.zeros(len(times), bool), "fd": np.zeros(len(times), bool),
                 "dlc": np.full(len(times), length, np.uint8),
-                "data": pl.Series([bytes(r) for r in payload], dtype=pl.Binary),
+                "data": binary_series(payload),
             }))
     return concat_frames(tables), clipped
 
