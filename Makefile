@@ -26,7 +26,9 @@ repro: $(STAMP)
 test: $(STAMP)
 	$(BIN)/python -m pytest -q
 
+# byte-compile first: the decode bench times whole processes, as an installed n2c runs them
 bench: $(STAMP)
+	$(BIN)/python -m compileall -q pipeline stages bench
 	$(BIN)/python -m bench
 
 lint: $(STAMP)

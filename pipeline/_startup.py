@@ -11,6 +11,10 @@ import `pipeline` are not affected.
 `polars_from_arrow` / `polars_from_numpy` hand Arrow buffers to polars through the Arrow C data
 interface, zero-copy: `pl.from_arrow` would import pyarrow.compute, `pl.Series(ndarray)` numpy.ma, and
 `pa.array(ndarray)` pandas (~0.25 s together), none of which a decode needs.
+
+`lazy_import("polars")` is a module object that imports polars on first attribute access (the
+scientific-Python SPEC 1 pattern): the candump -> Parquet path (`n2c decode`) is numpy + pyarrow only,
+and importing polars would be a third of that whole process on a 2-core machine.
 """
 
 from __future__ import annotations
@@ -60,6 +64,30 @@ class _CanWithoutMf4Finder:
         if spec is not None and spec.loader is not None:
             spec.loader = _HideAsammdfLoader(spec.loader)
         return spec
+
+
+class _LazyModule(ModuleType):
+    """A module imported on its first attribute access; then its namespace is copied in (no further indirection)."""
+
+    def __init__(self, name: str) -> None:
+        super().__init__(name)
+        self.__dict__["_lazy_target"] = name
+
+    def __getattr__(self, attr: str) -> Any:
+        real = importlib.import_module(self.__dict__["_lazy_target"])
+        self.__dict__.update({k: v for k, v in real.__dict__.items() if not k.startswith("__")})
+        return getattr(real, attr)
+
+
+def lazy_import(name: str) -> ModuleType:
+    """`name` imported on first use: `pl = lazy_import("polars")` costs nothing until `pl.<anything>` is read.
+
+    The real module is in sys.modules from then on, as after a plain import; `from __future__ import
+    annotations` keeps annotations such as `pl.DataFrame` from counting as a use.
+    """
+    if name in sys.modules:
+        return sys.modules[name]
+    return _LazyModule(name)
 
 
 class _LazyTester(ModuleType):
@@ -174,6 +202,25 @@ def arrow_from_numpy(values: Any, valid: Any = None) -> Any:
         values = values.astype(values.dtype.newbyteorder("="))
     atype = getattr(pa, _ARROW_TYPES[values.dtype.name])()
     return pa.Array.from_buffers(atype, n, [validity, pa.py_buffer(values)], null_count=nulls)
+
+
+class _ArrowStreamCapsule:
+    """Exposes a pyarrow Table through the Arrow PyCapsule stream protocol only (see _ArrowCapsule)."""
+
+    __slots__ = ("_table",)
+
+    def __init__(self, table: Any) -> None:
+        self._table = table
+
+    def __arrow_c_stream__(self, requested_schema: Any = None) -> Any:
+        return self._table.__arrow_c_stream__(requested_schema)
+
+
+def polars_from_arrow_table(table: Any) -> Any:
+    """A polars DataFrame over a pyarrow Table, zero-copy via the C stream interface (one chunk per column)."""
+    import polars as pl
+
+    return pl.DataFrame(_ArrowStreamCapsule(table.combine_chunks() if table.num_rows else table))
 
 
 def polars_from_numpy(values: Any, name: str = "", valid: Any = None) -> Any:

@@ -19,9 +19,10 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
-import polars as pl
-
+from pipeline._startup import lazy_import
 from pipeline.frames.schema import ParseReport
+
+pl = lazy_import("polars")  # on first use: decoding a candump log to Parquet needs no polars
 
 # Peak memory grows with the chunk, not the file: measured on a 20 M-frame KIA log, ~1.0 GB at 5 M frames
 # per chunk, ~0.4 GB at 1 M, ~2 GB for the whole file in one piece.
@@ -148,10 +149,10 @@ def decode_files(paths: list[Path], dbcs, out_dir: Path, *, fmt: str = "auto", p
     with MessageFiles(out_dir, dbc_sha256=dbcs.sha256, source=label) as files:
         for i, frames in enumerate(_prefetch(tables())):
             tick(f"decode chunk {i + 1}")
-            if isinstance(frames, pl.DataFrame):
-                decoder.decode(frames, sink=files.add)
-            else:
+            if isinstance(frames, list):  # GroupedFrames parts of a candump log
                 decoder.decode_grouped(frames, sink=files.add)
+            else:
+                decoder.decode(frames, sink=files.add)
             del frames
         tick("write")
         written = files.commit(decoder.totals)

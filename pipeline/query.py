@@ -22,9 +22,10 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, Literal
 
-import polars as pl
-
+from pipeline._startup import lazy_import
 from pipeline.atomic import write_atomic
+
+pl = lazy_import("polars")  # on first use: decoding a candump log to Parquet needs no polars
 
 Layout = Literal["timeline", "decoded", "windows"]
 LAYOUTS: tuple[str, ...] = ("timeline", "decoded", "windows")

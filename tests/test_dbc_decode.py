@@ -278,3 +278,20 @@ def test_real_dbc_files_match_cantools(path: str | None) -> None:
             continue
         compared += compare(d.db, msg, _payloads(msg.length, rng, 60), strict=d.strict)
     assert compared > 0
+
+
+@pytest.mark.parametrize("names", [["can0"], ["can0", "vehicle_bus", ""], ["a", "a"], [""]])
+def test_repeated_strings_equals_the_python_list(names):
+    """The numpy-built large_string bus column holds names[codes[i]] in row i, whatever the name lengths."""
+    import numpy as np
+    import pyarrow as pa
+
+    from pipeline.dbc.decode import repeated_strings
+
+    rng = np.random.default_rng(len(names))
+    codes = rng.integers(0, len(names), 1000)
+    col = repeated_strings(names, codes, 1000)
+    assert col.type == pa.large_string() and col.to_pylist() == [names[c] for c in codes]
+    col.validate(full=True)
+    assert repeated_strings(names, None, 7).to_pylist() == [names[0]] * 7
+    assert repeated_strings(names, codes[:0], 0).to_pylist() == []

@@ -284,6 +284,32 @@ print("ok")
     assert out.returncode == 0 and out.stdout.strip() == "ok", out.stderr
 
 
+def test_decode_of_a_candump_log_imports_no_polars(tmp_path):
+    """`n2c decode` of a clean candump log is numpy + pyarrow only (polars' import alone was a tenth of the
+    whole process); the files it writes still read back in polars with the bus of every frame."""
+    import subprocess
+    import sys
+
+    dbc = _dbc(tmp_path / "t.dbc")
+    lines = [f"({T0 + i * 1e-3:.6f}) can{i % 3 % 2} 100#{i % 256:02X}{(3 * i) % 256:02X}000000000000\n" for i in range(300)]
+    log = tmp_path / "clean.log"
+    log.write_text("".join(lines))
+    code = f"""
+import sys
+from pipeline.cli import main
+rc = main(["decode", "--quiet", "--dbc", {str(dbc)!r}, {str(log)!r}, "--out", {str(tmp_path / "o")!r}])
+assert rc == 0
+assert "polars" not in sys.modules, "polars was imported"
+print("ok")
+"""
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         cwd=Path(__file__).resolve().parents[1])
+    assert out.returncode == 0 and out.stdout.strip().endswith("ok"), out.stderr
+    got = pl.read_parquet(tmp_path / "o" / "SPEED.parquet")
+    assert got["bus"].to_list() == [f"can{i % 3 % 2}" for i in range(300)]
+    assert got["speed"].to_list() == [((i % 256) | (((3 * i) % 256) << 8)) * 0.01 for i in range(300)]
+
+
 def test_decoding_leaves_no_reference_cycles(setup, tmp_path, monkeypatch):
     """Decoded columns must be freed by reference counting as each chunk is done: a reference cycle (say, a
     recursive closure holding them) would keep every chunk alive until the cyclic collector happens to run."""

@@ -1,4 +1,4 @@
-"""Decode a frames table into one polars table per DBC message, vectorised, with cantools' exact values.
+"""Decode a frames table into one table per DBC message (Arrow, polars on demand), vectorised, with cantools' exact values.
 
 Frames are grouped by (bus, id, extended); each message's payloads become a uint8 matrix [n, width] and
 every signal is pulled out with uint64 bit arithmetic over whole columns (a Python loop runs per message
@@ -27,12 +27,11 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-import polars as pl
 import pyarrow as pa
 from cantools.database.can import Database, Message
 from numpy.lib.stride_tricks import sliding_window_view
 
-from pipeline._startup import polars_from_arrow, polars_from_numpy
+from pipeline._startup import arrow_from_numpy, lazy_import, polars_from_arrow_table
 from pipeline.dbc.load import EXT_FLAG, BusDbcs, LoadedDbc, MessageLookup, as_bus_dbcs
 from pipeline.dbc.plan import (
     DECIMAL_DIGITS,
@@ -41,6 +40,8 @@ from pipeline.dbc.plan import (
     SignalPlan,
     compile_message,
 )
+
+pl = lazy_import("polars")  # on first use: decoding a candump log to Parquet needs no polars
 
 _U64 = np.uint64
 
@@ -62,14 +63,25 @@ class MessageCounts:
 
 @dataclass
 class MessageTable:
-    """One decoded message: its table (t_ns, bus, one column per signal), plan, DBC and counters."""
+    """One decoded message: its table (t_ns, bus, one column per signal), plan, DBC and counters.
+
+    `arrow` is the table as the decoder built it (what the Parquet writer takes, no polars involved);
+    `df` is the same table as a polars DataFrame, made zero-copy on first use.
+    """
 
     name: str
     plan: MessagePlan
     dbc: LoadedDbc
-    df: pl.DataFrame
+    arrow: pa.Table
     counts: MessageCounts
     buses: tuple[str, ...] = ()
+    _df: pl.DataFrame | None = field(default=None, repr=False, compare=False)
+
+    @property
+    def df(self) -> pl.DataFrame:
+        if self._df is None:
+            self._df = polars_from_arrow_table(self.arrow)
+        return self._df
 
 
 @dataclass
@@ -77,11 +89,16 @@ class DecodeResult:
     """Decoded tables per message name, per-message counters, and frames no DBC message matched."""
 
     messages: dict[str, MessageTable]
-    unknown: pl.DataFrame
+    unknown_rows: list[tuple[str, int, bool, int]]  # (bus, id, extended, frames), most frames first
     frames: int
     j1939: bool = False
     allow_truncated: bool = False
     warnings: list[str] = field(default_factory=list)
+
+    @property
+    def unknown(self) -> pl.DataFrame:
+        """Frames no DBC message matched, per (bus, id, extended): a polars table, most frames first."""
+        return _unknown_table(self.unknown_rows)
 
     @property
     def tables(self) -> dict[str, pl.DataFrame]:
@@ -93,14 +110,21 @@ class DecodeResult:
 
     @property
     def unknown_frames(self) -> int:
-        return int(self.unknown["frames"].sum()) if self.unknown.height else 0
+        return sum(r[3] for r in self.unknown_rows)
 
     @property
     def decoded_frames(self) -> int:
         return sum(m.counts.decoded for m in self.messages.values())
 
 
-UNKNOWN_SCHEMA = {"bus": pl.String, "id": pl.UInt32, "extended": pl.Boolean, "frames": pl.UInt64}
+def _sorted_unknown(rows: Iterable[tuple[str, int, bool, int]]) -> list[tuple[str, int, bool, int]]:
+    """Unknown-id rows (bus, id, extended, frames) ordered by frames (descending), then bus and id."""
+    return sorted(rows, key=lambda r: (-r[3], r[0], r[1]))
+
+
+def _unknown_table(rows: list[tuple[str, int, bool, int]]) -> pl.DataFrame:
+    schema = {"bus": pl.String, "id": pl.UInt32, "extended": pl.Boolean, "frames": pl.UInt64}
+    return pl.DataFrame(rows, schema=schema, orient="row")
 
 
 # ---------------------------------------------------------------------------------------------- bit extraction
@@ -285,22 +309,21 @@ def decode_matrix(plan: MessagePlan, mat: np.ndarray, nbytes: np.ndarray) -> tup
     out: dict[str, Any] = {}
     for i, s in enumerate(plan.signals):
         mask = None if full[i] else (everywhere if present[i] is None else ~present[i])
-        out[s.column] = _to_polars(s, values[i], mask)
+        out[s.column] = _to_arrow(s, values[i], mask)
     return out, {"mux_unknown": int(unknown.sum()), "cantools_undecodable": int(undecodable.sum())}
 
 
 _NUMPY_DTYPES = {"Int64": np.int64, "UInt64": np.uint64, "Float64": np.float64}
 
 
-def _to_polars(s: SignalPlan, v: np.ndarray, null_mask: np.ndarray | None) -> pl.Series:
+def _to_arrow(s: SignalPlan, v: np.ndarray, null_mask: np.ndarray | None) -> pa.Array:
     """One decoded signal column: the plan's dtype, null where `null_mask` (zero-copy from numpy)."""
     if s.dtype == "Decimal":  # rare: values beyond 64 bits, built from Python ints
-        return polars_from_arrow(pa.array(v.tolist(), type=pa.decimal128(DECIMAL_DIGITS, 0), mask=null_mask),
-                                 s.column)
+        return pa.array(v.tolist(), type=pa.decimal128(DECIMAL_DIGITS, 0), mask=null_mask)
     if v.dtype == object:
         v = np.array(v.tolist(), dtype=np.float64)
     v = v.astype(_NUMPY_DTYPES[s.dtype], copy=False)
-    return polars_from_numpy(v, s.column, valid=None if null_mask is None else ~null_mask)
+    return arrow_from_numpy(v, valid=None if null_mask is None else ~null_mask)
 
 
 # ---------------------------------------------------------------------------------------------- payload matrix
@@ -410,14 +433,14 @@ class _Resolver:
 # ---------------------------------------------------------------------------------------------- decode
 
 
-REQUIRED = {"t_ns": pl.Int64, "bus": pl.String, "id": pl.UInt32, "extended": pl.Boolean, "data": pl.Binary}
+_REQUIRED = (("t_ns", "Int64"), ("bus", "String"), ("id", "UInt32"), ("extended", "Boolean"), ("data", "Binary"))
 
 
 def _prepare(frames: pl.DataFrame) -> pl.DataFrame:
-    missing = [c for c in REQUIRED if c not in frames.columns]
+    missing = [c for c, _ in _REQUIRED if c not in frames.columns]
     if missing:
         raise ValueError(f"frames table lacks columns {missing} (see pipeline.frames.schema)")
-    f = frames.select([pl.col(c).cast(t) for c, t in REQUIRED.items()]).with_columns(pl.col("bus").fill_null(""))
+    f = frames.select([pl.col(c).cast(getattr(pl, t)) for c, t in _REQUIRED]).with_columns(pl.col("bus").fill_null(""))
     nulls = {c: f[c].null_count() for c in ("t_ns", "id", "extended")}
     if any(nulls.values()):
         raise ValueError(f"frames table has null values in {nulls} (the frames contract forbids them)")
@@ -577,11 +600,12 @@ class MessageTotal:
         for k, v in table.counts.to_dict().items():
             setattr(c, k, getattr(c, k) + v)
         self.buses = tuple(sorted(set(self.buses) | set(table.buses)))
-        if table.df.height:
-            t = table.df["t_ns"]
-            if self.last_t is not None and int(t[0]) < self.last_t:
+        if table.arrow.num_rows:
+            t = table.arrow.column("t_ns")
+            first, last = int(t[0].as_py()), int(t[-1].as_py())
+            if self.last_t is not None and first < self.last_t:
                 self.resort = True
-            self.last_t = max(int(t[-1]), self.last_t if self.last_t is not None else int(t[-1]))
+            self.last_t = max(last, self.last_t if self.last_t is not None else last)
 
 
 @dataclass
@@ -596,11 +620,12 @@ class DecodeTotals:
     _unknown: dict[tuple[str, int, bool], int] = field(default_factory=dict)
 
     @property
+    def unknown_rows(self) -> list[tuple[str, int, bool, int]]:
+        return _sorted_unknown((b, i, e, c) for (b, i, e), c in self._unknown.items())
+
+    @property
     def unknown(self) -> pl.DataFrame:
-        rows = [(b, i, e, c) for (b, i, e), c in self._unknown.items()]
-        return pl.DataFrame(rows, schema=UNKNOWN_SCHEMA, orient="row").sort(
-            ["frames", "bus", "id"], descending=[True, False, False]
-        )
+        return _unknown_table(self.unknown_rows)
 
     @property
     def unknown_frames(self) -> int:
@@ -672,15 +697,12 @@ class FrameDecoder:
         else:
             messages = {k: one(k) for k in names}
 
-        unknown_rows = [(b, i, e, c) for (b, i, e), c in unknown.items()]
-        unknown_df = pl.DataFrame(unknown_rows, schema=UNKNOWN_SCHEMA, orient="row").sort(
-            ["frames", "bus", "id"], descending=[True, False, False]
-        )
+        unknown_rows = _sorted_unknown((b, i, e, c) for (b, i, e), c in unknown.items())
         new_warnings = self._resolver.warnings[self._seen_warnings :]
         self._seen_warnings = len(self._resolver.warnings)
         self._add_totals(messages, unknown_rows, n, new_warnings)
         warnings = list(self.bus_dbcs.warnings) + self._resolver.warnings
-        return DecodeResult(messages, unknown_df, n, j1939=self.j1939, allow_truncated=self.allow_truncated,
+        return DecodeResult(messages, unknown_rows, n, j1939=self.j1939, allow_truncated=self.allow_truncated,
                             warnings=warnings)
 
     def _add_totals(self, messages: dict[str, MessageTable], unknown_rows: list, n: int, warnings: list[str]
@@ -744,15 +766,38 @@ def _decode_message(t: _Target, groups: list[_Group], allow_truncated: bool, j19
     buses = tuple(sorted({g.bus for g in groups}))
     n = len(ts)
     if which is None or len(buses) == 1:
-        bus = pl.Series("bus", buses[:1], pl.String).new_from_index(0, n) if buses else pl.Series("bus", [], pl.String)
+        bus = repeated_strings(list(buses[:1]), None, n)
     else:
-        bus = pl.Series("bus", [g.bus for g in groups], pl.String).gather(polars_from_numpy(which))
-    head: list[pl.Series] = [polars_from_numpy(ts, "t_ns"), bus.alias("bus")]
+        bus = repeated_strings([g.bus for g in groups], which, n)
+    head: dict[str, pa.Array] = {"t_ns": arrow_from_numpy(np.ascontiguousarray(ts, np.int64)), "bus": bus}
     if j1939 and plan.extended:
         sa = np.array([g.frame_id & 0xFF for g in groups], np.uint8)
-        head.append(polars_from_numpy(np.full(n, sa[0], np.uint8) if which is None else sa[which], "j1939_sa"))
-    df = pl.DataFrame([*head, *columns.values()])
-    return MessageTable(name=t.key, plan=plan, dbc=t.dbc, df=df, counts=counts, buses=buses)
+        head["j1939_sa"] = arrow_from_numpy(np.full(n, sa[0], np.uint8) if which is None else sa[which])
+    cols = {**head, **columns}
+    table = pa.Table.from_arrays(list(cols.values()), names=list(cols))
+    return MessageTable(name=t.key, plan=plan, dbc=t.dbc, arrow=table, counts=counts, buses=buses)
+
+
+def repeated_strings(names: list[str], codes: np.ndarray | None, n: int) -> pa.Array:
+    """A large_string column of `n` rows: names[codes[i]] (codes None: names[0] everywhere), built from numpy."""
+    if n == 0 or not names:
+        return pa.array([], pa.large_string()) if n == 0 else pa.nulls(n, pa.large_string())
+    enc = [b.encode() for b in names]
+    if codes is None or len(set(enc)) == 1:
+        k = len(enc[0])
+        offsets = np.arange(n + 1, dtype=np.int64) * k
+        data = np.frombuffer(enc[0] * n, np.uint8) if k else np.zeros(0, np.uint8)
+    else:
+        codes = np.asarray(codes, np.intp)
+        lens = np.array([len(e) for e in enc], np.int64)
+        name_start = np.zeros(len(enc), np.int64)
+        np.cumsum(lens[:-1], out=name_start[1:])
+        row_len = lens[codes]
+        offsets = np.zeros(n + 1, np.int64)
+        np.cumsum(row_len, out=offsets[1:])
+        pos = np.repeat(name_start[codes] - offsets[:-1], row_len) + np.arange(int(offsets[-1]), dtype=np.int64)
+        data = np.frombuffer(b"".join(enc), np.uint8)[pos]
+    return pa.Array.from_buffers(pa.large_string(), n, [None, pa.py_buffer(offsets), pa.py_buffer(data)])
 
 
 def summary_dict(result: DecodeResult | DecodeTotals, *, max_unknown: int = 50) -> dict[str, Any]:
@@ -762,7 +807,7 @@ def summary_dict(result: DecodeResult | DecodeTotals, *, max_unknown: int = 50) 
         "frames": result.frames,
         "decoded": result.decoded_frames,
         "messages": len(result.messages),
-        "unknown_ids": result.unknown.height,
+        "unknown_ids": len(result.unknown_rows),
         "unknown_frames": result.unknown_frames,
         "short_frames": sum(c.short for c in counts),
         "dlc_mismatch_frames": sum(c.long for c in counts),
@@ -784,8 +829,8 @@ def summary_dict(result: DecodeResult | DecodeTotals, *, max_unknown: int = 50) 
         },
         "unknown": [
             {"bus": b, "id": f"0x{i:X}", "extended": e, "frames": int(c)}
-            for b, i, e, c in result.unknown.head(max_unknown).iter_rows()
+            for b, i, e, c in result.unknown_rows[:max_unknown]
         ],
-        "unknown_truncated": result.unknown.height > max_unknown,
+        "unknown_truncated": len(result.unknown_rows) > max_unknown,
         "warnings": list(result.warnings),
     }

@@ -16,8 +16,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import cantools
-import polars as pl
 from cantools.database.can import Database, Message
+
+from pipeline._startup import lazy_import
+
+pl = lazy_import("polars")  # on first use: decoding a candump log to Parquet needs no polars
 
 ALL_BUSES = "*"
 _BUS_SPEC = re.compile(r"^(?P<bus>[A-Za-z0-9_.:\-]+)=(?P<path>.+)$")

@@ -89,7 +89,7 @@ def message_arrow_table(table: MessageTable, *, dbc_sha256: Mapping[str, str] | 
 
     `counts` (default: the table's own) goes into ``n2c.counts``: a chunked decode passes the totals.
     """
-    at = table.df.to_arrow()
+    at = table.arrow
     meta = _file_meta(table.name, table, counts or table.counts, dbc_sha256, source)
     return pa.Table.from_arrays(at.columns, schema=_schema(at.schema, table.plan, meta))
 

@@ -38,12 +38,20 @@ from typing import Any, BinaryIO, Literal
 from zoneinfo import ZoneInfo, ZoneInfoNotFoundError
 
 import numpy as np
-import polars as pl
 import pyarrow as pa
 from numpy.lib.stride_tricks import as_strided
 
-from pipeline._startup import polars_from_arrow, polars_from_numpy
-from pipeline.frames.schema import FRAMES_SCHEMA, FrameReadError, ParseReport, conform
+from pipeline._startup import lazy_import, polars_from_arrow, polars_from_numpy
+from pipeline.frames.schema import (
+    FRAMES_COLUMNS,
+    FrameReadError,
+    ParseReport,
+    conform,
+    empty_frames,
+    frames_schema,
+)
+
+pl = lazy_import("polars")  # on first use: decoding a candump log to Parquet needs no polars
 
 __all__ = ["CandumpLogChunks", "GroupedFrames", "iter_candump_log", "read_candump_log", "read_candump_console", "sniff_candump"]
 
@@ -1044,12 +1052,12 @@ def _frames_from_arrays(parts: list[_Parsed], with_line: bool) -> pl.DataFrame:
 def _assemble(fast: list[_Parsed], slow: list[pl.DataFrame]) -> pl.DataFrame:
     """Concatenate the fast-path arrays and the tolerant path's rows into one table in file order."""
     if not fast:
-        return conform(pl.DataFrame(schema=FRAMES_SCHEMA))
+        return conform(empty_frames())
     if not slow:
         return conform(_frames_from_arrays(fast, with_line=False))
-    cols = ["line", *FRAMES_SCHEMA]
+    cols = ["line", *FRAMES_COLUMNS]
     both = [_frames_from_arrays(fast, with_line=True).select(cols)]
-    both += [s.select(cols).cast(dict(FRAMES_SCHEMA)) for s in slow]
+    both += [s.select(cols).cast(frames_schema()) for s in slow]
     return conform(pl.concat(both).sort("line", maintain_order=True))
 
 
@@ -1315,7 +1323,7 @@ class CandumpLogChunks:
                 found = None
                 if parsed.residual.size:
                     found = tally.add_residual(_classify_log_lines(_lines_frame(chunk, parsed.residual)))
-                    found = found.select("line", *FRAMES_SCHEMA) if found.height else None
+                    found = found.select("line", *FRAMES_COLUMNS) if found.height else None
                 if grouped:
                     if found is None:
                         part = parsed.grouped
@@ -1380,7 +1388,7 @@ def read_candump_log(source: Source, *, name: str | None = None) -> tuple[pl.Dat
     chunks = CandumpLogChunks(source, name=name, chunk_frames=None)
     tables = list(chunks)
     if not tables:
-        return conform(pl.DataFrame(schema=FRAMES_SCHEMA)), chunks.report
+        return conform(empty_frames()), chunks.report
     return (tables[0] if len(tables) == 1 else pl.concat(tables)), chunks.report
 
 
@@ -1541,7 +1549,7 @@ def read_candump_console(
             parts.append(_classify_console_lines(lines, strip_ansi))
     _gzip_note(state, report)
     if not parts:
-        df = conform(pl.DataFrame(schema=FRAMES_SCHEMA))
+        df = conform(empty_frames())
         tally.finish(df, "candump console")
         return df, report
     cls = _mark_continuations(pl.concat(parts, how="vertical_relaxed"))
@@ -1561,7 +1569,7 @@ def read_candump_console(
     _raise_if_nothing_parsed(report, frames.height, "candump console output")
     records = cls.filter(pl.col("kind").is_in(["frame", "remote", "error"]))
     frames = frames.with_columns(_console_times(records, frames, mode, period_s, zone, tz, relative, report))
-    df = conform(frames.select(list(FRAMES_SCHEMA)))
+    df = conform(frames.select(list(FRAMES_COLUMNS)))
     tally.finish(df, "candump console")
     return df, report
 

@@ -16,10 +16,11 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import polars as pl
-
+from pipeline._startup import lazy_import
 from pipeline.frames.read import fail_if_nothing_parsed, finish_frames, load_source
 from pipeline.frames.schema import MAX_BAD_SHOWN, FrameReadError, ParseReport
+
+pl = lazy_import("polars")  # on first use: decoding a candump log to Parquet needs no polars
 
 _REQUIRED = ("TIME STAMP", "ID", "EXTENDED", "BUS", "LEN", "D1")
 _EPOCH_US_2000 = 946_684_800_000_000  # a capture clock below this is "since capture start", not epoch

@@ -18,9 +18,15 @@ from datetime import UTC, datetime, timedelta
 from pathlib import Path
 from zoneinfo import ZoneInfo, ZoneInfoNotFoundError
 
-import polars as pl
+from pipeline._startup import lazy_import
+from pipeline.frames.schema import (
+    FrameReadError,
+    ParseReport,
+    conform,
+    frames_schema,
+)
 
-from pipeline.frames.schema import FRAMES_SCHEMA, FrameReadError, ParseReport, conform
+pl = lazy_import("polars")  # on first use: decoding a candump log to Parquet needs no polars
 
 FORMATS: tuple[str, ...] = (
     "auto",
@@ -188,7 +194,7 @@ def columns_table(
     Without `raws` the report describes a bad record by its fields."""
     data = {
         name: pl.Series(name, columns[name], dtype=dtype, strict=False)
-        for name, dtype in FRAMES_SCHEMA.items()
+        for name, dtype in frames_schema().items()
         if name != "dlc"
     }
     data["dlc"] = pl.Series("dlc", columns["dlc"], dtype=pl.Int32, strict=False)

@@ -15,32 +15,42 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-import polars as pl
+from pipeline._startup import lazy_import
 
-FRAMES_SCHEMA: dict[str, pl.DataType] = {
-    "t_ns": pl.Int64,
-    "bus": pl.String,
-    "id": pl.UInt32,
-    "extended": pl.Boolean,
-    "fd": pl.Boolean,
-    "dlc": pl.UInt8,
-    "data": pl.Binary,
-}
+pl = lazy_import("polars")  # on first use: decoding a candump log to Parquet needs no polars
+
+
+_FRAMES_COLUMNS = (("t_ns", "Int64"), ("bus", "String"), ("id", "UInt32"), ("extended", "Boolean"),
+                   ("fd", "Boolean"), ("dlc", "UInt8"), ("data", "Binary"))
+FRAMES_COLUMNS: tuple[str, ...] = tuple(c for c, _ in _FRAMES_COLUMNS)
+
+
+def frames_schema() -> dict[str, pl.DataType]:
+    """The frames table's polars schema (column -> dtype), in column order."""
+    return {c: getattr(pl, t) for c, t in _FRAMES_COLUMNS}
+
+
+def __getattr__(name: str):  # noqa: ANN202 - PEP 562: FRAMES_SCHEMA (polars dtypes) is built on first use
+    if name == "FRAMES_SCHEMA":
+        globals()["FRAMES_SCHEMA"] = schema = frames_schema()
+        return schema
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
 
 MAX_BAD_SHOWN = 5
 
 
 def empty_frames() -> pl.DataFrame:
     """An empty frames table with the canonical schema."""
-    return pl.DataFrame(schema=FRAMES_SCHEMA)
+    return pl.DataFrame(schema=frames_schema())
 
 
 def conform(df: pl.DataFrame) -> pl.DataFrame:
     """Cast and order a reader's output to the canonical frames schema (raises if a column is missing)."""
-    missing = [c for c in FRAMES_SCHEMA if c not in df.columns]
+    missing = [c for c in FRAMES_COLUMNS if c not in df.columns]
     if missing:
         raise ValueError(f"frames table lacks columns {missing}")
-    return df.select([pl.col(c).cast(t) for c, t in FRAMES_SCHEMA.items()])
+    return df.select([pl.col(c).cast(t) for c, t in frames_schema().items()])
 
 
 @dataclass
