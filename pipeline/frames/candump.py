@@ -274,9 +274,18 @@ def _iter_chunks(fobj: BinaryIO, state: _InputState, chunk_bytes: int | None = N
 
 
 def _rows(buf: np.ndarray, pos: np.ndarray, width: int) -> np.ndarray:
-    """`width` bytes starting at each position, as an (n, width) uint8 array (one gather)."""
-    view = as_strided(buf, shape=(buf.shape[0] - width + 1, width), strides=(1, 1), writeable=False)
-    return view[pos]
+    """`width` bytes starting at each position, as an (n, width) uint8 array (one gather).
+
+    The buffer is seen as overlapping `width`-byte records (a void dtype, stride 1) and the records are
+    gathered: a one-dimensional gather of fixed-size items, which numpy runs without the GIL. The same
+    gather over an (n, width) strided uint8 view holds the GIL, so the parsing threads would queue on it
+    (measured: 2.6x slower on one thread, no gain at all from a second).
+    """
+    if buf.ndim != 1 or not buf.flags.c_contiguous:
+        view = as_strided(buf, shape=(buf.shape[0] - width + 1, width), strides=(1, 1), writeable=False)
+        return view[pos]
+    records = np.ndarray((buf.shape[0] - width + 1,), dtype=np.dtype((np.void, width)), buffer=buf, strides=(1,))
+    return records[pos].view(np.uint8).reshape(-1, width)
 
 
 def _lines_frame(chunk: _Chunk, idx: np.ndarray | None) -> pl.DataFrame:
