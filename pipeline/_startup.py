@@ -2,9 +2,9 @@
 
 python-can imports asammdf at import time just to offer MF4 (and asammdf pulls in pandas and sympy):
 about 0.5 s before the first frame is read; python-can itself costs ~60 ms and cantools imports it only
-for ``cantools.tester``. `preload_can_without_mf4()` imports cantools with its tester made lazy and
-arranges that python-can, whenever something does import it, comes without asammdf, so a process that
-reads no BLF/ASC/TRC/MF4 file pays for neither; `mf4_module()` restores python-can's MF4 support on demand.
+for ``cantools.tester``. `hide_mf4_until_needed()` arranges that cantools, whenever it is imported, comes
+with its tester lazy and that python-can comes without asammdf, so a process that reads no
+BLF/ASC/TRC/MF4 file pays for neither (`preload_can_without_mf4()` does that and imports cantools); `mf4_module()` restores python-can's MF4 support on demand.
 It also tunes CPython's garbage collector for a batch process (`tune_gc_for_batch`). Library users who
 import `pipeline` are not affected.
 
@@ -127,15 +127,25 @@ def tune_gc_for_batch() -> None:
     atexit.register(gc.freeze)  # registered before the heavy imports: runs after their exit handlers
 
 
-def preload_can_without_mf4() -> None:
-    """Import cantools (tester lazy) and make any later `import can` hide asammdf (no-op if either is loaded);
-    tune the garbage collector for a batch process (tune_gc_for_batch)."""
+def hide_mf4_until_needed() -> bool:
+    """Make a later `import cantools` leave its tester (and so python-can) lazy, and any `import can` hide
+    asammdf; tune the garbage collector for a batch process (tune_gc_for_batch). Imports nothing itself
+    (a decode whose DBC is in the compiled-DBC cache never imports cantools at all).
+    Returns False (and changes nothing) if cantools, python-can or asammdf is loaded already."""
     tune_gc_for_batch()
     if "can" in sys.modules or "asammdf" in sys.modules or "cantools" in sys.modules:
-        return
+        return False
     if not any(isinstance(f, _CanWithoutMf4Finder) for f in sys.meta_path):
         sys.meta_path.insert(0, _CanWithoutMf4Finder())
-    sys.modules[_LAZY_TESTER] = _LazyTester(_LAZY_TESTER)
+    if not isinstance(sys.modules.get(_LAZY_TESTER), _LazyTester):
+        sys.modules[_LAZY_TESTER] = _LazyTester(_LAZY_TESTER)
+    return True
+
+
+def preload_can_without_mf4() -> None:
+    """hide_mf4_until_needed(), then import cantools (no-op if cantools, python-can or asammdf is loaded)."""
+    if not hide_mf4_until_needed():
+        return
     try:
         import cantools  # noqa: F401
     except BaseException:

@@ -19,11 +19,26 @@ def _fmt_int(n: int) -> str:
     return f"{n:,}"
 
 
+class _NoBar:
+    """What _progress gives when no bar is shown (short inputs, --quiet): tqdm is not even imported."""
+
+    def update(self, n: int = 1) -> None:
+        pass
+
+    def set_description(self, desc: str) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+
 def _progress(total: int | None, desc: str, enabled: bool):
     """A tqdm bar on stderr for long work (disabled for short inputs or when asked)."""
+    if not enabled:
+        return _NoBar()
     from tqdm import tqdm
 
-    return tqdm(total=total, desc=desc, unit="step", disable=not enabled, file=sys.stderr, leave=False)
+    return tqdm(total=total, desc=desc, unit="step", file=sys.stderr, leave=False)
 
 
 def _check_inputs(paths: list[str]) -> list[Path]:
@@ -246,9 +261,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the `n2c` console script."""
-    from pipeline._startup import preload_can_without_mf4
+    from pipeline._startup import hide_mf4_until_needed
 
-    preload_can_without_mf4()  # MF4 support is restored on demand (pipeline._startup.mf4_module)
+    hide_mf4_until_needed()  # MF4 support is restored on demand (pipeline._startup.mf4_module)
     parser = build_parser()
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):

@@ -4,11 +4,11 @@ import sys
 
 from _params import ROOT, params
 
-from pipeline._startup import preload_can_without_mf4
+from pipeline._startup import hide_mf4_until_needed
 from pipeline.dataset import decode_drive
 from pipeline.vehicles import load_vehicle
 
-preload_can_without_mf4()
+hide_mf4_until_needed()
 dataset, drive = sys.argv[1], sys.argv[2]
 vehicle = load_vehicle(ROOT / params()["datasets"][dataset]["vehicle"])
 rep = decode_drive(ROOT / "data/raw" / dataset / drive, vehicle, ROOT / "data/decoded" / dataset / f"drive={drive}")

@@ -172,8 +172,8 @@ def test_buses_use_their_own_dbc_and_names_stay_distinct() -> None:
     db_a = _reload([Message(0x10, "Status", 8, s_a)])
     db_b = _reload([Message(0x10, "Status", 4, s_b), Message(0x18FEF100, "EEC1", 8, [Signal("Rpm", 24, 16)],
                                                              is_extended_frame=True)])
-    a = LoadedDbc(db_a, "a.dbc", "a" * 64)
-    b = LoadedDbc(db_b, "b.dbc", "b" * 64)
+    a = LoadedDbc.of(db_a, "a.dbc", "a" * 64)
+    b = LoadedDbc.of(db_b, "b.dbc", "b" * 64)
     rows = [(1, "can0", 0x10, False, bytes([0x10, 0x27, 0, 0, 0, 0, 0, 0])),
             (2, "can1", 0x10, False, bytes([0, 0xFF, 0x0F, 0])),
             (3, "can1", 0x18FEF100, True, bytes(8)),
@@ -239,7 +239,7 @@ def test_output_types_follow_cantools_types() -> None:
 
 def test_write_messages_atomic_with_metadata_and_deterministic(tmp_path: Path) -> None:
     db = _mux_db()
-    loaded = LoadedDbc(db, "mux.dbc", "c" * 64)
+    loaded = LoadedDbc.of(db, "mux.dbc", "c" * 64)
     rng = np.random.default_rng(2)
     rows = [(i, "can0", 100, False, bytes([1 + i % 3]) + bytes(rng.integers(0, 256, 7, dtype=np.uint8)))
             for i in range(300)]

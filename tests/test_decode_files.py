@@ -284,6 +284,30 @@ print("ok")
     assert out.returncode == 0 and out.stdout.strip() == "ok", out.stderr
 
 
+def test_columns_that_always_hold_a_value_are_required(setup, tmp_path):
+    """t_ns, bus and signals outside any multiplexer are declared required (not nullable) in the Parquet
+    schema; multiplexed signals are nullable and do hold nulls; with allow_truncated everything may be null."""
+    from pipeline.dbc import decode_frames
+
+    d, log, bad, dbcs = setup
+    decode_files([log], dbcs, tmp_path / "o", chunk_frames=700)
+    nullable = {}
+    for f in sorted((tmp_path / "o").glob("*.parquet")):
+        t = pq.read_table(f)
+        for field, col in zip(t.schema, t.columns, strict=True):
+            nullable[(f.stem, field.name)] = field.nullable
+            if not field.nullable:
+                assert col.null_count == 0, (f.stem, field.name)
+    assert not nullable[("SPEED", "t_ns")] and not nullable[("SPEED", "bus")]
+    assert not nullable[("SPEED", "speed")] and not nullable[("MUXED", "sel")]
+    assert nullable[("MUXED", "x")] and nullable[("MUXED", "y")]
+    muxed = pl.read_parquet(tmp_path / "o" / "MUXED.parquet")
+    assert muxed["x"].null_count() > 0 and muxed["y"].null_count() > 0
+    frames, _ = read_inputs([log])
+    loose = decode_frames(frames, dbcs, allow_truncated=True).messages["SPEED"].arrow.schema
+    assert [f.name for f in loose if not f.nullable] == ["t_ns", "bus"]
+
+
 def test_decode_of_a_candump_log_imports_no_polars(tmp_path):
     """`n2c decode` of a clean candump log is numpy + pyarrow only (polars' import alone was a tenth of the
     whole process); the files it writes still read back in polars with the bus of every frame."""

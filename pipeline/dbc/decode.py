@@ -24,22 +24,23 @@ import os
 from collections.abc import Callable, Iterable, Mapping
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pyarrow as pa
-from cantools.database.can import Database, Message
 from numpy.lib.stride_tricks import sliding_window_view
 
 from pipeline._startup import arrow_from_numpy, lazy_import, polars_from_arrow_table
-from pipeline.dbc.load import EXT_FLAG, BusDbcs, LoadedDbc, MessageLookup, as_bus_dbcs
+from pipeline.dbc.load import EXT_FLAG, BusDbcs, DbcMessage, LoadedDbc, MessageLookup, as_bus_dbcs
 from pipeline.dbc.plan import (
     DECIMAL_DIGITS,
     CodecPlan,
     MessagePlan,
     SignalPlan,
-    compile_message,
 )
+
+if TYPE_CHECKING:
+    from cantools.database.can import Database
 
 pl = lazy_import("polars")  # on first use: decoding a candump log to Parquet needs no polars
 
@@ -401,7 +402,7 @@ class _Resolver:
         hit = self._per_bus[bus].find(frame_id, extended)
         return None if hit is None else self._target(*hit)
 
-    def _target(self, dbc: LoadedDbc, msg: Message) -> _Target | None:
+    def _target(self, dbc: LoadedDbc, msg: DbcMessage) -> _Target | None:
         fid = int(msg.frame_id) | (EXT_FLAG if msg.is_extended_frame else 0)
         ck = (dbc.sha256, msg.name, fid)
         if ck not in self._tables:
@@ -421,7 +422,7 @@ class _Resolver:
         pk = (id(dbc), id(msg))
         if pk not in self._plans:
             try:
-                self._plans[pk] = compile_message(msg)
+                self._plans[pk] = msg.plan()
                 self.warnings.extend(f"{dbc.path}: {w}" for w in self._plans[pk].warnings)
             except ValueError as e:
                 self._plans[pk] = None
@@ -774,8 +775,19 @@ def _decode_message(t: _Target, groups: list[_Group], allow_truncated: bool, j19
         sa = np.array([g.frame_id & 0xFF for g in groups], np.uint8)
         head["j1939_sa"] = arrow_from_numpy(np.full(n, sa[0], np.uint8) if which is None else sa[which])
     cols = {**head, **columns}
-    table = pa.Table.from_arrays(list(cols.values()), names=list(cols))
+    always = set(head) | never_null_columns(plan, allow_truncated)
+    schema = pa.schema([pa.field(k, v.type, nullable=k not in always) for k, v in cols.items()])
+    table = pa.Table.from_arrays(list(cols.values()), schema=schema)
     return MessageTable(name=t.key, plan=plan, dbc=t.dbc, arrow=table, counts=counts, buses=buses)
+
+
+def never_null_columns(plan: MessagePlan, allow_truncated: bool) -> set[str]:
+    """Signal columns that hold a value in every row whatever the frames: outside any multiplexer and inside
+    the message's length (frames shorter than it are dropped unless `allow_truncated`). The Parquet files
+    declare them required (not nullable), which also spares the writer their definition levels."""
+    if allow_truncated:
+        return set()
+    return {plan.signals[i].column for i in plan.root.signals if plan.signals[i].need_bits <= 8 * plan.length}
 
 
 def repeated_strings(names: list[str], codes: np.ndarray | None, n: int) -> pa.Array:

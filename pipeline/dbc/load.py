@@ -3,6 +3,10 @@
 Real-world DBCs are often imperfect (overlapping signals, signals past the DLC, duplicate ids). We try
 ``strict=True`` first; if cantools rejects the file we reload it with ``strict=False`` and keep the strict
 error as a warning, so the CLI can show it and decoding still goes ahead.
+
+A loaded DBC is known to the decoder by its messages (`DbcMessage`: name, frame id, plan). Those come
+from the compiled-DBC cache (pipeline.dbc.cache) when the same file was loaded before, and then the
+cantools Database itself (`LoadedDbc.db`) is only parsed if something asks for it.
 """
 
 from __future__ import annotations
@@ -11,12 +15,18 @@ import hashlib
 import logging
 import os
 import re
+import sys
 from collections.abc import Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
-import cantools
-from cantools.database.can import Database, Message
+from pipeline.dbc import cache
+
+if TYPE_CHECKING:
+    from cantools.database.can import Database, Message
+
+    from pipeline.dbc.plan import MessagePlan
 
 from pipeline._startup import lazy_import
 
@@ -30,19 +40,93 @@ class DbcError(ValueError):
     """A DBC that cannot be used at all (missing, unreadable, not a CAN database): names the file and why."""
 
 
-@dataclass(frozen=True)
-class LoadedDbc:
-    """A cantools CAN database with the file it came from, its sha256 and the loader's warnings."""
+class DbcMessage:
+    """One DBC message as the decoder sees it: name, frame id, and its MessagePlan (compiled on first use).
 
-    db: Database
+    `message` is the cantools Message, or None for a message that came from the compiled-DBC cache (which
+    holds the plan, or the error compiling it gave).
+    """
+
+    __slots__ = ("name", "frame_id", "is_extended_frame", "message", "_plan", "_error")
+
+    def __init__(self, name: str, frame_id: int, is_extended_frame: bool, message: Message | None = None,
+                 plan: MessagePlan | None = None, error: str | None = None) -> None:
+        self.name, self.frame_id, self.is_extended_frame = name, int(frame_id), bool(is_extended_frame)
+        self.message, self._plan, self._error = message, plan, error
+
+    @classmethod
+    def of(cls, msg: Message) -> DbcMessage:
+        return cls(msg.name, msg.frame_id, msg.is_extended_frame, message=msg)
+
+    def plan(self) -> MessagePlan:
+        """The compiled plan; raises ValueError (DbcError) where the message cannot be decoded."""
+        if self._plan is None and self._error is None:
+            from pipeline.dbc.plan import compile_message
+
+            try:
+                self._plan = compile_message(self.message)
+            except ValueError as e:
+                self._error = str(e)
+        if self._plan is None:
+            raise DbcError(self._error)
+        return self._plan
+
+    def cached(self) -> tuple[str, int, bool, Any, str | None]:
+        try:
+            plan, error = self.plan(), None
+        except ValueError as e:
+            plan, error = None, str(e)
+        return self.name, self.frame_id, self.is_extended_frame, plan, error
+
+    def __repr__(self) -> str:
+        return f"DbcMessage({self.name!r}, 0x{self.frame_id:X}, extended={self.is_extended_frame})"
+
+
+@dataclass(frozen=True, eq=False)
+class LoadedDbc:
+    """A DBC with the file it came from, its sha256, the loader's warnings and its messages.
+
+    `db` is the cantools Database; for a DBC that came from the compiled-DBC cache it is parsed on first
+    access (with the same strictness and encoding). `messages` are what the decoder uses.
+    """
+
     path: str
     sha256: str
     warnings: tuple[str, ...] = ()
     strict: bool = True
+    encoding: str | None = None
+    database: Database | None = field(default=None, repr=False)
+    entries: tuple[DbcMessage, ...] | None = field(default=None, repr=False)
+
+    @classmethod
+    def of(cls, db: Database, path: str, sha256: str, **kw: Any) -> LoadedDbc:
+        """Wrap a cantools Database that is already loaded."""
+        return cls(path=path, sha256=sha256, database=db, **kw)
 
     @property
     def name(self) -> str:
         return Path(self.path).stem
+
+    @property
+    def db(self) -> Database:
+        if self.database is None:
+            object.__setattr__(self, "database", self._parse())
+        return self.database
+
+    @property
+    def messages(self) -> tuple[DbcMessage, ...]:
+        if self.entries is None:
+            object.__setattr__(self, "entries", tuple(DbcMessage.of(m) for m in self.db.messages))
+        return self.entries
+
+    def _parse(self) -> Database:
+        import cantools
+
+        raw = Path(self.path).read_bytes()
+        if hashlib.sha256(raw).hexdigest() != self.sha256:
+            raise DbcError(f"DBC file {self.path!r} changed since it was loaded")
+        kw = {"encoding": self.encoding} if self.encoding else {}
+        return cantools.database.load_file(self.path, strict=self.strict, **kw)
 
 
 class _Collect(logging.Handler):
@@ -56,8 +140,11 @@ class _Collect(logging.Handler):
         self.messages.append(record.getMessage())
 
 
-def load_dbc(path: str | os.PathLike[str]) -> LoadedDbc:
-    """Load one DBC with cantools: strict, else lenient with the strict error as a warning; DbcError if neither."""
+def load_dbc(path: str | os.PathLike[str], *, use_cache: bool = True) -> LoadedDbc:
+    """Load one DBC with cantools: strict, else lenient with the strict error as a warning; DbcError if neither.
+
+    With `use_cache` a DBC loaded before comes from the compiled-DBC cache (no cantools parse or import).
+    """
     p = Path(path)
     try:
         raw = p.read_bytes()
@@ -69,14 +156,34 @@ def load_dbc(path: str | os.PathLike[str]) -> LoadedDbc:
 
     # Vector tools write cp1252 (cantools' default for DBC); many public DBCs are UTF-8 ("°C"). Bytes that
     # decode as UTF-8 are read as UTF-8, anything else as cp1252.
-    kw: dict[str, str] = {}
+    encoding: str | None = None
     if p.suffix.lower() == ".dbc":
         try:
             raw.decode("utf-8")
-            kw["encoding"] = "utf-8"
+            encoding = "utf-8"
         except UnicodeDecodeError:
-            kw["encoding"] = "cp1252"
+            encoding = "cp1252"
 
+    key = cache.cache_key(raw, str(p), encoding) if use_cache else None
+    hit = cache.load(key) if key else None
+    if hit is not None:
+        entries = tuple(DbcMessage(n, i, e, plan=pl_, error=err) for n, i, e, pl_, err in hit.messages)
+        return LoadedDbc(path=str(p), sha256=sha, warnings=hit.warnings, strict=hit.strict, encoding=encoding,
+                         entries=entries)
+    db, strict, warnings = _parse_dbc(p, encoding)
+    loaded = LoadedDbc(path=str(p), sha256=sha, warnings=tuple(warnings), strict=strict, encoding=encoding,
+                       database=db)
+    if key:
+        cache.store(key, cache.CachedDbc(strict, loaded.warnings, tuple(m.cached() for m in loaded.messages)))
+    return loaded
+
+
+def _parse_dbc(p: Path, encoding: str | None) -> tuple[Database, bool, list[str]]:
+    """cantools' Database of a DBC file, whether it loaded strictly, and the warnings (see load_dbc)."""
+    import cantools
+    from cantools.database.can import Database
+
+    kw = {"encoding": encoding} if encoding else {}
     logger = logging.getLogger("cantools")
     handler = _Collect()
     logger.addHandler(handler)
@@ -103,7 +210,7 @@ def load_dbc(path: str | os.PathLike[str]) -> LoadedDbc:
         raise DbcError(f"DBC file {str(p)!r} is not a CAN database (cantools read a {type(db).__name__})")
     if not db.messages:
         warnings.append(f"{p}: the DBC defines no messages")
-    return LoadedDbc(db=db, path=str(p), sha256=sha, warnings=tuple(warnings), strict=strict)
+    return db, strict, warnings
 
 
 @dataclass
@@ -159,7 +266,7 @@ EXT_FLAG = 0x80000000
 
 
 class MessageLookup:
-    """Frame id -> (DBC, cantools Message) for one bus: exact id first, then (J1939) the PGN.
+    """Frame id -> (DBC, DbcMessage) for one bus: exact id first, then (J1939) the PGN.
 
     Within one DBC the last definition of an id wins (as in cantools); across DBCs the first DBC wins.
     """
@@ -167,10 +274,10 @@ class MessageLookup:
     def __init__(self, dbcs: Sequence[LoadedDbc], *, j1939: bool = False, bus: str = "") -> None:
         self.j1939 = j1939
         self.warnings: list[str] = []
-        self.exact: dict[int, tuple[LoadedDbc, Message]] = {}
-        self.by_pgn: dict[int, tuple[LoadedDbc, Message]] = {}
+        self.exact: dict[int, tuple[LoadedDbc, DbcMessage]] = {}
+        self.by_pgn: dict[int, tuple[LoadedDbc, DbcMessage]] = {}
         for d in dbcs:
-            own = {int(m.frame_id) | (EXT_FLAG if m.is_extended_frame else 0): (d, m) for m in d.db.messages}
+            own = {m.frame_id | (EXT_FLAG if m.is_extended_frame else 0): (d, m) for m in d.messages}
             for k, v in own.items():
                 self.exact.setdefault(k, v)
                 if j1939 and k & EXT_FLAG:
@@ -182,7 +289,7 @@ class MessageLookup:
                         )
                     self.by_pgn.setdefault(pgn, v)
 
-    def find(self, frame_id: int, extended: bool) -> tuple[LoadedDbc, Message] | None:
+    def find(self, frame_id: int, extended: bool) -> tuple[LoadedDbc, DbcMessage] | None:
         """The DBC message for a frame id, or None."""
         hit = self.exact.get(frame_id | (EXT_FLAG if extended else 0))
         if hit is None and self.j1939 and extended:
@@ -227,7 +334,7 @@ def as_bus_dbcs(dbcs: BusDbcs | LoadedDbc | Database | Mapping[str, object]) -> 
     """Accept a BusDbcs, one DBC (LoadedDbc or cantools Database, for every bus) or a mapping bus -> DBC(s)."""
     if isinstance(dbcs, BusDbcs):
         return dbcs
-    if isinstance(dbcs, (LoadedDbc, Database)):
+    if isinstance(dbcs, LoadedDbc) or _is_database(dbcs):
         return BusDbcs({ALL_BUSES: (_as_loaded(dbcs),)})
     if isinstance(dbcs, Mapping):
         out: dict[str, tuple[LoadedDbc, ...]] = {}
@@ -238,16 +345,22 @@ def as_bus_dbcs(dbcs: BusDbcs | LoadedDbc | Database | Mapping[str, object]) -> 
     raise TypeError(f"expected BusDbcs, LoadedDbc, cantools Database or a mapping bus -> DBC, got {type(dbcs)}")
 
 
+def _is_database(x: object) -> bool:
+    """Whether `x` is a cantools Database (without importing cantools: if it is not imported, x is not one)."""
+    can = sys.modules.get("cantools.database.can")
+    return can is not None and isinstance(x, can.Database)
+
+
 def _as_loaded(x: object) -> LoadedDbc:
     if isinstance(x, LoadedDbc):
         return x
-    if isinstance(x, Database):
+    if _is_database(x):
         # An in-memory database has no file: identify it by the sha256 of its DBC text.
         try:
             text = x.as_dbc_string()
         except Exception:  # some databases (e.g. from ARXML) cannot be rendered as DBC
             text = repr(x)
-        return LoadedDbc(db=x, path="<memory>", sha256=hashlib.sha256(text.encode()).hexdigest())
+        return LoadedDbc.of(x, "<memory>", hashlib.sha256(text.encode()).hexdigest())
     if isinstance(x, (str, os.PathLike)):
         return load_dbc(x)
     raise TypeError(f"expected a LoadedDbc, cantools Database or DBC path, got {type(x)}")

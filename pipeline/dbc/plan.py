@@ -20,17 +20,13 @@ from __future__ import annotations
 
 from collections.abc import Iterable
 from dataclasses import dataclass
-from typing import Any
-
-from cantools.database.can import Message, Signal
-from cantools.database.conversion import (
-    BaseConversion,
-    IdentityConversion,
-    LinearIntegerConversion,
-    NamedSignalConversion,
-)
+from typing import TYPE_CHECKING, Any
 
 from pipeline.dbc.load import DbcError, LoadedDbc, _pgn
+
+if TYPE_CHECKING:  # cantools is imported where a plan is compiled, not to use one (see pipeline.dbc.cache)
+    from cantools.database.can import Message, Signal
+    from cantools.database.conversion import BaseConversion
 
 RESERVED_COLUMNS = ("t_ns", "bus", "j1939_sa")
 INT64_MIN, INT64_MAX, UINT64_MAX = -(2**63), 2**63 - 1, 2**64 - 1
@@ -169,6 +165,8 @@ def network_start(signal: Signal) -> int:
 
 def _scalar_conversion(signal: Signal) -> BaseConversion:
     """The conversion cantools applies with decode_choices=False (a value table's inner conversion)."""
+    from cantools.database.conversion import BaseConversion, NamedSignalConversion
+
     conv = signal.conversion
     if isinstance(conv, NamedSignalConversion):
         return BaseConversion.factory(scale=conv.scale, offset=conv.offset, choices=None, is_float=conv.is_float)
@@ -196,6 +194,8 @@ def _int_dtype(lo: int, hi: int) -> str | None:
 
 def _value_type(signal: Signal, float_bits: int) -> tuple[str, str, int | float, int | float, bool, str | None]:
     """(conversion kind, dtype, scale, offset, exact_numpy, warning) replicating cantools' arithmetic."""
+    from cantools.database.conversion import IdentityConversion, LinearIntegerConversion
+
     conv = _scalar_conversion(signal)
     scale, offset = conv.scale, conv.offset
     lo, hi = _raw_range(signal.length, bool(signal.is_signed))
@@ -385,9 +385,9 @@ def compile_message(msg: Message) -> MessagePlan:
 def describe_dbc(dbc: LoadedDbc) -> dict[str, Any]:
     """A JSON-ready description of a loaded DBC and every message plan in it (for `n2c inspect`)."""
     messages = []
-    for msg in dbc.db.messages:
+    for msg in dbc.messages:
         try:
-            messages.append(compile_message(msg).describe())
+            messages.append(msg.plan().describe())
         except ValueError as e:
             messages.append({"name": msg.name, "frame_id": int(msg.frame_id), "error": str(e)})
     return {"path": dbc.path, "sha256": dbc.sha256, "strict": dbc.strict, "warnings": list(dbc.warnings),
