@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import subprocess
 import sys
 import tempfile
@@ -76,11 +77,12 @@ def generate_log(path: Path, frames: int, seed: int = 0) -> int:
     return len(df)
 
 
-def run_measured(module: str, args: list[str]) -> tuple[float, float]:
+def run_measured(module: str, args: list[str], env: dict[str, str] | None = None) -> tuple[float, float]:
     """Run `python -m module args` as a whole process; return (wall seconds, peak RSS in MiB)."""
     cmd = [sys.executable, str(Path(__file__).with_name("_peak.py")), module, *args]
     start = time.perf_counter()
-    proc = subprocess.run(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, cwd=ROOT)
+    proc = subprocess.run(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, cwd=ROOT,
+                          env=None if env is None else os.environ | env)
     wall = time.perf_counter() - start
     err = proc.stderr.decode()
     if proc.returncode != 0:
@@ -124,9 +126,14 @@ def main(argv: list[str] | None = None) -> dict:
     print(f"decode bench: {n:,} frames, {size_mb:.0f} MiB candump log ({work})", flush=True)
     n2c = ["decode", "--quiet", "--dbc", str(DBC), str(log), "--out", str(work / "ours")]
     peer = [str(log), str(DBC), str(work / "peer")]
+    # n2c's compiled-DBC cache starts empty: the first run parses the DBC with cantools, later ones do not
+    cache = {"N2C_CACHE_DIR": str(work / "cache")}
+    t_cold, _ = run_measured("pipeline.cli", n2c, cache)
+    print(f"  n2c decode : {t_cold:7.2f} s  {n / t_cold:12,.0f} frames/s  (first run: DBC not yet in the cache)",
+          flush=True)
     ours_runs, peer_runs = [], []
     for _ in range(max(1, args.repeat)):
-        t_ours, m_ours = run_measured("pipeline.cli", n2c)
+        t_ours, m_ours = run_measured("pipeline.cli", n2c, cache)
         ours_runs.append(t_ours)
         print(f"  n2c decode : {t_ours:7.2f} s  {n / t_ours:12,.0f} frames/s  peak {m_ours:7.0f} MiB", flush=True)
         t_peer, m_peer = run_measured("bench.peer_decode", peer)
@@ -137,8 +144,10 @@ def main(argv: list[str] | None = None) -> dict:
     ratio = t_peer / t_ours
     if len(ours_runs) > 1:
         print(f"  best of {len(ours_runs)}  : n2c {t_ours:.2f} s, peer {t_peer:.2f} s")
-    print(f"  ratio      : {ratio:.1f}x the peer (whole process); {compared:,} values compared, {bad} mismatches")
+    print(f"  ratio      : {ratio:.1f}x the peer (whole process; {t_peer / t_cold:.1f}x for the first, uncached "
+          f"run); {compared:,} values compared, {bad} mismatches")
     result = {"frames": n, "log_mib": round(size_mb, 1), "n2c_s": round(t_ours, 3), "peer_s": round(t_peer, 3),
+              "n2c_first_run_s": round(t_cold, 3), "ratio_first_run": round(t_peer / t_cold, 1),
               "n2c_runs_s": [round(t, 3) for t in ours_runs], "peer_runs_s": [round(t, 3) for t in peer_runs],
               "n2c_fps": round(n / t_ours), "peer_fps": round(n / t_peer), "ratio": round(ratio, 1),
               "n2c_peak_mib": round(m_ours), "peer_peak_mib": round(m_peer), "values_compared": compared,
