@@ -10,8 +10,10 @@ import tempfile
 from collections.abc import Callable
 from pathlib import Path
 
-import pyarrow as pa
-import pyarrow.parquet as pq
+from pipeline._startup import lazy_import
+
+pa = lazy_import("pyarrow")
+pq = lazy_import("pyarrow.parquet")  # on first use: `n2c --help` (whose parser imports this) needs no pyarrow
 
 
 def temp_path(path: str | Path) -> Path:

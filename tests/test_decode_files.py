@@ -308,6 +308,25 @@ def test_columns_that_always_hold_a_value_are_required(setup, tmp_path):
     assert [f.name for f in loose if not f.nullable] == ["t_ns", "bus"]
 
 
+def test_help_imports_no_heavy_library():
+    """`n2c --help` (and argument errors) answer at once: numpy, pyarrow, polars and cantools stay unloaded."""
+    import subprocess
+    import sys
+
+    code = """
+import contextlib, io, sys
+from pipeline.cli import main
+with contextlib.redirect_stdout(io.StringIO()) as out, contextlib.suppress(SystemExit):
+    main(["--help"])
+assert "decode" in out.getvalue()
+print(sorted(m for m in ("numpy", "pyarrow", "polars", "cantools", "tqdm") if m in sys.modules))
+"""
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         cwd=Path(__file__).resolve().parents[1])
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "[]"
+
+
 def test_decode_of_a_candump_log_imports_no_polars(tmp_path):
     """`n2c decode` of a clean candump log is numpy + pyarrow only (polars' import alone was a tenth of the
     whole process); the files it writes still read back in polars with the bus of every frame."""
