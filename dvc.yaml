@@ -4,7 +4,18 @@ stages:
     cmd: python stages/simulate.py
     deps:
       - stages/simulate.py
+      - stages/_params.py
+      - pipeline/__init__.py
+      - pipeline/_startup.py
+      - pipeline/atomic.py
+      - pipeline/features.py
+      - pipeline/frames/__init__.py
+      - pipeline/frames/schema.py
       - pipeline/sim
+      - pipeline/timeline.py
+      - pipeline/udacity.py
+      - pipeline/vehicles.py
+      - pipeline/video.py
       - dbc/kia_soul_ev.dbc
       - dbc/kia_soul_ev.yaml
       - dbc/lincoln_mkz.yaml
@@ -19,9 +30,16 @@ stages:
       cmd: python stages/decode.py kia ${item}
       deps:
         - stages/decode.py
+        - stages/_params.py
+        - pipeline/__init__.py
+        - pipeline/_startup.py
+        - pipeline/atomic.py
+        - pipeline/dataset.py
         - pipeline/dbc
-        - pipeline/frames
         - pipeline/decode_files.py
+        - pipeline/features.py
+        - pipeline/frames
+        - pipeline/vehicles.py
         - dbc/kia_soul_ev.dbc
         - dbc/kia_soul_ev.yaml
         - data/raw/kia/${item}/can.log
@@ -36,9 +54,15 @@ stages:
       cmd: python stages/timeline.py kia ${item}
       deps:
         - stages/timeline.py
-        - pipeline/timeline.py
-        - pipeline/features.py
+        - stages/_params.py
+        - pipeline/__init__.py
+        - pipeline/_startup.py
+        - pipeline/atomic.py
         - pipeline/dataset.py
+        - pipeline/features.py
+        - pipeline/timeline.py
+        - pipeline/vehicles.py
+        - pipeline/video.py
         - dbc/kia_soul_ev.yaml
         - data/decoded/kia/drive=${item}
         - data/raw/kia/${item}/front.frames.csv
@@ -54,9 +78,16 @@ stages:
       cmd: python stages/udacity_timeline.py ${item}
       deps:
         - stages/udacity_timeline.py
-        - pipeline/udacity.py
-        - pipeline/timeline.py
+        - stages/_params.py
+        - pipeline/__init__.py
+        - pipeline/_startup.py
+        - pipeline/atomic.py
+        - pipeline/dataset.py
         - pipeline/features.py
+        - pipeline/timeline.py
+        - pipeline/udacity.py
+        - pipeline/vehicles.py
+        - pipeline/video.py
         - dbc/lincoln_mkz.yaml
         - data/raw/udacity/${item}
       params:
@@ -71,8 +102,15 @@ stages:
       cmd: python stages/windows.py ${item}
       deps:
         - stages/windows.py
-        - pipeline/windows.py
+        - stages/_params.py
+        - pipeline/__init__.py
+        - pipeline/_startup.py
+        - pipeline/atomic.py
+        - pipeline/dataset.py
         - pipeline/features.py
+        - pipeline/timeline.py
+        - pipeline/vehicles.py
+        - pipeline/windows.py
         - data/timeline/${item}
       params:
         - windows
@@ -87,6 +125,13 @@ stages:
       cmd: python stages/frames.py kia ${item}
       deps:
         - stages/frames.py
+        - stages/_params.py
+        - pipeline/__init__.py
+        - pipeline/_startup.py
+        - pipeline/atomic.py
+        - pipeline/dataset.py
+        - pipeline/features.py
+        - pipeline/vehicles.py
         - pipeline/video.py
         - data/raw/kia/${item}/front.mp4
         - data/raw/kia/${item}/front.frames.csv
@@ -101,7 +146,15 @@ stages:
       cmd: python stages/udacity_frames.py ${item}
       deps:
         - stages/udacity_frames.py
+        - stages/_params.py
+        - pipeline/__init__.py
+        - pipeline/_startup.py
+        - pipeline/atomic.py
+        - pipeline/dataset.py
+        - pipeline/features.py
+        - pipeline/timeline.py
         - pipeline/udacity.py
+        - pipeline/vehicles.py
         - pipeline/video.py
         - data/raw/udacity/${item}
       params:
@@ -113,7 +166,21 @@ stages:
     cmd: python stages/quality.py
     deps:
       - stages/quality.py
+      - stages/_params.py
+      - pipeline/__init__.py
+      - pipeline/_startup.py
+      - pipeline/atomic.py
+      - pipeline/dataset.py
+      - pipeline/dbc
+      - pipeline/decode_files.py
+      - pipeline/features.py
+      - pipeline/frames
+      - pipeline/inspect.py
       - pipeline/quality.py
+      - pipeline/sim/__init__.py
+      - pipeline/sim/can_encode.py
+      - pipeline/timeline.py
+      - pipeline/vehicles.py
       - data/raw/kia
       - data/timeline/kia
       - data/frames/kia
@@ -129,7 +196,12 @@ stages:
     cmd: python stages/drive_plots.py
     deps:
       - stages/drive_plots.py
+      - stages/_params.py
+      - pipeline/__init__.py
+      - pipeline/_startup.py
+      - pipeline/atomic.py
       - pipeline/plots.py
+      - pipeline/video.py
       - data/timeline/kia
       - data/raw/kia
     params:

@@ -34,3 +34,34 @@ def _one_line_errors(exc_type, exc, tb) -> None:
 
 
 sys.excepthook = _one_line_errors
+
+
+def _trace_sources() -> None:
+    """With N2C_TRACE_SOURCES=<dir>, write at exit the repo's source files this process ran (its imported
+    modules), so a test can check that dvc.yaml lists each of them as a dependency of the stage."""
+    import atexit
+    import json
+
+    out = Path(os.environ["N2C_TRACE_SOURCES"]).resolve()
+    repo = Path.cwd().resolve()
+
+    def write() -> None:
+        files = {str(Path(sys.argv[0]).resolve().relative_to(repo))}
+        lib = sys.modules.get("pipeline")  # the n2c library may be installed from another checkout
+        lib_root = Path(lib.__file__).resolve().parents[1] if lib is not None else repo
+        for name, mod in list(sys.modules.items()):
+            f = getattr(mod, "__file__", None)
+            if not f:
+                continue
+            f = Path(f).resolve()
+            root = lib_root if name == "pipeline" or name.startswith("pipeline.") else repo
+            if f.is_relative_to(root):
+                files.add(str(f.relative_to(root)))
+        out.mkdir(parents=True, exist_ok=True)
+        (out / f"{Path(sys.argv[0]).stem}.{os.getpid()}.json").write_text(json.dumps(sorted(files)))
+
+    atexit.register(write)
+
+
+if os.environ.get("N2C_TRACE_SOURCES"):
+    _trace_sources()

@@ -38,7 +38,8 @@ def repo(tmp_path_factory) -> Path:
     params = merge_params(yaml.safe_load((dst / "params.yaml").read_text()),
                           yaml.safe_load((dst / "profiles/tiny.yaml").read_text()))
     (dst / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
-    env = {**os.environ, "PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}"}
+    env = {**os.environ, "PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}",
+           "N2C_TRACE_SOURCES": str(dst.parent / "sources")}  # stages/_params.py: the code each stage ran
     subprocess.run(["git", "init", "-q"], cwd=dst, check=True)
     proc = subprocess.run([str(Path(sys.executable).parent / "dvc"), "repro"], cwd=dst, env=env,
                           capture_output=True, text=True, timeout=900)
@@ -79,3 +80,24 @@ def test_repro_again_is_a_no_op(repo):
     proc = subprocess.run([str(Path(sys.executable).parent / "dvc"), "status"], cwd=repo, env=env,
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0 and "changed" not in proc.stdout, proc.stdout
+
+
+def test_every_stage_declares_the_source_it_ran(repo):
+    """dvc.yaml lists, for every stage, each repo source file the stage's processes imported (their render
+    workers included): a change to an undeclared module would otherwise leave stale outputs in place."""
+    stages = yaml.safe_load((repo / "dvc.yaml").read_text())["stages"]
+    by_script = {}
+    for name, st in stages.items():
+        body = st.get("do", st)
+        by_script[Path(body["cmd"].split()[1]).stem] = (name, [d for d in body["deps"] if "${" not in d])
+    ran: dict[str, set[str]] = {}
+    for f in (repo.parent / "sources").glob("*.json"):
+        ran.setdefault(f.name.split(".")[0], set()).update(json.loads(f.read_text()))
+    assert set(ran) == set(by_script), "every stage script should have run and left its trace"
+    undeclared = {}
+    for script, files in sorted(ran.items()):
+        name, deps = by_script[script]
+        missing = sorted(f for f in files if not any(f == d or f.startswith(d.rstrip("/") + "/") for d in deps))
+        if missing:
+            undeclared[name] = missing
+    assert not undeclared, f"stages ran source files dvc.yaml does not list as their deps: {undeclared}"
