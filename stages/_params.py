@@ -11,6 +11,13 @@ import yaml
 # Stages run from the repository root with repo-relative paths, so what they record (sources in reports and
 # Parquet metadata) is the same on every machine.
 os.chdir(Path(__file__).resolve().parents[1])
+
+# numpy's AVX-512 kernels (exp, log, sin, ... and some reductions) round differently from its AVX2 and SSE
+# ones in the last bit; the stages run without them so a drive simulated (and processed) on an AVX-512
+# machine matches one made elsewhere. numpy reads this when it is first imported, which is after this module
+# in every stage; AVX2 and SSE4.2 were checked to give byte-identical raw data. NPY_DISABLE_CPU_FEATURES
+# set by the user wins.
+os.environ.setdefault("NPY_DISABLE_CPU_FEATURES", "X86_V4 AVX512_ICL AVX512_SPR AVX512F AVX512_SKX")
 ROOT = Path(".")
 
 
