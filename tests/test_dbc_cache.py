@@ -122,7 +122,7 @@ def test_bad_entries_are_misses_and_never_run_code(cache_dir, tmp_path):
 
 def test_empty_cache_dir_turns_the_cache_off(tmp_path, monkeypatch):
     monkeypatch.setenv("N2C_CACHE_DIR", "")
-    assert cache.cache_dir() is None
+    assert cache.cache_dir() is None and cache.cache_key(b"x", "a.dbc", None) is None
     load_dbc(KIA)
     assert load_dbc(KIA).database is not None
     monkeypatch.setenv("N2C_CACHE_DIR", str(tmp_path / "ro"))
@@ -152,3 +152,14 @@ print("cantools" in sys.modules)
     assert first and first == sorted(p.name for p in (tmp_path / "second").iterdir())
     for name in first:
         assert (tmp_path / "first" / name).read_bytes() == (tmp_path / "second" / name).read_bytes(), name
+
+
+def test_unreadable_sources_turn_the_cache_off(cache_dir, monkeypatch):
+    """An install without the .py sources cannot fingerprint the plan code: nothing is cached, loads still work."""
+    monkeypatch.setattr(cache, "_code_fingerprint", None)
+    monkeypatch.setattr(cache.Path, "read_bytes", lambda self: (_ for _ in ()).throw(OSError("no source")))
+    assert cache.cache_key(b"x", "a.dbc", None) is None
+    monkeypatch.undo()
+    monkeypatch.setenv("N2C_CACHE_DIR", str(cache_dir.parent))
+    monkeypatch.setattr(cache, "_fingerprint", lambda: None)
+    assert load_dbc(KIA).database is not None and not cache_dir.exists()

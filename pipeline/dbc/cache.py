@@ -51,14 +51,18 @@ def cache_dir() -> Path | None:
 _code_fingerprint: str | None = None
 
 
-def _fingerprint() -> str:
-    """sha256 of the n2c sources that shape a plan, and the installed cantools release."""
+def _fingerprint() -> str | None:
+    """sha256 of the n2c sources that shape a plan, and the installed cantools release (None: sources not
+    readable, e.g. an install without .py files; then nothing is cached)."""
     global _code_fingerprint
     if _code_fingerprint is None:
         h = hashlib.sha256(f"format {_FORMAT}\n".encode())
         here = Path(__file__).resolve().parent
-        for name in ("plan.py", "load.py", "cache.py"):
-            h.update((here / name).read_bytes())
+        try:
+            for name in ("plan.py", "load.py", "cache.py"):
+                h.update((here / name).read_bytes())
+        except OSError:
+            return None
         h.update(_cantools_release().encode())
         _code_fingerprint = h.hexdigest()
     return _code_fingerprint
@@ -79,9 +83,12 @@ def _cantools_release() -> str:
     return f"{pkg} {os.stat(spec.origin).st_mtime_ns}"  # a source checkout: its __init__.py's modification time
 
 
-def cache_key(raw: bytes, path: str, encoding: str | None) -> str:
-    """The cache key of a DBC file's contents as loaded from `path` with `encoding`."""
-    h = hashlib.sha256(_fingerprint().encode())
+def cache_key(raw: bytes, path: str, encoding: str | None) -> str | None:
+    """The cache key of a DBC file's contents as loaded from `path` with `encoding` (None: cache off)."""
+    code = _fingerprint()
+    if code is None or cache_dir() is None:
+        return None
+    h = hashlib.sha256(code.encode())
     h.update(f"\n{path}\n{encoding}\n".encode())
     h.update(raw)
     return h.hexdigest()
