@@ -4,7 +4,8 @@ python-can imports asammdf at import time just to offer MF4 (and asammdf pulls i
 about 0.5 s before the first frame is read; python-can itself costs ~60 ms and cantools imports it only
 for ``cantools.tester``. `hide_mf4_until_needed()` arranges that cantools, whenever it is imported, comes
 with its tester lazy and that python-can comes without asammdf, so a process that reads no
-BLF/ASC/TRC/MF4 file pays for neither (`preload_can_without_mf4()` does that and imports cantools); `mf4_module()` restores python-can's MF4 support on demand.
+BLF/ASC/TRC/MF4 file pays for neither (`preload_can_without_mf4()` does that and imports cantools);
+`mf4_module()` restores python-can's MF4 support on demand.
 It also tunes CPython's garbage collector for a batch process (`tune_gc_for_batch`). Library users who
 import `pipeline` are not affected.
 

@@ -144,7 +144,7 @@ print("cantools" in sys.modules)
     runs = []
     for out in ("first", "second"):
         r = subprocess.run([sys.executable, "-c", code, str(KIA), str(log), str(tmp_path / out)],
-                           capture_output=True, text=True, cwd=ROOT, env=os.environ | {})
+                           capture_output=True, text=True, cwd=ROOT)  # inherits N2C_CACHE_DIR
         assert r.returncode == 0, r.stderr
         runs.append(r.stdout.split()[-1])
     assert runs == ["True", "False"]

@@ -11,6 +11,7 @@ cantools Database itself (`LoadedDbc.db`) is only parsed if something asks for i
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import logging
 import os
@@ -21,14 +22,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from pipeline._startup import lazy_import
 from pipeline.dbc import cache
 
 if TYPE_CHECKING:
     from cantools.database.can import Database, Message
 
     from pipeline.dbc.plan import MessagePlan
-
-from pipeline._startup import lazy_import
 
 pl = lazy_import("polars")  # on first use: decoding a candump log to Parquet needs no polars
 
@@ -72,11 +72,10 @@ class DbcMessage:
         return self._plan
 
     def cached(self) -> tuple[str, int, bool, Any, str | None]:
-        try:
-            plan, error = self.plan(), None
-        except ValueError as e:
-            plan, error = None, str(e)
-        return self.name, self.frame_id, self.is_extended_frame, plan, error
+        """The message as a compiled-DBC cache entry stores it: (name, id, extended, plan, error)."""
+        with contextlib.suppress(ValueError):
+            self.plan()
+        return self.name, self.frame_id, self.is_extended_frame, self._plan, self._error
 
     def __repr__(self) -> str:
         return f"DbcMessage({self.name!r}, 0x{self.frame_id:X}, extended={self.is_extended_frame})"
@@ -140,10 +139,10 @@ class _Collect(logging.Handler):
         self.messages.append(record.getMessage())
 
 
-def load_dbc(path: str | os.PathLike[str], *, use_cache: bool = True) -> LoadedDbc:
+def load_dbc(path: str | os.PathLike[str]) -> LoadedDbc:
     """Load one DBC with cantools: strict, else lenient with the strict error as a warning; DbcError if neither.
 
-    With `use_cache` a DBC loaded before comes from the compiled-DBC cache (no cantools parse or import).
+    A DBC loaded before comes from the compiled-DBC cache (no cantools parse or import; see pipeline.dbc.cache).
     """
     p = Path(path)
     try:
@@ -164,7 +163,7 @@ def load_dbc(path: str | os.PathLike[str], *, use_cache: bool = True) -> LoadedD
         except UnicodeDecodeError:
             encoding = "cp1252"
 
-    key = cache.cache_key(raw, str(p), encoding) if use_cache else None
+    key = cache.cache_key(raw, str(p), encoding)
     hit = cache.load(key) if key else None
     if hit is not None:
         entries = tuple(DbcMessage(n, i, e, plan=pl_, error=err) for n, i, e, pl_, err in hit.messages)
