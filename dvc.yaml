@@ -16,9 +16,9 @@ stages:
       - pipeline/udacity.py
       - pipeline/vehicles.py
       - pipeline/video.py
-      - dbc/kia_soul_ev.dbc
-      - dbc/kia_soul_ev.yaml
-      - dbc/lincoln_mkz.yaml
+      - dbc/kia_soul_ev/kia_soul_ev.dbc
+      - dbc/kia_soul_ev/vehicle.yaml
+      - dbc/lincoln_mkz/vehicle.yaml
     params:
       - simulate
     outs:
@@ -40,8 +40,8 @@ stages:
         - pipeline/features.py
         - pipeline/frames
         - pipeline/vehicles.py
-        - dbc/kia_soul_ev.dbc
-        - dbc/kia_soul_ev.yaml
+        - dbc/kia_soul_ev/kia_soul_ev.dbc
+        - dbc/kia_soul_ev/vehicle.yaml
         - data/raw/kia/${item}/can.log
       params:
         - datasets.kia.vehicle
@@ -63,7 +63,7 @@ stages:
         - pipeline/timeline.py
         - pipeline/vehicles.py
         - pipeline/video.py
-        - dbc/kia_soul_ev.yaml
+        - dbc/kia_soul_ev/vehicle.yaml
         - data/decoded/kia/drive=${item}
         - data/raw/kia/${item}/front.frames.csv
         - data/raw/kia/${item}/gnss.csv
@@ -88,7 +88,7 @@ stages:
         - pipeline/udacity.py
         - pipeline/vehicles.py
         - pipeline/video.py
-        - dbc/lincoln_mkz.yaml
+        - dbc/lincoln_mkz/vehicle.yaml
         - data/raw/udacity/${item}
       params:
         - timeline

@@ -5,22 +5,22 @@ profile: smoke                      # name of this parameter set, recorded in th
 
 datasets:                           # what the dataset stages process: vehicle map, drives, train/test split
   kia:
-    vehicle: dbc/kia_soul_ev.yaml   # DBC + signal map of the car that recorded these drives
+    vehicle: dbc/kia_soul_ev/vehicle.yaml   # DBC + signal map of the car that recorded these drives
     drives: [train_01, train_02, test_01]  # directories under data/raw/kia/
     test_drives: ["test_*"]         # drive ids or patterns held out for testing (split by drive, never by window)
   udacity:
-    vehicle: dbc/lincoln_mkz.yaml   # the Udacity car (Lincoln MKZ); its drives are udacity-driving-reader exports
+    vehicle: dbc/lincoln_mkz/vehicle.yaml   # the Udacity car (Lincoln MKZ); its drives are udacity-driving-reader exports
     drives: [train_01, test_01]     # directories under data/raw/udacity/
     test_drives: ["test_*"]         # held-out drives
 
 simulate:
-  kia_vehicle: dbc/kia_soul_ev.yaml # vehicle map (DBC + signals + constants) the simulated testbed uses
+  kia_vehicle: dbc/kia_soul_ev/vehicle.yaml # vehicle map (DBC + signals + constants) the simulated testbed uses
   dt_s: 0.01                        # simulator integration step (s)
   kia:                              # simulated KIA Soul EV drives: name -> scenario, seeds, duration
     train_01: {scenario: train, seed: 11, duration_s: 150, start_utc: "2020-06-01T09:00:00Z", style: normal, lighting: sunny}
     train_02: {scenario: train, seed: 12, duration_s: 120, start_utc: "2020-06-01T10:00:00Z", road_seed: 1101, style: calm, lighting: shadows}
     test_01: {scenario: test, seed: 21, duration_s: 120, start_utc: "2020-06-02T09:00:00Z", style: normal, lighting: overcast}
-  udacity_vehicle: dbc/lincoln_mkz.yaml  # constants of the simulated Udacity car
+  udacity_vehicle: dbc/lincoln_mkz/vehicle.yaml  # constants of the simulated Udacity car
   udacity:                          # simulated Udacity-format drives (steering.csv, camera.csv, center/*.jpg, ...)
     train_01: {scenario: train, seed: 31, duration_s: 120, start_utc: "2016-11-18T19:00:00Z", road_seed: 1801, style: sporty, lighting: sunny}
     test_01: {scenario: test, seed: 32, duration_s: 90, start_utc: "2016-11-19T19:00:00Z", road_seed: 2302, style: normal, lighting: shadows}

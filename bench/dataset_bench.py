@@ -28,7 +28,7 @@ def generate(work: Path) -> int:
     from pipeline.sim.vehicle import VehicleParams
     from pipeline.vehicles import load_vehicle
 
-    vehicle = load_vehicle(ROOT / "dbc/kia_soul_ev.yaml")
+    vehicle = load_vehicle(ROOT / "dbc/kia_soul_ev/vehicle.yaml")
     rec = RecordingParams()
     lines = 0
     for i, (name, (scenario, duration)) in enumerate(DRIVES.items()):
@@ -55,7 +55,7 @@ def run_stages(work: str) -> None:
     from pipeline.vehicles import load_vehicle
 
     w = Path(work)
-    vehicle = load_vehicle(ROOT / "dbc/kia_soul_ev.yaml")
+    vehicle = load_vehicle(ROOT / "dbc/kia_soul_ev/vehicle.yaml")
     times: dict[str, float] = {"decode": 0.0, "timeline": 0.0}
     for name in DRIVES:
         t = time.perf_counter()

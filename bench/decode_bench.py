@@ -21,7 +21,7 @@ import numpy as np
 import polars as pl
 
 ROOT = Path(__file__).resolve().parents[1]
-DBC = ROOT / "dbc" / "kia_soul_ev.dbc"
+DBC = ROOT / "dbc" / "kia_soul_ev" / "kia_soul_ev.dbc"
 
 # Background traffic on IDs the DBC does not know: (id, Hz, bytes).
 BACKGROUND = [(0x18F, 100.0, 8), (0x316, 50.0, 8), (0x545, 10.0, 8), (0x7DF, 1.0, 8)]

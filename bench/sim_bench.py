@@ -26,7 +26,7 @@ def main(duration_s: float = 300.0) -> dict:
     from pipeline.sim.vehicle import VehicleParams
     from pipeline.vehicles import load_vehicle
 
-    vehicle = load_vehicle(ROOT / "dbc/kia_soul_ev.yaml")
+    vehicle = load_vehicle(ROOT / "dbc/kia_soul_ev/vehicle.yaml")
     rec = RecordingParams()
     t = time.perf_counter()
     res = simulate_drive(generate_road("train"), VehicleParams.from_dict(vehicle.constants, ignore_unknown=True),

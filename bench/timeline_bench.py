@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-YAML = ROOT / "dbc" / "kia_soul_ev.yaml"
+YAML = ROOT / "dbc" / "kia_soul_ev" / "vehicle.yaml"
 T0 = 1_700_000_000_000_000_000
 RATES_HZ = {"wheel_speed_fl": 50, "wheel_speed_fr": 50, "wheel_speed_rl": 50, "wheel_speed_rr": 50,
             "steering_wheel_angle": 100, "throttle": 100, "brake": 50, "steering_torque": 100,

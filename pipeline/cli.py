@@ -165,12 +165,12 @@ def cmd_profile_apply(args: argparse.Namespace) -> int:
 EXAMPLES = {
     "decode": """
         example:
-          n2c decode --dbc dbc/kia_soul_ev.dbc data/raw/kia/train_01/can.log --out /tmp/decoded
-          n2c decode --dbc can0=dbc/kia_soul_ev.dbc --dbc can1=dbc/other.dbc drive.blf --out out/
+          n2c decode --dbc dbc/kia_soul_ev/kia_soul_ev.dbc data/raw/kia/train_01/can.log --out /tmp/decoded
+          n2c decode --dbc can0=dbc/kia_soul_ev/kia_soul_ev.dbc --dbc can1=dbc/other.dbc drive.blf --out out/
         """,
     "inspect": """
         example:
-          n2c inspect data/raw/kia/train_01/can.log --dbc dbc/kia_soul_ev.dbc
+          n2c inspect data/raw/kia/train_01/can.log --dbc dbc/kia_soul_ev/kia_soul_ev.dbc
         """,
     "query": """
         examples:
@@ -185,7 +185,7 @@ EXAMPLES = {
         """,
     "vehicle": """
         example:
-          n2c vehicle check dbc/kia_soul_ev.yaml
+          n2c vehicle check dbc/kia_soul_ev/vehicle.yaml
         """,
 }
 

@@ -17,7 +17,7 @@ The format (one folder per drive, as the last version of rwightman/udacity-drivi
 column and write gps.csv as seq,timestamp,latitude,longitude; both are accepted (extra columns are
 ignored, `latitude`/`longitude` are read as lat/long).
 
-Import contract (`udacity_timeline`): the vehicle map (dbc/lincoln_mkz.yaml) names, per canonical channel,
+Import contract (`udacity_timeline`): the vehicle map (dbc/lincoln_mkz/vehicle.yaml) names, per canonical channel,
 `<file stem>.<column>` as its `signal` (e.g. steering.angle); values go through `Channel.to_si` here and
 `build_timeline(values_are_si=True)` there, so resampling, staleness, segmentation, clipping and
 normalisation are exactly those of the CAN path. The map has `source: udacity_csv` (no DBC). There are no

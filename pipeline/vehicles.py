@@ -389,13 +389,23 @@ def _parse_channel(name: str, raw: Any, problems: list[str], source: str = DEFAU
     )
 
 
+VEHICLE_MAP = "vehicle.yaml"  # the signal map's name inside a vehicle folder dbc/<vehicle>/
+
+
+def vehicle_map_path(path: str | Path) -> Path:
+    """The signal map of a vehicle: `dbc/<vehicle>/` (its folder) means `dbc/<vehicle>/vehicle.yaml`."""
+    p = Path(path)
+    return p / VEHICLE_MAP if p.is_dir() else p
+
+
 def load_vehicle(path: str | Path) -> Vehicle:
-    """Read a vehicle map YAML into a `Vehicle`; raise `VehicleMapError` listing every structural problem.
+    """Read a vehicle map YAML (or a vehicle folder holding `vehicle.yaml`) into a `Vehicle`; raise
+    `VehicleMapError` listing every structural problem.
 
     DBC paths are resolved relative to the YAML file. Semantic checks against the DBC are in
     `check_vehicle`, so a map that loads may still have problems.
     """
-    p = Path(path)
+    p = vehicle_map_path(path)
     try:
         text = p.read_text(encoding="utf-8")
     except FileNotFoundError:
@@ -647,6 +657,9 @@ def check_vehicle(vehicle: Vehicle) -> list[str]:
         if not dbc_path.is_file():
             problems.append(f"bus {bus!r}: DBC file {dbc_path} does not exist")
             continue
+        if vehicle.path.name == VEHICLE_MAP and not dbc_path.resolve().is_relative_to(vehicle.path.parent.resolve()):
+            problems.append(f"bus {bus!r}: DBC file {dbc_path} lies outside the vehicle folder {vehicle.path.parent}/; "
+                            "copy it in (the stages depend on that folder, so an edit outside it would go unseen)")
         try:
             dbs[bus] = _load_dbc(dbc_path)
         except Exception as e:  # cantools raises many types for bad DBCs
@@ -715,7 +728,7 @@ def vehicle_check_main(path: str | Path) -> int:
     return 2 if problems else 0
 
 
-if __name__ == "__main__":  # python -m pipeline.vehicles dbc/kia_soul_ev.yaml
+if __name__ == "__main__":  # python -m pipeline.vehicles dbc/kia_soul_ev/vehicle.yaml
     if len(sys.argv) != 2:
         sys.stderr.write("usage: python -m pipeline.vehicles <vehicle.yaml>\n")
         raise SystemExit(2)

@@ -35,7 +35,7 @@ from pipeline.sim.can_encode import (
 )
 
 ROOT = Path(__file__).resolve().parents[1]
-DBC_PATH = ROOT / "dbc" / "kia_soul_ev.dbc"
+DBC_PATH = ROOT / "dbc" / "kia_soul_ev" / "kia_soul_ev.dbc"
 T0 = 1_600_000_000_000_000_000  # 2020-09-13 UTC, in ns
 
 
@@ -409,7 +409,7 @@ def test_si_round_trip_through_vehicle_map(db):
     """Simulator path: SI channel values -> Channel.from_si -> encode -> cantools decode -> Channel.to_si."""
     from pipeline.vehicles import load_vehicle
 
-    veh = load_vehicle(ROOT / "dbc" / "kia_soul_ev.yaml")
+    veh = load_vehicle(ROOT / "dbc" / "kia_soul_ev" / "vehicle.yaml")
     rng = np.random.default_rng(9)
     n = 100
     t = T0 + np.arange(n, dtype=np.int64) * 10_000_000

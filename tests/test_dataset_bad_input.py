@@ -16,7 +16,7 @@ from pipeline.vehicles import load_vehicle
 from pipeline.video import extract_frames
 
 ROOT = Path(__file__).resolve().parents[1]
-VEHICLE = load_vehicle(ROOT / "dbc/kia_soul_ev.yaml")
+VEHICLE = load_vehicle(ROOT / "dbc/kia_soul_ev/vehicle.yaml")
 SPEC = DriveSpec(scenario="test", seed=9, duration_s=20.0, start_utc="2022-01-01T00:00:00Z", length_m=600.0)
 REC = RecordingParams(camera={"width": 64, "height": 32}, drop_rate=0.0, corrupt_rate=0.0)
 

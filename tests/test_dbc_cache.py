@@ -17,7 +17,7 @@ import pytest
 from pipeline.dbc import cache, decode_frames, load_dbc
 
 ROOT = Path(__file__).resolve().parents[1]
-KIA = ROOT / "dbc" / "kia_soul_ev.dbc"
+KIA = ROOT / "dbc" / "kia_soul_ev" / "kia_soul_ev.dbc"
 
 # strict cantools rejects the overlapping signals; the lenient load keeps going with a warning
 LENIENT = """VERSION ""

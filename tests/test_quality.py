@@ -30,7 +30,7 @@ from pipeline.sim.can_encode import concat_frames, encode_frames, message_roles
 from pipeline.video import VideoReport
 
 ROOT = Path(__file__).resolve().parents[1]
-DBC = ROOT / "dbc" / "kia_soul_ev.dbc"
+DBC = ROOT / "dbc" / "kia_soul_ev" / "kia_soul_ev.dbc"
 T0 = 1_700_000_000_000_000_000  # UTC epoch ns
 MS = 1_000_000
 
@@ -295,7 +295,7 @@ BO_ 291 M: 8 A
 def test_stale_from_vehicle():
     from pipeline.vehicles import load_vehicle
 
-    stale = stale_s_from_vehicle(load_vehicle(ROOT / "dbc" / "kia_soul_ev.yaml"))
+    stale = stale_s_from_vehicle(load_vehicle(ROOT / "dbc" / "kia_soul_ev" / "vehicle.yaml"))
     assert (
         stale["WHEEL_SPEEDS"] == 0.1
         and stale["SAS11"] == 0.1
@@ -382,7 +382,7 @@ def test_timeline_spans_exact_and_reconstructed_agree():
     from pipeline.timeline import build_timeline
     from pipeline.vehicles import load_vehicle
 
-    vehicle = load_vehicle(ROOT / "dbc" / "kia_soul_ev.yaml")
+    vehicle = load_vehicle(ROOT / "dbc" / "kia_soul_ev" / "vehicle.yaml")
     t = T0 + np.arange(0, 1000, dtype=np.int64) * 10 * MS  # 10 s at 100 Hz
     channels = {}
     for name, ch in vehicle.channels.items():

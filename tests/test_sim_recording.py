@@ -25,8 +25,8 @@ from pipeline.vehicles import load_vehicle
 from pipeline.video import read_frame_index, read_video
 
 ROOT = Path(__file__).resolve().parents[1]
-VEHICLE = load_vehicle(ROOT / "dbc/kia_soul_ev.yaml")
-DB = cantools.database.load_file(ROOT / "dbc/kia_soul_ev.dbc")
+VEHICLE = load_vehicle(ROOT / "dbc/kia_soul_ev/vehicle.yaml")
+DB = cantools.database.load_file(ROOT / "dbc/kia_soul_ev/kia_soul_ev.dbc")
 SPEC = DriveSpec(scenario="train", seed=5, duration_s=40.0, start_utc="2021-03-04T05:06:07Z", length_m=800.0)
 REC = RecordingParams(camera={"width": 96, "height": 48}, drop_rate=0.002, corrupt_rate=0.002)
 

@@ -406,7 +406,7 @@ def test_units_travel_into_parquet_metadata(tmp_path):
 
 
 def test_with_the_kia_soul_ev_map():
-    yaml = Path(__file__).resolve().parents[1] / "dbc" / "kia_soul_ev.yaml"
+    yaml = Path(__file__).resolve().parents[1] / "dbc" / "kia_soul_ev" / "vehicle.yaml"
     veh = load_vehicle(yaml)
     ch = drive_channels(np.random.default_rng(11), duration_s=3.0)
     ch = {k: v for k, v in ch.items() if k in veh.channels}

@@ -48,7 +48,7 @@ BAGDUMP_HEADERS = {
 
 @pytest.fixture(scope="module")
 def sim():
-    vehicle = load_vehicle(REPO / "dbc" / "lincoln_mkz.yaml")
+    vehicle = load_vehicle(REPO / "dbc" / "lincoln_mkz" / "vehicle.yaml")
     road = generate_road("train", seed=7, length_m=400.0)
     return simulate_drive(road, VehicleParams.from_dict(vehicle.constants), "normal", duration_s=DURATION_S, seed=3)
 

@@ -54,7 +54,7 @@ P_NS = 50_000_000
 
 @pytest.fixture(scope="module")
 def vehicle():
-    return load_vehicle(REPO / "dbc" / "lincoln_mkz.yaml")
+    return load_vehicle(REPO / "dbc" / "lincoln_mkz" / "vehicle.yaml")
 
 
 @pytest.fixture()

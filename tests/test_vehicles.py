@@ -1,4 +1,4 @@
-"""Vehicle map (dbc/kia_soul_ev.yaml + pipeline/vehicles.py): loading, checking, conversion, normalisation.
+"""Vehicle map (dbc/kia_soul_ev/vehicle.yaml + pipeline/vehicles.py): loading, checking, conversion, normalisation.
 
 Truth is independent of the code under test: cantools encodes/decodes the frames, conversions are checked
 against analytic values (36 km/h = 10 m/s, 90 deg = pi/2 rad, 1 bar = 1e5 Pa), and every check_vehicle
@@ -28,9 +28,9 @@ from pipeline.vehicles import (
 )
 
 ROOT = Path(__file__).resolve().parents[1]
-YAML_PATH = ROOT / "dbc" / "kia_soul_ev.yaml"
-DBC_PATH = ROOT / "dbc" / "kia_soul_ev.dbc"
-MKZ_PATH = ROOT / "dbc" / "lincoln_mkz.yaml"
+YAML_PATH = ROOT / "dbc" / "kia_soul_ev" / "vehicle.yaml"
+DBC_PATH = ROOT / "dbc" / "kia_soul_ev" / "kia_soul_ev.dbc"
+MKZ_PATH = ROOT / "dbc" / "lincoln_mkz" / "vehicle.yaml"
 
 
 @pytest.fixture(scope="module")

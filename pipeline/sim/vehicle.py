@@ -68,10 +68,10 @@ class VehicleParams:
 
     # ---- mass and geometry
     mass_kg: float = 1565.0  # spec + assumed: 1,490 kg curb (Kia Soul EV spec sheet) + 75 kg driver (EU mass
-    #   in running order); same value and meaning as dbc/kia_soul_ev.yaml `mass_kg`
+    #   in running order); same value and meaning as dbc/kia_soul_ev/vehicle.yaml `mass_kg`
     payload_kg: float = 0.0  # assumed: extra load (sensors, computer); set it for the instrumented testbed
     wheelbase_m: float = 2.57  # spec: 2,570 mm
-    cg_to_front_axle_m: float = 1.23  # assumed (as dbc/kia_soul_ev.yaml): 48 % of the wheelbase, ~52/48 split
+    cg_to_front_axle_m: float = 1.23  # assumed (as dbc/kia_soul_ev/vehicle.yaml): 48 % of the wheelbase, ~52/48 split
     track_front_m: float = 1.576  # spec: Soul (PS) front track, 16-inch wheels, 1,576 mm
     track_rear_m: float = 1.588  # spec: Soul (PS) rear track, 1,588 mm
     front_overhang_m: float = 0.84  # derived/assumed: (length 4,140 - wheelbase 2,570) mm split 0.84/0.73 m
@@ -109,7 +109,7 @@ class VehicleParams:
     kin_speed_lo_mps: float = 3.0  # kinematic bicycle below this speed
     kin_speed_hi_mps: float = 5.0  # dynamic bicycle above; linear blend in between
     # ---- steering
-    steering_ratio: float = 13.7  # openpilot's Kia Soul EV value (as dbc/kia_soul_ev.yaml), ~13.7:1
+    steering_ratio: float = 13.7  # openpilot's Kia Soul EV value (as dbc/kia_soul_ev/vehicle.yaml), ~13.7:1
     max_road_wheel_angle_rad: float = 0.6115  # derived: 10.6 m turning circle -> ~35 deg mean lock (yaml)
     column_inertia_kgm2: float = 0.10  # assumed: wheel + column + EPS motor/worm reflected to the wheel
     column_damping_nms: float = 0.25  # assumed: viscous damping of column, rack and EPS damping control

@@ -1,5 +1,5 @@
 # Signal map of the KIA Soul EV (2017, PS EV) drive-by-wire testbed with PolySync OSCC.
-# Contract: docs/vehicle-map.md. Validate with `n2c vehicle check dbc/kia_soul_ev.yaml`.
+# Contract: docs/vehicle-map.md. Validate with `n2c vehicle check dbc/kia_soul_ev/vehicle.yaml`.
 # Sign convention everywhere: ISO 8855 (x forward, y left, z up; positive angle/rate/torque = left).
 name: kia_soul_ev
 description: KIA Soul EV (2017) drive-by-wire testbed with PolySync OSCC (OBD-II bus can0, OSCC control bus can1)
