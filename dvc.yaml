@@ -1,4 +1,10 @@
 # The stage graph (README: `dvc dag`). Every path between stages is a DVC-tracked file or directory.
+#
+# Nothing here names a dataset or a drive: the loops run over params.yaml's `dvc_foreach`, which
+# `n2c dataset add|sync` and `n2c drive add` derive from `datasets` (every stage refuses to run when the
+# two disagree). A per-drive stage depends on its drive's directory and on its dataset's vehicle folder
+# (the signal map and every DBC it names), so editing a map reruns exactly the stages that map feeds.
+# A user's drives (data/raw/<dataset>/<drive>/, `dvc add`-ed) are never a stage output.
 stages:
   simulate:
     cmd: python stages/simulate.py
@@ -8,6 +14,7 @@ stages:
       - pipeline/__init__.py
       - pipeline/_startup.py
       - pipeline/atomic.py
+      - pipeline/dataset_config.py
       - pipeline/features.py
       - pipeline/frames/__init__.py
       - pipeline/frames/schema.py
@@ -16,18 +23,17 @@ stages:
       - pipeline/udacity.py
       - pipeline/vehicles.py
       - pipeline/video.py
-      - dbc/kia_soul_ev/kia_soul_ev.dbc
-      - dbc/kia_soul_ev/vehicle.yaml
-      - dbc/lincoln_mkz/vehicle.yaml
+      - ${simulate.kia_vehicle}
+      - ${simulate.udacity_vehicle}
     params:
       - simulate
     outs:
-      - data/raw
+      - data/sim
 
   decode:
-    foreach: ${datasets.kia.drives}
+    foreach: ${dvc_foreach.can_drives}
     do:
-      cmd: python stages/decode.py kia ${item}
+      cmd: python stages/decode.py ${item.dataset} ${item.drive}
       deps:
         - stages/decode.py
         - stages/_params.py
@@ -35,23 +41,28 @@ stages:
         - pipeline/_startup.py
         - pipeline/atomic.py
         - pipeline/dataset.py
+        - pipeline/dataset_config.py
         - pipeline/dbc
         - pipeline/decode_files.py
         - pipeline/features.py
         - pipeline/frames
+        - pipeline/inspect.py
+        - pipeline/quality.py
+        - pipeline/sim/__init__.py
+        - pipeline/sim/can_encode.py
         - pipeline/vehicles.py
-        - dbc/kia_soul_ev/kia_soul_ev.dbc
-        - dbc/kia_soul_ev/vehicle.yaml
-        - data/raw/kia/${item}/can.log
+        - ${item.vehicle}
+        - ${item.raw}
       params:
-        - datasets.kia.vehicle
+        - datasets.${item.dataset}.vehicle
+        - datasets.${item.dataset}.source
       outs:
-        - data/decoded/kia/drive=${item}
+        - data/decoded/${item.dataset}/drive=${item.drive}
 
   timeline:
-    foreach: ${datasets.kia.drives}
+    foreach: ${dvc_foreach.can_drives}
     do:
-      cmd: python stages/timeline.py kia ${item}
+      cmd: python stages/timeline.py ${item.dataset} ${item.drive}
       deps:
         - stages/timeline.py
         - stages/_params.py
@@ -59,70 +70,24 @@ stages:
         - pipeline/_startup.py
         - pipeline/atomic.py
         - pipeline/dataset.py
+        - pipeline/dataset_config.py
         - pipeline/features.py
         - pipeline/timeline.py
         - pipeline/vehicles.py
         - pipeline/video.py
-        - dbc/kia_soul_ev/vehicle.yaml
-        - data/decoded/kia/drive=${item}
-        - data/raw/kia/${item}/front.frames.csv
-        - data/raw/kia/${item}/gnss.csv
+        - ${item.vehicle}
+        - ${item.raw}
+        - data/decoded/${item.dataset}/drive=${item.drive}
       params:
         - timeline
+        - datasets.${item.dataset}.vehicle
       outs:
-        - data/timeline/kia/drive=${item}
-
-  udacity_timeline:
-    foreach: ${datasets.udacity.drives}
-    do:
-      cmd: python stages/udacity_timeline.py ${item}
-      deps:
-        - stages/udacity_timeline.py
-        - stages/_params.py
-        - pipeline/__init__.py
-        - pipeline/_startup.py
-        - pipeline/atomic.py
-        - pipeline/dataset.py
-        - pipeline/features.py
-        - pipeline/timeline.py
-        - pipeline/udacity.py
-        - pipeline/vehicles.py
-        - pipeline/video.py
-        - dbc/lincoln_mkz/vehicle.yaml
-        - data/raw/udacity/${item}
-      params:
-        - timeline
-        - datasets.udacity.vehicle
-      outs:
-        - data/timeline/udacity/drive=${item}
-
-  windows:
-    foreach: [kia, udacity]
-    do:
-      cmd: python stages/windows.py ${item}
-      deps:
-        - stages/windows.py
-        - stages/_params.py
-        - pipeline/__init__.py
-        - pipeline/_startup.py
-        - pipeline/atomic.py
-        - pipeline/dataset.py
-        - pipeline/features.py
-        - pipeline/timeline.py
-        - pipeline/vehicles.py
-        - pipeline/windows.py
-        - data/timeline/${item}
-      params:
-        - windows
-        - datasets.${item}.test_drives
-        - timeline.rate_hz
-      outs:
-        - data/windows/${item}
+        - data/timeline/${item.dataset}/drive=${item.drive}
 
   frames:
-    foreach: ${datasets.kia.drives}
+    foreach: ${dvc_foreach.can_drives}
     do:
-      cmd: python stages/frames.py kia ${item}
+      cmd: python stages/frames.py ${item.dataset} ${item.drive}
       deps:
         - stages/frames.py
         - stages/_params.py
@@ -130,20 +95,45 @@ stages:
         - pipeline/_startup.py
         - pipeline/atomic.py
         - pipeline/dataset.py
+        - pipeline/dataset_config.py
         - pipeline/features.py
         - pipeline/vehicles.py
         - pipeline/video.py
-        - data/raw/kia/${item}/front.mp4
-        - data/raw/kia/${item}/front.frames.csv
+        - ${item.raw}
       params:
         - frames
       outs:
-        - data/frames/kia/drive=${item}
+        - data/frames/${item.dataset}/drive=${item.drive}
+
+  udacity_timeline:
+    foreach: ${dvc_foreach.udacity_drives}
+    do:
+      cmd: python stages/udacity_timeline.py ${item.dataset} ${item.drive}
+      deps:
+        - stages/udacity_timeline.py
+        - stages/_params.py
+        - pipeline/__init__.py
+        - pipeline/_startup.py
+        - pipeline/atomic.py
+        - pipeline/dataset.py
+        - pipeline/dataset_config.py
+        - pipeline/features.py
+        - pipeline/timeline.py
+        - pipeline/udacity.py
+        - pipeline/vehicles.py
+        - pipeline/video.py
+        - ${item.vehicle}
+        - ${item.raw}
+      params:
+        - timeline
+        - datasets.${item.dataset}.vehicle
+      outs:
+        - data/timeline/${item.dataset}/drive=${item.drive}
 
   udacity_frames:
-    foreach: ${datasets.udacity.drives}
+    foreach: ${dvc_foreach.udacity_drives}
     do:
-      cmd: python stages/udacity_frames.py ${item}
+      cmd: python stages/udacity_frames.py ${item.dataset} ${item.drive}
       deps:
         - stages/udacity_frames.py
         - stages/_params.py
@@ -151,16 +141,42 @@ stages:
         - pipeline/_startup.py
         - pipeline/atomic.py
         - pipeline/dataset.py
+        - pipeline/dataset_config.py
         - pipeline/features.py
         - pipeline/timeline.py
         - pipeline/udacity.py
         - pipeline/vehicles.py
         - pipeline/video.py
-        - data/raw/udacity/${item}
+        - ${item.raw}
       params:
         - frames
       outs:
-        - data/frames/udacity/drive=${item}
+        - data/frames/${item.dataset}/drive=${item.drive}
+
+  windows:
+    foreach: ${dvc_foreach.datasets}
+    do:
+      cmd: python stages/windows.py ${key}
+      deps:
+        - stages/windows.py
+        - stages/_params.py
+        - pipeline/__init__.py
+        - pipeline/_startup.py
+        - pipeline/atomic.py
+        - pipeline/dataset.py
+        - pipeline/dataset_config.py
+        - pipeline/features.py
+        - pipeline/timeline.py
+        - pipeline/vehicles.py
+        - pipeline/windows.py
+        - data/timeline/${key}
+      params:
+        - windows
+        - datasets.${key}.drives
+        - datasets.${key}.test_drives
+        - timeline.rate_hz
+      outs:
+        - data/windows/${key}
 
   quality:
     cmd: python stages/quality.py
@@ -171,44 +187,47 @@ stages:
       - pipeline/_startup.py
       - pipeline/atomic.py
       - pipeline/dataset.py
-      - pipeline/dbc
-      - pipeline/decode_files.py
+      - pipeline/dataset_config.py
       - pipeline/features.py
-      - pipeline/frames
+      - pipeline/frames/__init__.py
+      - pipeline/frames/schema.py
       - pipeline/inspect.py
       - pipeline/quality.py
       - pipeline/sim/__init__.py
       - pipeline/sim/can_encode.py
       - pipeline/timeline.py
       - pipeline/vehicles.py
-      - data/raw/kia
-      - data/timeline/kia
-      - data/frames/kia
-      - data/timeline/udacity
-      - data/frames/udacity
+      - data/decoded
+      - data/timeline
+      - data/frames
     params:
       - datasets
     outs:
       - reports/quality:
           cache: false
+          persist: true   # replaced as a whole by the stage once complete: a failed run keeps the old report
 
   drive_plots:
-    cmd: python stages/drive_plots.py
-    deps:
-      - stages/drive_plots.py
-      - stages/_params.py
-      - pipeline/__init__.py
-      - pipeline/_startup.py
-      - pipeline/atomic.py
-      - pipeline/plots.py
-      - pipeline/video.py
-      - data/timeline/kia
-      - data/raw/kia
-    params:
-      - datasets
-    outs:
-      - reports/drives:
-          cache: false
+    foreach: ${dvc_foreach.datasets}
+    do:
+      cmd: python stages/drive_plots.py ${key}
+      deps:
+        - stages/drive_plots.py
+        - stages/_params.py
+        - pipeline/__init__.py
+        - pipeline/_startup.py
+        - pipeline/atomic.py
+        - pipeline/dataset_config.py
+        - pipeline/plots.py
+        - pipeline/video.py
+        - ${item.raw}
+        - data/timeline/${key}
+      params:
+        - datasets.${key}
+      outs:
+        - reports/drives/${key}:
+            cache: false
+            persist: true
 
 metrics:
   - reports/quality/summary.json

@@ -1,26 +1,30 @@
 # n2c parameters: every knob of every stage, grouped by stage, one comment each.
 # This file is the `smoke` profile (the default: the whole `dvc repro` in minutes on 2 cores).
-# Other profiles are complete copies of it under profiles/ (`make repro PROFILE=paper`).
+# Other profiles under profiles/ are overrides merged over it (`n2c profile apply paper`, `make repro PROFILE=paper`).
 profile: smoke                      # name of this parameter set, recorded in the reports
 
-datasets:                           # what the dataset stages process: vehicle map, drives, train/test split
-  kia:
-    vehicle: dbc/kia_soul_ev/vehicle.yaml   # DBC + signal map of the car that recorded these drives
-    drives: [train_01, train_02, test_01]  # directories under data/raw/kia/
+datasets:                           # one entry per dataset; `dvc repro` runs every stage over every dataset and drive
+  kia:                              # the simulated KIA Soul EV testbed (made by the simulate stage)
+    vehicle: dbc/kia_soul_ev        # vehicle folder: signal map (vehicle.yaml) + its DBC(s)
+    source: candump                 # what each drive holds: candump|asc|blf|trc|mf4|gvret|mcap (can.<ext>) or udacity
+    raw: data/sim/kia               # drives are <raw>/<drive>/ (the simulator's folder; yours go to data/raw/<dataset>)
+    drives: [train_01, train_02, test_01]  # the drives to process (n2c drive add appends)
     test_drives: ["test_*"]         # drive ids or patterns held out for testing (split by drive, never by window)
-  udacity:
-    vehicle: dbc/lincoln_mkz/vehicle.yaml   # the Udacity car (Lincoln MKZ); its drives are udacity-driving-reader exports
-    drives: [train_01, test_01]     # directories under data/raw/udacity/
+  udacity:                          # the Udacity car (Lincoln MKZ); its drives are udacity-driving-reader exports
+    vehicle: dbc/lincoln_mkz        # vehicle folder (signal map only: the export has no CAN)
+    source: udacity                 # udacity-driving-reader CSV export (steering.csv, camera.csv, center/*.jpg, ...)
+    raw: data/sim/udacity           # the simulator's Udacity-format drives
+    drives: [train_01, test_01]     # the drives to process
     test_drives: ["test_*"]         # held-out drives
 
 simulate:
-  kia_vehicle: dbc/kia_soul_ev/vehicle.yaml # vehicle map (DBC + signals + constants) the simulated testbed uses
+  kia_vehicle: dbc/kia_soul_ev      # vehicle folder (DBC + signal map + constants) the simulated testbed uses
   dt_s: 0.01                        # simulator integration step (s)
-  kia:                              # simulated KIA Soul EV drives: name -> scenario, seeds, duration
+  kia:                              # simulated KIA Soul EV drives (data/sim/kia/<name>/): name -> scenario, seeds, duration
     train_01: {scenario: train, seed: 11, duration_s: 150, start_utc: "2020-06-01T09:00:00Z", style: normal, lighting: sunny}
     train_02: {scenario: train, seed: 12, duration_s: 120, start_utc: "2020-06-01T10:00:00Z", road_seed: 1101, style: calm, lighting: shadows}
     test_01: {scenario: test, seed: 21, duration_s: 120, start_utc: "2020-06-02T09:00:00Z", style: normal, lighting: overcast}
-  udacity_vehicle: dbc/lincoln_mkz/vehicle.yaml  # constants of the simulated Udacity car
+  udacity_vehicle: dbc/lincoln_mkz  # vehicle folder whose constants the simulated Udacity car uses
   udacity:                          # simulated Udacity-format drives (steering.csv, camera.csv, center/*.jpg, ...)
     train_01: {scenario: train, seed: 31, duration_s: 120, start_utc: "2016-11-18T19:00:00Z", road_seed: 1801, style: sporty, lighting: sunny}
     test_01: {scenario: test, seed: 32, duration_s: 90, start_utc: "2016-11-19T19:00:00Z", road_seed: 2302, style: normal, lighting: shadows}
@@ -65,3 +69,17 @@ frames:                             # camera frames for the image models
   width: 200                        # stored frame width (px)
   height: 66                        # stored frame height (px)
   shard_frames: 2048                # frames per .npy shard (a few large files, never one per frame)
+
+# GENERATED from `datasets` by n2c (dataset add / drive add / dataset sync): what dvc.yaml's foreach
+# loops run over. Do not edit; every stage refuses to run when it is out of step with `datasets`.
+dvc_foreach:
+  datasets:
+    kia: {vehicle: dbc/kia_soul_ev, raw: data/sim/kia}
+    udacity: {vehicle: dbc/lincoln_mkz, raw: data/sim/udacity}
+  can_drives:
+    kia-train_01: {dataset: kia, drive: train_01, vehicle: dbc/kia_soul_ev, raw: data/sim/kia/train_01}
+    kia-train_02: {dataset: kia, drive: train_02, vehicle: dbc/kia_soul_ev, raw: data/sim/kia/train_02}
+    kia-test_01: {dataset: kia, drive: test_01, vehicle: dbc/kia_soul_ev, raw: data/sim/kia/test_01}
+  udacity_drives:
+    udacity-train_01: {dataset: udacity, drive: train_01, vehicle: dbc/lincoln_mkz, raw: data/sim/udacity/train_01}
+    udacity-test_01: {dataset: udacity, drive: test_01, vehicle: dbc/lincoln_mkz, raw: data/sim/udacity/test_01}

@@ -9,11 +9,13 @@ import os
 import tempfile
 from collections.abc import Callable
 from pathlib import Path
+from typing import TypeVar
 
 from pipeline._startup import lazy_import
 
 pa = lazy_import("pyarrow")
 pq = lazy_import("pyarrow.parquet")  # on first use: `n2c --help` (whose parser imports this) needs no pyarrow
+T = TypeVar("T")
 
 
 def temp_path(path: str | Path) -> Path:
@@ -52,3 +54,29 @@ def write_bytes_atomic(data: bytes, path: str | Path) -> Path:
 def write_table_atomic(table: pa.Table, path: str | Path, *, compression: str = "zstd") -> Path:
     """Write an Arrow table as Parquet atomically."""
     return write_atomic(path, lambda tmp: pq.write_table(table, tmp, compression=compression))
+
+
+def replace_dir_atomic(path: str | Path, build: Callable[[Path], T]) -> T:
+    """Run `build(tmp_dir)` on a new directory beside `path`, then swap it in for `path`.
+
+    A build that fails leaves `path` exactly as it was (git-tracked reports survive a failed stage);
+    one that succeeds leaves no file of the old directory behind.
+    """
+    import shutil
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent))
+    try:
+        result = build(tmp)
+        os.chmod(tmp, 0o755)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    old = path.with_name(f".{path.name}.old")
+    shutil.rmtree(old, ignore_errors=True)
+    if path.exists():
+        os.replace(path, old)
+    os.replace(tmp, path)
+    shutil.rmtree(old, ignore_errors=True)
+    return result

@@ -98,6 +98,8 @@ def cmd_decode(args: argparse.Namespace) -> int:
     bar.update(1)
     bar.close()
     _print_reports(out.reports)
+    for w in out.warnings:  # where the DBCs and the log do not fit (decode_files.fit_warnings)
+        print(f"warning: {w}", file=sys.stderr)
     s, bad = out.summary, sum(r.bad for r in out.reports)
     print(
         f"frames read {_fmt_int(out.frames)}, decoded {_fmt_int(s['decoded'])} into "
@@ -135,6 +137,11 @@ def cmd_inspect(args: argparse.Namespace) -> int:
         f"\n{_fmt_int(len(frames))} frames on {frames['bus'].n_unique()} bus(es), {len(stats)} IDs, "
         f"{span:.3f} s; remote {rep.remote}, error frames {rep.error_frames}, bad lines {rep.bad}"
     )
+    if args.dbc:  # where the DBCs and the log do not fit, below the table
+        from pipeline.inspect import dbc_fit_warnings
+
+        for w in dbc_fit_warnings(frames, dbcs, source=args.input):
+            print(f"warning: {w}")
     return EXIT_OK
 
 
@@ -151,14 +158,31 @@ def cmd_query(args: argparse.Namespace) -> int:
 
 
 def cmd_profile_apply(args: argparse.Namespace) -> int:
-    from pipeline.profiles import apply_profile
+    from pipeline.profiles import SMOKE, apply_profile, current_profile
 
     try:
+        was = current_profile(args.params) if Path(args.params).is_file() else SMOKE
         merged = apply_profile(Path(args.params), Path(args.profiles) / f"{args.name}.yaml")
     except (FileNotFoundError, ValueError) as exc:
         raise CliError(str(exc)) from exc
-    print(f"{args.params}: profile {merged['profile']} applied; `dvc repro` to rebuild, "
-          f"`git checkout {args.params}` to return to smoke")
+    print(f"{args.params}: profile {merged['profile']} applied over the smoke defaults (was {was}); "
+          f"`dvc repro` to rebuild, `n2c profile apply {SMOKE}` to return to the default")
+    return EXIT_OK
+
+
+def cmd_profile_list(args: argparse.Namespace) -> int:
+    from pipeline.profiles import current_profile, list_profiles
+
+    profiles = list_profiles(args.profiles)
+    if not profiles:
+        raise CliError(f"{args.profiles}/: no profiles (<name>.yaml)")
+    try:
+        current = current_profile(args.params) if Path(args.params).is_file() else None
+    except (OSError, ValueError) as exc:
+        raise CliError(f"{args.params}: {exc}") from exc
+    width = max(len(name) for name, _ in profiles)
+    for name, description in profiles:
+        print(f"{'*' if name == current else ' '} {name:<{width}}  {description}".rstrip())
     return EXIT_OK
 
 
@@ -174,18 +198,21 @@ EXAMPLES = {
         """,
     "query": """
         examples:
-          n2c query "SELECT drive, count(*) AS rows, avg(speed_mps) AS mean_speed FROM timeline GROUP BY drive"
-          n2c query --dataset decoded "SELECT drive, max(CYL_PRES) FROM ESP12 GROUP BY drive" --format csv
-          n2c query --dataset windows "SELECT drive, count(*) FROM train GROUP BY drive"
+          n2c query "SELECT dataset, drive, count(*) AS rows, avg(speed_mps) AS mean_speed FROM timeline GROUP BY dataset, drive ORDER BY ALL"
+          n2c query --dataset decoded "SELECT dataset, drive, max(CYL_PRES) FROM ESP12 GROUP BY dataset, drive" --format csv
+          n2c query --dataset windows "SELECT dataset, drive, count(*) FROM train GROUP BY dataset, drive"
           n2c query --schema
         """,
     "profile": """
-        example:
-          n2c profile apply paper     # params.yaml <- smoke merged with profiles/paper.yaml
+        examples:
+          n2c profile list            # the profiles in profiles/, * marks the one params.yaml holds
+          n2c profile apply paper     # params.yaml <- smoke defaults merged with profiles/paper.yaml (comments kept)
+          n2c profile apply tiny      # undoes paper's keys first (from profiles/smoke.yaml): profiles never stack
+          n2c profile apply smoke     # back to the default
         """,
     "vehicle": """
         example:
-          n2c vehicle check dbc/kia_soul_ev/vehicle.yaml
+          n2c vehicle check dbc/kia_soul_ev
         """,
 }
 
@@ -201,6 +228,30 @@ def _add_input_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--tz", default="UTC", help="time zone of wall-clock timestamps (candump -tA); default UTC")
 
 
+def n2c_version() -> str:
+    """The installed n2c's version (importlib.metadata), else the version in the checkout's pyproject.toml."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("n2c")
+    except PackageNotFoundError:
+        import tomllib
+
+        try:
+            with open(Path(__file__).resolve().parents[1] / "pyproject.toml", "rb") as fh:
+                return str(tomllib.load(fh)["project"]["version"])
+        except (OSError, KeyError, tomllib.TOMLDecodeError):
+            return "unknown"
+
+
+class _VersionAction(argparse.Action):
+    """`--version`: looks the version up only when asked (importlib.metadata would slow every `n2c --help`)."""
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        print(f"n2c {n2c_version()}")
+        parser.exit(EXIT_OK)
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The whole command tree; `n2c --help` lists every subcommand."""
     parser = argparse.ArgumentParser(
@@ -209,6 +260,7 @@ def build_parser() -> argparse.ArgumentParser:
         "behavioural-cloning controllers. Every stage is also a DVC stage: run `dvc repro`.",
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
+    parser.add_argument("--version", action=_VersionAction, nargs=0, help="print `n2c <version>` and exit")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
 
     def add(name: str, help_: str) -> argparse.ArgumentParser:
@@ -243,19 +295,29 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = add("profile", "parameter profiles (profiles/<name>.yaml over params.yaml)")
     psub = p.add_subparsers(dest="profile_command", metavar="ACTION", required=True)
-    c = psub.add_parser("apply", help="write params.yaml = params.yaml merged with a profile",
-                        epilog=textwrap.dedent(EXAMPLES["profile"]), formatter_class=argparse.RawDescriptionHelpFormatter)
-    c.add_argument("name", help="profile name, e.g. paper")
+    c = psub.add_parser("apply", help="rewrite params.yaml in place (comments kept) as the smoke defaults "
+                        "merged with a profile", epilog=textwrap.dedent(EXAMPLES["profile"]),
+                        formatter_class=argparse.RawDescriptionHelpFormatter)
+    c.add_argument("name", help="profile name, e.g. paper (`n2c profile list` shows them)")
     c.add_argument("--params", default="params.yaml", help="parameter file to rewrite")
     c.add_argument("--profiles", default="profiles", help="directory of profile files")
     c.set_defaults(func=cmd_profile_apply)
+    c = psub.add_parser("list", help="the profiles, with their descriptions; * marks the one params.yaml holds",
+                        epilog=textwrap.dedent(EXAMPLES["profile"]), formatter_class=argparse.RawDescriptionHelpFormatter)
+    c.add_argument("--params", default="params.yaml", help="parameter file whose `profile:` is marked")
+    c.add_argument("--profiles", default="profiles", help="directory of profile files")
+    c.set_defaults(func=cmd_profile_list)
 
-    p = add("vehicle", "vehicle signal maps (dbc/<vehicle>.yaml)")
+    p = add("vehicle", "vehicle folders dbc/<vehicle>/: the signal map (vehicle.yaml) and its DBC(s)")
     vsub = p.add_subparsers(dest="vehicle_command", metavar="ACTION", required=True)
     c = vsub.add_parser("check", help="validate a signal map against its DBC",
                         epilog=textwrap.dedent(EXAMPLES["vehicle"]), formatter_class=argparse.RawDescriptionHelpFormatter)
-    c.add_argument("map", metavar="MAP.yaml")
+    c.add_argument("map", metavar="VEHICLE", help="vehicle folder dbc/<vehicle>/ or its vehicle.yaml")
     c.set_defaults(func=cmd_vehicle_check)
+
+    from pipeline.dataset_cli import add_subparsers as add_dataset_commands
+
+    add_dataset_commands(sub, add)
     return parser
 
 
@@ -269,9 +331,11 @@ def main(argv: list[str] | None = None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return EXIT_USAGE
+    from pipeline.dataset_config import DatasetError
+
     try:
         return args.func(args)
-    except CliError as exc:
+    except (CliError, DatasetError) as exc:
         print(f"n2c {args.command}: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:

@@ -20,6 +20,7 @@ from pipeline.vehicles import Vehicle
 
 DECODE_REPORT = "decode_report.json"
 TIMELINE_REPORT = "timeline_report.json"
+CAN_QUALITY = "can_quality.json"  # the CAN section of the data-quality report, made where the log is read
 
 
 def write_json(obj: Any, path: Path) -> None:
@@ -70,6 +71,21 @@ def decode_drive(raw_dir: Path, vehicle: Vehicle, out_dir: Path, *, log_name: st
     }
     write_json(report, out_dir / DECODE_REPORT)
     return report
+
+
+def can_quality_drive(raw_dir: Path, vehicle: Vehicle, out_dir: Path, *, log_name: str = "can.log") -> dict:
+    """The CAN section of a drive's quality report (rates, gaps, counters, checksums against the DBC) ->
+    out_dir/can_quality.json, so the quality stage reads decoded outputs only, never the raw drives."""
+    from pipeline.dbc import decode_frames
+    from pipeline.frames.read import read_frames
+    from pipeline.quality import can_quality, stale_s_from_vehicle
+
+    dbcs = vehicle_dbcs(vehicle)
+    frames, report = read_frames(Path(raw_dir) / log_name)
+    can = can_quality(frames, report, dbcs, stale_s_by_message=stale_s_from_vehicle(vehicle),
+                      decoded=decode_frames(frames, dbcs))
+    write_json(can, Path(out_dir) / CAN_QUALITY)
+    return can
 
 
 def read_channels(decoded_dir: Path, vehicle: Vehicle) -> tuple[dict[str, tuple[np.ndarray, np.ndarray]], list[str]]:
@@ -132,12 +148,22 @@ def timeline_drive(decoded_dir: Path, raw_dir: Path, vehicle: Vehicle, out_dir: 
 
 
 def windows_dataset(timeline_root: Path, out_dir: Path, *, length: int, stride: int, test_drives: Sequence[str],
-                    inputs: Sequence[str], targets: Sequence[str], meta: Mapping[str, Any] | None = None) -> dict:
-    """All drives of a dataset's timeline -> train/test windows split by drive, norm fitted on train only."""
+                    inputs: Sequence[str], targets: Sequence[str], meta: Mapping[str, Any] | None = None,
+                    drives: Sequence[str] | None = None) -> dict:
+    """A dataset's drives' timelines -> train/test windows split by drive, norm fitted on train only.
+
+    `drives` names the drives to use (default: every drive=<id> under timeline_root); a drive no longer
+    listed is left out even if an old timeline of it is still on disk."""
     from pipeline.features import fit_norm
     from pipeline.windows import build_windows, select_drives, split_by_drive, write_windows
 
     parts = sorted(Path(timeline_root).glob("drive=*/part.parquet"))
+    if drives is not None:
+        found = {p.parent.name.removeprefix("drive="): p for p in parts}
+        missing = [d for d in drives if d not in found]
+        if missing:
+            raise FileNotFoundError(f"{timeline_root}: no timeline for drive(s) {missing} (expected drive=<id>/part.parquet)")
+        parts = [found[d] for d in sorted(drives)]
     if not parts:
         raise FileNotFoundError(f"no timelines under {timeline_root} (expected drive=<id>/part.parquet)")
     timelines = {p.parent.name.removeprefix("drive="): pl.read_parquet(p) for p in parts}

@@ -6,17 +6,22 @@ Layouts under `root` (default `data/`) and the views each one gets:
   decoded   <root>/decoded/<dataset>/drive=<d>/<MESSAGE>.parquet    one view per message (`SAS11`, ...)
   windows   <root>/windows/<dataset>/{train,test}.parquet           views `train` and `test`
 
-Every view starts with a `dataset` column (the directory name under the layout: it is not written as
-`dataset=<name>`, so it is taken from the file path by a regular expression) and, for timeline and decoded,
-a `drive` column from the hive partition `drive=<d>`, always VARCHAR (DuckDB's partition type guessing is
-off, so drive "007" stays "007", never the integer 7). Files of one view are combined by column name, so a
-drive that lacks an optional channel contributes NULLs there. The same files open in polars with
-`pl.scan_parquet(".../drive=*/part.parquet", hive_partitioning=True, hive_schema={"drive": pl.String})`.
+Every view starts with a `dataset` column: the directory name under the layout, written into the view as
+a literal (one `read_parquet` per dataset directory, combined with UNION ALL BY NAME), so drives whose ids
+collide across datasets (`train_01` of two cars) stay apart under `GROUP BY dataset, drive`. A file that
+carries its own `dataset` column keeps its values (the directory name fills its NULLs) and is not given a
+second one. Timeline and decoded views then have a `drive` column from the hive partition `drive=<d>`,
+always VARCHAR (DuckDB's partition type guessing is off, so drive "007" stays "007", never the integer 7).
+Files are combined by column name, so a drive or dataset that lacks an optional channel contributes NULLs
+there, and a message view exists when any dataset has that message (the others contribute no rows). The
+views are lazy: nothing but the Parquet footers is read until a query runs. The same files open in polars
+with `pl.scan_parquet(".../drive=*/part.parquet", hive_partitioning=True, hive_schema={"drive": pl.String})`.
 """
 
 from __future__ import annotations
 
 import os
+import re
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -53,41 +58,72 @@ def _glob_literal(path: Path) -> str:
     return path.resolve().as_posix()
 
 
-# the dataset directory: the path component above `drive=<d>/` (timeline, decoded) or above the file (windows)
-_DATASET_UNDER_DRIVE = r"([^/\\]+)[/\\]drive=[^/\\]+[/\\][^/\\]+$"
-_DATASET_ABOVE_FILE = r"([^/\\]+)[/\\][^/\\]+$"
+_GLOB_CHARS = frozenset("*?[]{}")
 
 
-def _view_sql(con: Any, view: str, pattern: str, *, hive: bool) -> str:
-    """CREATE VIEW over a glob: `dataset` first, then `drive` (hive), then the files' own columns."""
+def _files_arg(directory: Path, tail: str) -> str:
+    """The first argument of read_parquet for the files `directory/tail` (a glob, or a list when the
+    directory's own path holds glob characters DuckDB would expand)."""
+    prefix = _glob_literal(directory)
+    if not _GLOB_CHARS & set(prefix + tail.replace("drive=*/", "")):  # `drive=*` is the one glob meant
+        return _sql_str(f"{prefix}/{tail}")
+    return "[" + ", ".join(_sql_str(_glob_literal(f)) for f in sorted(directory.glob(tail))) + "]"
+
+
+def _part_sql(con: Any, name: str, directory: Path, tail: str, *, hive: bool) -> str:
+    """SELECT of one dataset directory: `dataset` first, then `drive` (hive), then the files' own columns."""
     source = (
-        f"read_parquet({_sql_str(pattern)}, hive_partitioning={'true' if hive else 'false'}, "
-        f"{'hive_types_autocast=false, ' if hive else ''}union_by_name=true, filename=true)"
+        f"read_parquet({_files_arg(directory, tail)}, hive_partitioning={'true' if hive else 'false'}, "
+        f"{'hive_types_autocast=false, ' if hive else ''}union_by_name=true)"
     )
     cols = [r[0] for r in con.execute(f"DESCRIBE SELECT * FROM {source}").fetchall()]
-    regex = _DATASET_UNDER_DRIVE if hive else _DATASET_ABOVE_FILE
-    head = [] if "dataset" in cols else [f"regexp_extract(filename, {_sql_str(regex)}, 1) AS dataset"]
-    rest = [c for c in cols if c not in ("filename", "drive", "dataset")]
-    lead = ["dataset"] if "dataset" in cols else []
-    if "drive" in cols:
-        lead.append("drive")
-    select = ", ".join(head + [_ident(c) for c in lead + rest])
-    return f"CREATE VIEW {_ident(view)} AS SELECT {select} FROM {source}"
+    literal = _sql_str(name)
+    if "dataset" in cols:  # the file's own column wins where set; never a second `dataset`
+        head = [f"coalesce(CAST(dataset AS VARCHAR), {literal}) AS dataset"]
+    else:
+        head = [f"{literal} AS dataset"]
+    lead = ["drive"] if "drive" in cols else []
+    skip = [c for c in ("dataset", "drive") if c in cols]
+    if len(skip) < len(cols):  # the files' own columns, in their order
+        lead.append(f"* EXCLUDE ({', '.join(_ident(c) for c in skip)})" if skip else "*")
+    select = ", ".join(head + [c if c.startswith("*") else _ident(c) for c in lead])
+    return f"SELECT {select} FROM {source}"
 
 
-def _sources(root: Path, layout: str) -> dict[str, tuple[str, bool]]:
-    """View name -> (glob pattern, hive-partitioned) for the Parquet files present under root/layout."""
+def _view_sql(con: Any, view: str, parts: Sequence[tuple[str, Path, str]], *, hive: bool) -> str:
+    """CREATE VIEW: one SELECT per dataset directory, combined by column name."""
+    union = " UNION ALL BY NAME ".join(_part_sql(con, n, d, t, hive=hive) for n, d, t in parts)
+    return f"CREATE VIEW {_ident(view)} AS {union}"
+
+
+Source = tuple[list[tuple[str, Path, str]], bool]
+
+
+def _sources(root: Path, layout: str) -> dict[str, Source]:
+    """View name -> ([(dataset, its directory, file glob under it)], hive-partitioned) for the Parquet
+    files present under root/layout, datasets in name order."""
+    if layout not in LAYOUTS:
+        raise QueryError(f"unknown dataset {layout!r}; expected one of: {', '.join(LAYOUTS)}")
     base = root / layout
-    lit = _glob_literal(base)
+    dirs = sorted(p for p in base.iterdir() if p.is_dir()) if base.is_dir() else []
+    views: dict[str, Source] = {}
     if layout == "timeline":
-        found = sorted(base.glob("*/drive=*/part.parquet"))
-        return {"timeline": (f"{lit}/*/drive=*/part.parquet", True)} if found else {}
-    if layout == "decoded":
-        names = sorted({p.stem for p in base.glob("*/drive=*/*.parquet")})
-        return {n: (f"{lit}/*/drive=*/{n}.parquet", True) for n in names}
-    if layout == "windows":
-        return {s: (f"{lit}/*/{s}.parquet", False) for s in WINDOW_SPLITS if any(base.glob(f"*/{s}.parquet"))}
-    raise QueryError(f"unknown dataset {layout!r}; expected one of: {', '.join(LAYOUTS)}")
+        parts = [(d.name, d, "drive=*/part.parquet") for d in dirs if any(d.glob("drive=*/part.parquet"))]
+        if parts:
+            views["timeline"] = (parts, True)
+    elif layout == "decoded":
+        per_dataset = {d.name: (d, {p.stem for p in d.glob("drive=*/*.parquet")}) for d in dirs}
+        for msg in sorted(set().union(*(names for _, names in per_dataset.values()))):
+            parts = [
+                (n, d, f"drive=*/{msg}.parquet") for n, (d, names) in per_dataset.items() if msg in names
+            ]
+            views[msg] = (parts, True)
+    else:
+        for split in WINDOW_SPLITS:
+            parts = [(d.name, d, f"{split}.parquet") for d in dirs if (d / f"{split}.parquet").is_file()]
+            if parts:
+                views[split] = (parts, False)
+    return views
 
 
 def _layout_shape(layout: str) -> str:
@@ -111,12 +147,13 @@ def connect(root: str | os.PathLike = Path("data"), dataset: Layout = "timeline"
             f"no Parquet under {root / dataset} (expected {_layout_shape(dataset)}); run `dvc repro` first"
         )
     con = duckdb.connect(":memory:")
-    for view, (pattern, hive) in sources.items():
+    for view, (parts, hive) in sources.items():
         try:
-            con.execute(_view_sql(con, view, pattern, hive=hive))
+            con.execute(_view_sql(con, view, parts, hive=hive))
         except duckdb.Error as exc:
             con.close()
-            raise QueryError(f"cannot open {pattern}: {_first_line(exc)}") from None
+            where = ", ".join(str(d / t) for _, d, t in parts)
+            raise QueryError(f"cannot open {where}: {_first_line(exc)}") from None
     return con
 
 
@@ -169,11 +206,41 @@ def run_query(
             rel = con.sql(sql)
             return rel.pl() if rel is not None else pl.DataFrame()
         except duckdb.Error as exc:
+            missing = _MISSING_TABLE.match(_first_line(exc))
+            if isinstance(exc, duckdb.CatalogException) and missing:
+                raise QueryError(
+                    _missing_table_hint(missing.group(1), root, dataset, list(_tables(con)))
+                ) from None
             raise QueryError(
                 f"SQL error: {_first_line(exc)} | available tables: {_describe_tables(_tables(con))}"
             ) from None
     finally:
         con.close()
+
+
+_MISSING_TABLE = re.compile(r"Catalog Error: Table with name (.+?) does not exist!")
+_WHAT_LAYOUT_HOLDS = {
+    "timeline": "the timeline view",
+    "decoded": "a decoded message",
+    "windows": "a windows split",
+}
+
+
+def _missing_table_hint(name: str, root: str | os.PathLike, dataset: str, tables: list[str]) -> str:
+    """`no table X in the <layout> views (tables: ...)`, plus which other layout has X, if one does."""
+    shown = ", ".join(tables[:MAX_COLUMNS_IN_ERROR]) + (", ..." if len(tables) > MAX_COLUMNS_IN_ERROR else "")
+    msg = f"no table {name} in the {dataset} views (tables: {shown})"
+    for layout in LAYOUTS:
+        if layout == dataset:
+            continue
+        try:
+            names = _sources(Path(root), layout)
+        except OSError:
+            continue
+        if any(n.lower() == name.lower() for n in names):  # DuckDB names are case-insensitive
+            flag = "add --dataset" if dataset == "timeline" else "use --dataset"
+            return f"{msg}; {name} is {_WHAT_LAYOUT_HOLDS[layout]}: {flag} {layout}"
+    return msg
 
 
 def format_result(
@@ -244,7 +311,9 @@ def query_main(args: Any) -> int:
 def add_query_arguments(p: Any) -> None:
     """The `n2c query` options, on an argparse parser (the CLI and `python -m pipeline.query` share them)."""
     p.add_argument(
-        "sql", nargs="?", help='SQL, e.g. "SELECT drive, avg(speed_mps) FROM timeline GROUP BY drive"'
+        "sql",
+        nargs="?",
+        help='SQL, e.g. "SELECT dataset, drive, avg(speed_mps) FROM timeline GROUP BY dataset, drive"',
     )
     p.add_argument("--dataset", choices=LAYOUTS, default="timeline", help="which layout's views to open")
     p.add_argument("--format", choices=FORMATS, default="table")

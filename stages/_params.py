@@ -22,10 +22,38 @@ ROOT = Path(".")
 
 
 def params() -> dict:
-    """The active parameter set (params.yaml; a profile is a complete copy of it, see profiles/)."""
+    """The active parameter set (params.yaml, or $N2C_PARAMS), checked: its `dvc_foreach` lists must be
+    what its `datasets` declare, or dvc.yaml would run a stale set of drives."""
+    from pipeline.dataset_config import check_in_step
+
     path = Path(os.environ.get("N2C_PARAMS", "params.yaml"))
     with open(path, encoding="utf-8") as fh:
-        return yaml.safe_load(fh)
+        p = yaml.safe_load(fh)
+    check_in_step(p)
+    return p
+
+
+def dataset(name: str):
+    """The dataset `name` of params.yaml (`pipeline.dataset_config.DatasetSpec`); unknown -> one clear line."""
+    from pipeline.dataset_config import dataset_spec
+
+    return dataset_spec(params(), name)
+
+
+def drive(dataset_name: str, drive_name: str):
+    """The dataset of a drive that params.yaml lists under it (a drive it does not list is an error)."""
+    from pipeline.dataset_config import DatasetError, suggest
+
+    spec = dataset(dataset_name)
+    if drive_name not in spec.drives:
+        raise DatasetError(f"dataset {dataset_name!r} lists no drive {drive_name!r}{suggest(drive_name, spec.drives)}")
+    where = Path(spec.drive_dir(drive_name))
+    if not where.is_dir():
+        hint = (f"{dataset_name}'s drives are made by the simulate stage (params.yaml: simulate.{dataset_name}); "
+                "put your own drives in a dataset of your own: n2c dataset add NAME --vehicle dbc/<vehicle>"
+                if spec.simulated else f"add it with: n2c drive add {dataset_name} PATH")
+        raise FileNotFoundError(f"{where}/: no such drive directory; {hint}")
+    return spec
 
 
 def _one_line_errors(exc_type, exc, tb) -> None:

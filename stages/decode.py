@@ -1,16 +1,21 @@
-"""DVC stage `decode@<drive>`: data/raw/<dataset>/<drive>/can.log -> data/decoded/<dataset>/drive=<drive>/."""
+"""DVC stage `decode@<dataset>-<drive>`: a drive's CAN log -> data/decoded/<dataset>/drive=<drive>/
+(one Parquet per message, decode_report.json, and can_quality.json for the quality stage)."""
 
 import sys
 
-from _params import ROOT, params
+from _params import ROOT, drive
 
 from pipeline._startup import hide_mf4_until_needed
-from pipeline.dataset import decode_drive
+from pipeline.dataset import can_quality_drive, decode_drive
 from pipeline.vehicles import load_vehicle
 
 hide_mf4_until_needed()
-dataset, drive = sys.argv[1], sys.argv[2]
-vehicle = load_vehicle(ROOT / params()["datasets"][dataset]["vehicle"])
-rep = decode_drive(ROOT / "data/raw" / dataset / drive, vehicle, ROOT / "data/decoded" / dataset / f"drive={drive}")
-print(f"{dataset}/{drive}: {rep['frames_read']:,} frames, {rep['decode']['decoded']:,} decoded, "
+dataset, name = sys.argv[1], sys.argv[2]
+spec = drive(dataset, name)
+raw, out, vehicle = ROOT / spec.drive_dir(name), ROOT / "data/decoded" / dataset / f"drive={name}", load_vehicle(ROOT / spec.vehicle)
+rep = decode_drive(raw, vehicle, out, log_name=spec.log_name)
+can_quality_drive(raw, vehicle, out, log_name=spec.log_name)
+for w in rep["dbc_warnings"] + rep["decode"].get("warnings", []):
+    print(f"warning: {dataset}/{name}: {w}", file=sys.stderr)
+print(f"{dataset}/{name}: {rep['frames_read']:,} frames, {rep['decode']['decoded']:,} decoded, "
       f"{sum(p['bad'] for p in rep['parse'])} bad lines", file=sys.stderr)

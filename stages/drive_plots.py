@@ -1,29 +1,32 @@
-"""DVC stage `drive_plots`: per drive, a plot of speed/steering/pedals/torque and one camera frame (reports/drives/)."""
+"""DVC stage `drive_plots@<dataset>`: per drive, a plot of speed/steering/pedals/torque and one camera frame
+(reports/drives/<dataset>/), swapped in as a whole once complete: a failure leaves the old plots."""
 
 import sys
 
 import polars as pl
 import yaml
-from _params import ROOT, params
+from _params import ROOT, dataset
 
+from pipeline.atomic import replace_dir_atomic
 from pipeline.plots import plot_drive, save_frame_png
 from pipeline.video import read_video
 
-for dataset, ds in params()["datasets"].items():
-    if not ds.get("plots", True):
-        continue
-    for drive in ds["drives"]:
-        tl = pl.read_parquet(ROOT / "data/timeline" / dataset / f"drive={drive}/part.parquet")
-        meta_path = ROOT / "data/raw" / dataset / drive / "meta.yaml"
-        meta = yaml.safe_load(meta_path.read_text()) if meta_path.exists() else {}
-        out = ROOT / "reports/drives" / dataset
-        plot_drive(tl, out / f"{drive}.png", title=f"{dataset}/{drive}",
+spec = dataset(sys.argv[1])
+
+
+def plots(out):
+    for drive in spec.drives if spec.plots else ():
+        raw = ROOT / spec.drive_dir(drive)
+        tl = pl.read_parquet(ROOT / "data/timeline" / spec.name / f"drive={drive}/part.parquet")
+        meta = yaml.safe_load((raw / "meta.yaml").read_text()) if (raw / "meta.yaml").exists() else {}
+        plot_drive(tl, out / f"{drive}.png", title=f"{spec.name}/{drive}",
                    noise_floor=meta.get("noise_floor_rms_normalised"))
-        video = ROOT / "data/raw" / dataset / drive / "front.mp4"
-        if video.exists():
-            stream = read_video(video)
-            for i, frame in stream:
+        if (raw / "front.mp4").exists():
+            for i, frame in read_video(raw / "front.mp4"):
                 if i == 200:
                     save_frame_png(frame, out / f"{drive}_frame.png", scale=3)
                     break
-        print(f"{dataset}/{drive}: plots -> {out}", file=sys.stderr)
+        print(f"{spec.name}/{drive}: plots -> reports/drives/{spec.name}/", file=sys.stderr)
+
+
+replace_dir_atomic(ROOT / "reports/drives" / spec.name, plots)

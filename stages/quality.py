@@ -1,4 +1,7 @@
-"""DVC stage `quality`: every drive's CAN, timeline and video accounting -> reports/quality/."""
+"""DVC stage `quality`: every drive's CAN, timeline and video accounting -> reports/quality/.
+
+It reads stage outputs only (the CAN section is made by decode@, where the log is read), and replaces
+reports/quality/ as a whole only once the new report is complete: a failure leaves the old one."""
 
 import json
 import sys
@@ -6,33 +9,30 @@ import sys
 import polars as pl
 from _params import ROOT, params
 
-from pipeline._startup import preload_can_without_mf4
-from pipeline.dataset import vehicle_dbcs
-from pipeline.dbc import decode_frames
-from pipeline.frames.read import read_frames
-from pipeline.quality import can_quality, drive_quality, stale_s_from_vehicle, timeline_quality, video_quality
+from pipeline.atomic import replace_dir_atomic
+from pipeline.dataset import CAN_QUALITY
+from pipeline.dataset_config import dataset_specs
+from pipeline.quality import drive_quality, timeline_quality, video_quality
 from pipeline.quality import write_quality_report as write_report
 from pipeline.timeline import parquet_metadata
-from pipeline.vehicles import load_vehicle
 
-preload_can_without_mf4()
 drives = []
-for dataset, ds in params()["datasets"].items():
-    if "vehicle" not in ds or not (ROOT / "data/raw" / dataset).exists():
-        continue
-    vehicle = load_vehicle(ROOT / ds["vehicle"])
-    dbcs = None  # loaded on the first drive that has a CAN log (Udacity exports have none)
-    for drive in ds["drives"]:
-        raw, tl = ROOT / "data/raw" / dataset / drive, ROOT / "data/timeline" / dataset / f"drive={drive}/part.parquet"
-        can = None
-        if (raw / "can.log").exists():
-            dbcs = dbcs or vehicle_dbcs(vehicle)
-            frames, report = read_frames(raw / "can.log")
-            can = can_quality(frames, report, dbcs, stale_s_by_message=stale_s_from_vehicle(vehicle),
-                              decoded=decode_frames(frames, dbcs))
+for spec in dataset_specs(params()).values():
+    for name in spec.drives:
+        tl = ROOT / "data/timeline" / spec.name / f"drive={name}/part.parquet"
+        can_json = ROOT / "data/decoded" / spec.name / f"drive={name}" / CAN_QUALITY
+        can = json.loads(can_json.read_text()) if spec.kind == "can" else None
         timeline = timeline_quality(json.loads(parquet_metadata(tl)["n2c.timeline_report"]), pl.read_parquet(tl))
-        vrep = ROOT / "data/frames" / dataset / f"drive={drive}/video_report.json"
-        video = video_quality(json.loads(vrep.read_text())) if vrep.exists() else None
-        drives.append(drive_quality(dataset, drive, can=can, timeline=timeline, video=video))
-        print(f"{dataset}/{drive}: {drives[-1]['totals']}", file=sys.stderr)
-write_report(drives, ROOT / "reports/quality")
+        vrep = ROOT / "data/frames" / spec.name / f"drive={name}/video_report.json"
+        vdoc = json.loads(vrep.read_text()) if vrep.exists() else {"camera": False}
+        video = video_quality(vdoc) if vdoc.get("camera", True) else None
+        drives.append(drive_quality(spec.name, name, can=can, timeline=timeline, video=video))
+        t = drives[-1]["totals"]
+        line = f"{spec.name}/{name}: coverage {t['timeline_coverage']:.2%}, {t['timeline_segments']} segment(s)"
+        if can:
+            line += (f", CAN {t['can_frames']:,} frames, {t['can_frames_lost']:,} lost, "
+                     f"{t['can_unparsable_lines']:,} bad lines, {t['can_unknown_ids']} unknown IDs")
+        if video:
+            line += f", video {t['video_frames_decoded']:,} frames, {t['video_dropped']:,} dropped"
+        print(line, file=sys.stderr)
+replace_dir_atomic(ROOT / "reports/quality", lambda tmp: write_report(drives, tmp))

@@ -1,12 +1,14 @@
-"""DVC stage `simulate`: the embedded default data (simulated KIA Soul EV drives + Udacity-format drives)."""
+"""DVC stage `simulate`: the embedded default data, simulated KIA Soul EV drives and Udacity-format drives,
+written under data/sim/ (the datasets `kia` and `udacity` read them there; no user data lives there)."""
 
 import sys
 
 import yaml
 from _params import ROOT, params
 
+from pipeline.dataset_config import SIM_ROOT
 from pipeline.sim.recorder import DriveSpec, RecordingParams, simulate_and_record, simulate_udacity
-from pipeline.vehicles import load_vehicle
+from pipeline.vehicles import load_vehicle, vehicle_map_path
 
 
 def main() -> None:
@@ -15,13 +17,13 @@ def main() -> None:
     rec = RecordingParams.from_dict(p["recording"])
     for name, spec in p["kia"].items():
         meta = simulate_and_record(name, DriveSpec.from_dict(name, spec), vehicle, rec,
-                                   ROOT / "data/raw/kia" / name, dataset="kia", dt_s=p["dt_s"])
+                                   ROOT / SIM_ROOT / "kia" / name, dataset="kia", dt_s=p["dt_s"])
         print(f"kia/{name}: {meta['duration_s']:.0f} s, {meta['distance_m']:.0f} m, "
               f"{meta['can']['lines_written']:,} CAN lines, {meta['camera']['frames']} frames", file=sys.stderr)
-    mkz = yaml.safe_load((ROOT / p["udacity_vehicle"]).read_text())["constants"]
+    mkz = yaml.safe_load(vehicle_map_path(ROOT / p["udacity_vehicle"]).read_text())["constants"]
     for name, spec in p.get("udacity", {}).items():
         meta = simulate_udacity(name, DriveSpec.from_dict(name, spec), mkz, p["udacity_export"],
-                                ROOT / "data/raw/udacity" / name, dt_s=p["dt_s"])
+                                ROOT / SIM_ROOT / "udacity" / name, dt_s=p["dt_s"])
         print(f"udacity/{name}: {meta['duration_s']:.0f} s (Udacity export format)", file=sys.stderr)
 
 

@@ -262,14 +262,14 @@ def test_write_messages_atomic_with_metadata_and_deterministic(tmp_path: Path) -
 
 def _dbc_files() -> list[str]:
     site = Path(cantools.__file__).parent
-    return sorted(glob.glob(str(REPO / "dbc" / "*.dbc")) + glob.glob(str(site / "**" / "*.dbc"), recursive=True))
+    return sorted(glob.glob(str(REPO / "dbc" / "**" / "*.dbc"), recursive=True) + glob.glob(str(site / "**" / "*.dbc"), recursive=True))
 
 
 @pytest.mark.parametrize("path", _dbc_files() or [None])
 def test_real_dbc_files_match_cantools(path: str | None) -> None:
-    """The project's own DBCs (dbc/*.dbc) and any DBC shipped with cantools, against cantools."""
+    """The project's own DBCs (dbc/<vehicle>/*.dbc) and any DBC shipped with cantools, against cantools."""
     if path is None:
-        pytest.skip("no dbc/*.dbc in the project and no DBC fixtures shipped with cantools")
+        pytest.skip("no dbc/<vehicle>/*.dbc in the project and no DBC fixtures shipped with cantools")
     d = load_dbc(path)
     rng = np.random.default_rng(7)
     compared = 0

@@ -195,3 +195,200 @@ def test_query_main(root, tmp_path, capsys):
     assert err.startswith("error: SQL error:") and err.count("\n") == 1
     assert query_main(argparse.Namespace(sql="SELECT 1", root=tmp_path / "none")) == 2
     assert "dvc repro" in capsys.readouterr().err
+
+
+# ------------------------------------------------------------------ datasets whose drive ids collide
+
+# rows written per (dataset, drive): both cars have train_01 and train_02, with different row counts
+TIMELINE_ROWS = {
+    ("kia", "train_01"): 12,
+    ("kia", "train_02"): 7,
+    ("udacity", "train_01"): 20,
+    ("udacity", "train_02"): 3,
+}
+ESP12_ROWS = {("kia", "train_01"): 5, ("kia", "train_02"): 4}  # udacity has no ESP12
+SAS11_ROWS = {
+    ("kia", "train_01"): 9,
+    ("kia", "train_02"): 2,
+    ("udacity", "train_01"): 11,
+    ("udacity", "train_02"): 6,
+}
+WINDOW_ROWS = {
+    "train": {("kia", "train_01"): 4, ("udacity", "train_01"): 6, ("udacity", "train_02"): 1},
+    "test": {("kia", "train_02"): 2, ("udacity", "train_02"): 5},
+}
+T_WIN, N_IN, N_OUT = 3, 2, 1
+
+
+@pytest.fixture(scope="module")
+def collide(tmp_path_factory) -> Path:
+    """Two datasets (kia, udacity) in the real layouts, their drive ids colliding; udacity's windows
+    files carry their own `dataset` column (as a combined windows build may), kia's do not."""
+    root = tmp_path_factory.mktemp("collide") / "data"
+    rng = np.random.default_rng(11)
+    for (ds, drive), n in TIMELINE_ROWS.items():
+        d = root / "timeline" / ds / f"drive={drive}"
+        d.mkdir(parents=True)
+        pl.DataFrame(
+            {
+                "t_ns": np.arange(n, dtype=np.int64) * 20_000_000,
+                "t_s": np.arange(n) * 0.02,
+                "segment": np.zeros(n, dtype=np.int32),
+                "speed_mps": rng.uniform(0, 30, n),
+                "steer_rad": rng.normal(0, 0.2, n),
+            }
+        ).write_parquet(d / "part.parquet")
+    for message, rows, signal in (("ESP12", ESP12_ROWS, "CYL_PRES"), ("SAS11", SAS11_ROWS, "SAS_Angle")):
+        for (ds, drive), n in rows.items():
+            d = root / "decoded" / ds / f"drive={drive}"
+            d.mkdir(parents=True, exist_ok=True)
+            pl.DataFrame(
+                {"t_ns": np.arange(n, dtype=np.int64), "bus": ["can0"] * n, signal: rng.normal(0, 1, n)}
+            ).write_parquet(d / f"{message}.parquet")
+    for split, rows in WINDOW_ROWS.items():
+        for ds in ("kia", "udacity"):
+            drives = [d for (s, d), n in rows.items() if s == ds for _ in range(n)]
+            m = len(drives)
+            table = pl.DataFrame(
+                {
+                    "drive": drives,
+                    "segment": np.zeros(m, dtype=np.int32),
+                    "t0_ns": np.arange(m, dtype=np.int64),
+                    "X": pl.Series(
+                        rng.normal(size=(m, T_WIN, N_IN)), dtype=pl.Array(pl.Float64, (T_WIN, N_IN))
+                    ),
+                    "Y": pl.Series(
+                        rng.normal(size=(m, T_WIN, N_OUT)), dtype=pl.Array(pl.Float64, (T_WIN, N_OUT))
+                    ),
+                }
+            )
+            if ds == "udacity":
+                table = table.select(pl.lit(ds).alias("dataset"), pl.all())
+            w = root / "windows" / ds
+            w.mkdir(parents=True, exist_ok=True)
+            table.write_parquet(w / f"{split}.parquet")
+    return root
+
+
+def _counts(root: Path, view: str, layout: str) -> dict[tuple[str, str], int]:
+    df = run_query(
+        f"SELECT dataset, drive, count(*) AS n FROM {view} GROUP BY dataset, drive ORDER BY ALL",
+        root=root,
+        dataset=layout,
+    )
+    return {(ds, d): n for ds, d, n in df.rows()}
+
+
+@pytest.mark.parametrize(
+    ("layout", "view", "written"),
+    [
+        ("timeline", "timeline", TIMELINE_ROWS),
+        ("decoded", "SAS11", SAS11_ROWS),
+        ("decoded", "ESP12", ESP12_ROWS),
+        ("windows", "train", WINDOW_ROWS["train"]),
+        ("windows", "test", WINDOW_ROWS["test"]),
+    ],
+)
+def test_colliding_drive_ids_stay_apart_per_dataset(collide, layout, view, written):
+    assert _counts(collide, view, layout) == written
+    # the fixture really collides: by drive alone, the cars would be counted together
+    by_drive = run_query(
+        f"SELECT drive, count(*) AS n FROM {view} GROUP BY drive", root=collide, dataset=layout
+    )
+    summed: dict[str, int] = {}
+    for (_, d), n in written.items():
+        summed[d] = summed.get(d, 0) + n
+    assert dict(by_drive.rows()) == summed
+    if layout != "decoded" or view == "SAS11":
+        assert len(summed) < len(written)
+
+
+def test_timeline_values_follow_their_dataset(collide):
+    df = run_query(
+        "SELECT dataset, drive, sum(speed_mps) AS s FROM timeline GROUP BY ALL ORDER BY ALL", root=collide
+    )
+    for ds, d, s in df.rows():
+        truth = pl.read_parquet(collide / "timeline" / ds / f"drive={d}" / "part.parquet")["speed_mps"].sum()
+        assert s == pytest.approx(truth, rel=1e-12)
+
+
+def test_message_view_exists_when_any_dataset_has_it(collide):
+    tables = list_tables(collide, "decoded")
+    assert sorted(tables) == ["ESP12", "SAS11"]
+    assert tables["ESP12"] == ["dataset", "drive", "t_ns", "bus", "CYL_PRES"]
+    df = run_query(
+        "SELECT count(*) AS n FROM ESP12 WHERE dataset = 'udacity'", root=collide, dataset="decoded"
+    )
+    assert df["n"].to_list() == [0]
+
+
+@pytest.mark.parametrize(
+    ("layout", "first"),
+    [
+        ("timeline", "dataset, drive, t_ns"),
+        ("decoded", "dataset, drive, t_ns"),
+        ("windows", "dataset, drive, segment"),
+    ],
+)
+def test_schema_lists_dataset_first_once(collide, capsys, layout, first):
+    assert query_main(argparse.Namespace(sql=None, dataset=layout, root=collide, schema=True)) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert lines and all(line.split(": ", 1)[1].startswith(first) for line in lines)
+    for line in lines:
+        assert line.split(": ", 1)[1].split(", ").count("dataset") == 1
+
+
+def test_windows_file_dataset_column_is_kept_not_duplicated(collide):
+    df = run_query("SELECT * FROM train ORDER BY dataset, drive, t0_ns", root=collide, dataset="windows")
+    assert df.columns == ["dataset", "drive", "segment", "t0_ns", "X", "Y"]
+    assert df["dataset"].null_count() == 0
+    assert sorted(set(df["dataset"].to_list())) == ["kia", "udacity"]
+    own = pl.read_parquet(collide / "windows" / "udacity" / "train.parquet").sort("drive", "t0_ns")
+    assert df.filter(pl.col("dataset") == "udacity")["X"].to_list() == own["X"].to_list()
+
+
+def test_views_stay_lazy(collide):
+    from pipeline.query import connect
+
+    con = connect(collide, "decoded")
+    try:
+        views = con.execute("SELECT view_name FROM duckdb_views() WHERE NOT internal ORDER BY 1").fetchall()
+        assert [v for (v,) in views] == ["ESP12", "SAS11"]
+        assert con.execute("SELECT count(*) FROM duckdb_tables()").fetchone() == (0,)
+    finally:
+        con.close()
+
+
+@pytest.mark.parametrize(
+    ("layout", "sql", "line"),
+    [
+        (
+            "timeline",
+            "SELECT * FROM ESP12",
+            "no table ESP12 in the timeline views (tables: timeline); "
+            "ESP12 is a decoded message: add --dataset decoded",
+        ),
+        (
+            "timeline",
+            "SELECT count(*) FROM train",
+            "no table train in the timeline views (tables: timeline); train is a windows split: add --dataset windows",
+        ),
+        (
+            "decoded",
+            "SELECT drive FROM timeline",
+            "no table timeline in the decoded views (tables: ESP12, SAS11); "
+            "timeline is the timeline view: use --dataset timeline",
+        ),
+        (
+            "windows",
+            "SELECT * FROM sas11",
+            "no table sas11 in the windows views (tables: test, train); sas11 is a decoded message: use --dataset decoded",
+        ),
+        ("decoded", "SELECT * FROM nope", "no table nope in the decoded views (tables: ESP12, SAS11)"),
+    ],
+)
+def test_missing_table_hint_is_one_line(collide, capsys, layout, sql, line):
+    assert query_main(argparse.Namespace(sql=sql, dataset=layout, root=collide)) == 2
+    captured = capsys.readouterr()
+    assert captured.out == ""
+    assert captured.err == f"error: {line}\n"
