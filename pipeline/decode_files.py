@@ -9,18 +9,30 @@ group per chunk) the next one is read in a background thread. Other formats are 
 are the same as from one whole-recording decode: same rows in the same order, same metadata and counts
 (frames are stable-sorted by time per input as `read_frames` does; a message whose chunks overlap in time
 is re-sorted when its file is finished), and nothing is renamed into place before the last chunk is done.
+
+While decoding, frames are also counted per (bus, id, extended, payload length) (`FrameCounts`, over
+whole columns, accumulated over chunks), so `fit_warnings` can tell where the DBCs and the log do not fit:
+a DBC that matches no ID of the log, a DBC given for a bus the log does not have, a message whose DLC
+differs from the DBC's length in most of its frames. They come back as `DecodeOutcome.warnings` and in
+the summary's `warnings` list.
 """
 
 from __future__ import annotations
 
 import queue
 import threading
-from collections.abc import Callable, Iterator
-from dataclasses import dataclass
+from collections.abc import Callable, Iterable, Iterator, Mapping
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
 
 from pipeline._startup import lazy_import
 from pipeline.frames.schema import ParseReport
+
+if TYPE_CHECKING:
+    from pipeline.dbc.load import BusDbcs
 
 pl = lazy_import("polars")  # on first use: decoding a candump log to Parquet needs no polars
 
@@ -28,15 +40,156 @@ pl = lazy_import("polars")  # on first use: decoding a candump log to Parquet ne
 # per chunk, ~0.4 GB at 1 M, ~2 GB for the whole file in one piece.
 DEFAULT_CHUNK_FRAMES = 5_000_000
 
+# A message gets a DLC warning where more than this share of its frames has a length other than the DBC's.
+DLC_MAJORITY = 0.5
+
 
 @dataclass
 class DecodeOutcome:
-    """What a decode run did: frames read, the decoder's summary_dict, and one ParseReport per input."""
+    """What a decode run did: frames read, the decoder's summary_dict, and one ParseReport per input.
+
+    `warnings` are fit_warnings' lines (DBC and log do not fit); the summary's `warnings` list holds the
+    decoder's warnings followed by these.
+    """
 
     frames: int
     summary: dict
     reports: list[ParseReport]
     written: dict[str, Path]
+    warnings: list[str] = field(default_factory=list)
+
+
+class FrameCounts:
+    """Frames per (bus, id, extended, payload length), added up over the tables or chunks of a recording.
+
+    Counting runs over whole columns (a polars group-by, or one numpy bincount per key of grouped candump
+    frames); Python only loops over the distinct keys. The length is the payload's byte count, which is what
+    the decoder compares with the DBC's message length (a null payload counts as 0 bytes, as it decodes).
+    """
+
+    def __init__(self) -> None:
+        self.counts: dict[tuple[str, int, bool, int], int] = {}
+
+    def _add(self, key: tuple[str, int, bool, int], n: int) -> None:
+        self.counts[key] = self.counts.get(key, 0) + n
+
+    def add_frames(self, frames: pl.DataFrame) -> None:
+        """Count a frames table (pipeline.frames.schema)."""
+        if frames.height == 0:
+            return
+        g = (
+            frames.select(
+                pl.col("bus").cast(pl.String).fill_null(""),
+                pl.col("id").cast(pl.Int64),
+                pl.col("extended").cast(pl.Boolean),
+                pl.col("data").cast(pl.Binary).bin.size().fill_null(0).cast(pl.Int64).alias("len"),
+            )
+            .group_by("bus", "id", "extended", "len")
+            .agg(pl.len().alias("n"))
+        )
+        for bus, fid, ext, ln, n in g.iter_rows():
+            self._add((bus, int(fid), bool(ext), int(ln)), int(n))
+
+    def add_grouped(self, parts: Iterable[Any]) -> None:
+        """Count frames the candump reader grouped by key (pipeline.frames.candump.GroupedFrames)."""
+        for p in parts:
+            bounds = np.asarray(p.bounds, dtype=np.int64)
+            for g, (bus, fid, ext) in enumerate(p.keys):  # one bincount per key over its (contiguous) frames
+                hist = np.bincount(p.lens[bounds[g] : bounds[g + 1]])
+                for ln in np.flatnonzero(hist):
+                    self._add((str(bus), int(fid), bool(ext), int(ln)), int(hist[ln]))
+
+    def __len__(self) -> int:
+        return len(self.counts)
+
+
+def _bus_names(buses: Iterable[str]) -> str:
+    return ", ".join(b if b else "''" for b in sorted(buses))
+
+
+def fit_warnings(counts: FrameCounts | Mapping[tuple[str, int, bool, int], int], dbcs: BusDbcs, *,
+                 source: str, j1939: bool = False) -> list[str]:
+    """One-line warnings where the DBCs and a log do not fit (no printing; empty when they fit).
+
+    `counts`: frames per (bus, id, extended, payload length), e.g. a FrameCounts; `dbcs`: the BusDbcs the
+    log is decoded with; `source`: the log's name as the warnings show it. Ids resolve as the decoder
+    resolves them (extended flag or id above 0x7FF; with `j1939`, extended ids also by PGN). Warns about:
+
+    * a bus a DBC is given for that the log does not have:
+      ``can2=dbc/x.dbc: bus can2 is not in can.log (buses: can0, can1)``;
+    * a DBC that defines none of the IDs seen on its buses (for a DBC given for every bus: all buses):
+      ``dbc/x.dbc matches none of the 13 IDs in can.log (bus can0): wrong DBC for this log?``;
+    * a message whose payload length differs from the DBC's in more than half of its frames (per bus):
+      ``ESP12 (0x220, can0): DLC 6 in 14,980 of 14,980 frames, DBC says 8; shorter frames are not decoded``.
+    A log without frames gets no warnings.
+    """
+    from pipeline.dbc.load import ALL_BUSES, MessageLookup
+
+    table = counts.counts if isinstance(counts, FrameCounts) else counts
+    frames_per_key: dict[tuple[str, int, bool], dict[int, int]] = {}
+    for (bus, fid, ext, ln), n in table.items():
+        if n > 0:
+            per = frames_per_key.setdefault((bus, int(fid), bool(ext)), {})
+            per[int(ln)] = per.get(int(ln), 0) + int(n)
+    if not frames_per_key:
+        return []
+    keys_by_bus: dict[str, list[tuple[int, bool]]] = {}
+    for bus, fid, ext in sorted(frames_per_key):
+        keys_by_bus.setdefault(bus, []).append((fid, ext))
+    log_buses = sorted(keys_by_bus)
+    out: list[str] = []
+
+    # a DBC given for a bus the log does not have
+    present = f"bus{'es' if len(log_buses) > 1 else ''}: {_bus_names(log_buses)}"
+    for bus, given in dbcs.by_bus.items():
+        if bus != ALL_BUSES and bus not in keys_by_bus:
+            out.extend(f"{bus}={d.path}: bus {bus} is not in {source} ({present})" for d in given)
+
+    # a DBC that defines none of the IDs on its buses
+    for bus, given in dbcs.by_bus.items():
+        buses = log_buses if bus == ALL_BUSES else [bus] if bus in keys_by_bus else []
+        if not buses:
+            continue
+        for d in given:
+            ids = [(b, fid, ext) for b in buses for fid, ext in keys_by_bus[b]]
+            own = {b: MessageLookup([d], j1939=j1939, bus=b) for b in buses}
+            if not any(own[b].find(fid, ext or fid > 0x7FF) is not None for b, fid, ext in ids):
+                what = f"matches none of the {len(ids):,} IDs" if len(ids) > 1 else "does not match the one ID"
+                where = f"bus{'es' if len(buses) > 1 else ''} {_bus_names(buses)}"
+                out.append(f"{d.path} {what} in {source} ({where}): wrong DBC for this log?")
+
+    # a message whose DLC differs from the DBC's length in most of its frames
+    per_message: dict[tuple[str, int], tuple[Any, dict[int, int]]] = {}
+    for bus in log_buses:
+        lookup = MessageLookup(dbcs.for_bus(bus), j1939=j1939, bus=bus)
+        for fid, ext in keys_by_bus[bus]:
+            hit = lookup.find(fid, ext or fid > 0x7FF)
+            if hit is None:
+                continue
+            msg = hit[1]
+            entry = per_message.setdefault((bus, id(msg)), (msg, {}))
+            for ln, n in frames_per_key[(bus, fid, ext)].items():
+                entry[1][ln] = entry[1].get(ln, 0) + n
+    dlc_lines: list[tuple[tuple[str, int, str], str]] = []
+    for (bus, _), (msg, lens) in per_message.items():
+        try:
+            length = msg.plan().length
+        except ValueError:  # the decoder counts its frames as unknown (and warns)
+            continue
+        total = sum(lens.values())
+        off = {ln: n for ln, n in lens.items() if ln != length}
+        wrong = sum(off.values())
+        if wrong <= DLC_MAJORITY * total:
+            continue
+        seen = sorted(off, key=lambda ln: (-off[ln], ln))
+        dlcs = ", ".join(str(ln) for ln in seen[:3]) + (", ..." if len(seen) > 3 else "")
+        line = (f"{msg.name} (0x{msg.frame_id:X}, {_bus_names([bus])}): DLC {dlcs} in {wrong:,} of {total:,} "
+                f"frames, DBC says {length}")
+        if any(ln < length for ln in off):
+            line += "; shorter frames are not decoded"
+        dlc_lines.append(((bus, msg.frame_id, msg.name), line))
+    out.extend(line for _, line in sorted(dlc_lines))
+    return out
 
 
 def read_inputs(paths: list[Path], *, fmt: str = "auto", period_s: float | None = None, tz: str = "UTC"
@@ -145,17 +298,23 @@ def decode_files(paths: list[Path], dbcs, out_dir: Path, *, fmt: str = "auto", p
         for inp in inputs:
             yield from inp
 
+    counts = FrameCounts()
     tick("read")
     with MessageFiles(out_dir, dbc_sha256=dbcs.sha256, source=label) as files:
         for i, frames in enumerate(_prefetch(tables())):
             tick(f"decode chunk {i + 1}")
             if isinstance(frames, list):  # GroupedFrames parts of a candump log
+                counts.add_grouped(frames)
                 decoder.decode_grouped(frames, sink=files.add)
             else:
+                counts.add_frames(frames)
                 decoder.decode(frames, sink=files.add)
             del frames
         tick("write")
         written = files.commit(decoder.totals)
     reports = [inp.report for inp in inputs]
-    return DecodeOutcome(frames=decoder.totals.frames, summary=summary_dict(decoder.totals), reports=reports,
-                         written=written)
+    warnings = fit_warnings(counts, decoder.bus_dbcs, source=label, j1939=j1939)
+    summary = summary_dict(decoder.totals)
+    summary["warnings"] = [*summary["warnings"], *warnings]
+    return DecodeOutcome(frames=decoder.totals.frames, summary=summary, reports=reports, written=written,
+                         warnings=warnings)

@@ -3,8 +3,12 @@
 from __future__ import annotations
 
 from collections.abc import Mapping
+from typing import TYPE_CHECKING
 
 import polars as pl
+
+if TYPE_CHECKING:
+    from pipeline.dbc.load import BusDbcs
 
 
 def frame_stats(frames: pl.DataFrame, names: Mapping[tuple[str, int], str] | None = None) -> pl.DataFrame:
@@ -58,3 +62,12 @@ def format_stats(stats: pl.DataFrame) -> str:
             f"{r['bus']:<6} {ident:>10} {r['message'][:22]:<22} {r['frames']:>9} {rate:>9} {jit:>9} {dlcs:<8} {first} -> {last}"
         )
     return "\n".join(lines)
+
+
+def dbc_fit_warnings(frames: pl.DataFrame, dbcs: BusDbcs, *, source: str, j1939: bool = False) -> list[str]:
+    """Where the DBCs and a frames table do not fit: `pipeline.decode_files.fit_warnings` over its counts."""
+    from pipeline.decode_files import FrameCounts, fit_warnings
+
+    counts = FrameCounts()
+    counts.add_frames(frames)
+    return fit_warnings(counts, dbcs, source=source, j1939=j1939)
