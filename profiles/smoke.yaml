@@ -1,0 +1,23 @@
+# The `smoke` profile (the default): params.yaml's own value of every key another profile overrides.
+# `n2c profile apply NAME` first puts these back for the keys the current profile set, then merges
+# profiles/NAME.yaml, so profiles never stack; `n2c profile apply smoke` returns to the default.
+# Keep it equal to params.yaml (tests/test_profiles.py checks it covers every profile's keys and matches).
+datasets:
+  kia:
+    drives: [train_01, train_02, test_01]
+simulate:
+  kia:
+    train_01: {scenario: train, seed: 11, duration_s: 150, start_utc: "2020-06-01T09:00:00Z", style: normal, lighting: sunny}
+    train_02: {scenario: train, seed: 12, duration_s: 120, start_utc: "2020-06-01T10:00:00Z", road_seed: 1101, style: calm, lighting: shadows}
+    test_01: {scenario: test, seed: 21, duration_s: 120, start_utc: "2020-06-02T09:00:00Z", style: normal, lighting: overcast}
+  udacity:
+    train_01: {scenario: train, seed: 31, duration_s: 120, start_utc: "2016-11-18T19:00:00Z", road_seed: 1801, style: sporty, lighting: sunny}
+    test_01: {scenario: test, seed: 32, duration_s: 90, start_utc: "2016-11-19T19:00:00Z", road_seed: 2302, style: normal, lighting: shadows}
+  udacity_export:
+    camera: {width: 200, height: 66}
+  recording:
+    camera: {width: 200, height: 66}
+    render_workers: null
+frames:
+  width: 200
+  height: 66
