@@ -265,7 +265,8 @@ def format_result(
             raise QueryError(f"CSV cannot hold list/struct columns {nested}; use --format parquet --out FILE")
         text = df.write_csv()
     else:
-        with pl.Config(tbl_rows=max_rows, tbl_cols=-1, tbl_width_chars=250, fmt_str_lengths=60):
+        with pl.Config(tbl_rows=max_rows, tbl_cols=-1, tbl_width_chars=250, fmt_str_lengths=60,
+                       tbl_hide_dataframe_shape=True):
             text = str(df) + "\n"
         if df.height > max_rows:
             text += f"({df.height} rows, {max_rows} shown; use --format csv or parquet for all)\n"
