@@ -174,7 +174,7 @@ def _copy_in(src: Path, dst: Path, log_name: str | None, link: bool) -> None:
 
 
 def drive_add(params: Path, dataset: str, paths: list[Path], *, name: str | None = None, link: bool = False,
-              dvc: bool = True, out=sys.stderr) -> list[str]:
+              dvc: bool = True, out=None) -> list[str]:
     """Bring drives into data/raw/<dataset>/<drive>/, `dvc add` each, list them in params.yaml; returns their names.
 
     Everything is checked before anything is written: a bad drive changes no file."""
@@ -205,7 +205,7 @@ def drive_add(params: Path, dataset: str, paths: list[Path], *, name: str | None
             dst = Path(spec.drive_dir(drive))
             _copy_in(p, dst, spec.log_name, link)
             added.append(dst)
-            print(f"{dataset}/{drive}: {'linked' if link else 'copied'} {p} -> {dst}/", file=out)
+            print(f"{dataset}/{drive}: {'linked' if link else 'copied'} {p} -> {dst}/", file=out or sys.stderr)
         if dvc:
             proc = subprocess.run([_dvc(), "add", "--quiet", *map(str, added)], capture_output=True, text=True)
             if proc.returncode != 0:
@@ -215,12 +215,10 @@ def drive_add(params: Path, dataset: str, paths: list[Path], *, name: str | None
             shutil.rmtree(dst, ignore_errors=True)
             Path(f"{dst}.dvc").unlink(missing_ok=True)
         raise
-    entry = doc["datasets"][dataset]
-    if "drives" not in entry or entry["drives"] is None:
-        from pipeline.params_file import flow
+    from pipeline.params_file import flow
 
-        entry["drives"] = flow([])
-    entry["drives"].extend(d for d, _ in plan)
+    entry = doc["datasets"][dataset]
+    entry["drives"] = flow([*(entry.get("drives") or []), *(d for d, _ in plan)])  # one line, as written
     sync_foreach(doc)
     save_roundtrip(doc, params)
     return [d for d, _ in plan]

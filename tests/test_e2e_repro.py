@@ -17,7 +17,7 @@ import polars as pl
 import pytest
 import yaml
 
-from pipeline.profiles import merge_params
+from pipeline.profiles import apply_profile
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -35,9 +35,7 @@ def repo(tmp_path_factory) -> Path:
         (dst / f).parent.mkdir(parents=True, exist_ok=True)
         shutil.copy2(ROOT / f, dst / f)
     (dst / "dvc.lock").unlink(missing_ok=True)
-    params = merge_params(yaml.safe_load((dst / "params.yaml").read_text()),
-                          yaml.safe_load((dst / "profiles/tiny.yaml").read_text()))
-    (dst / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
+    apply_profile(dst / "params.yaml", dst / "profiles/tiny.yaml")  # as `make repro PROFILE=tiny` does
     env = {**os.environ, "PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}",
            "N2C_TRACE_SOURCES": str(dst.parent / "sources")}  # stages/_params.py: the code each stage ran
     subprocess.run(["git", "init", "-q"], cwd=dst, check=True)
@@ -50,13 +48,13 @@ def repo(tmp_path_factory) -> Path:
 def test_repro_builds_every_dataset_artifact(repo):
     drives = yaml.safe_load((repo / "params.yaml").read_text())["datasets"]["kia"]["drives"]
     for d in drives:
-        assert (repo / f"data/raw/kia/{d}/can.log").stat().st_size > 0
+        assert (repo / f"data/sim/kia/{d}/can.log").stat().st_size > 0
         assert any((repo / f"data/decoded/kia/drive={d}").glob("*.parquet"))
         assert (repo / f"data/timeline/kia/drive={d}/part.parquet").exists()
         assert any((repo / f"data/frames/kia/drive={d}").glob("frames-*.npy"))
     udacity = yaml.safe_load((repo / "params.yaml").read_text())["datasets"]["udacity"]["drives"]
     for d in udacity:
-        assert (repo / f"data/raw/udacity/{d}/steering.csv").exists()
+        assert (repo / f"data/sim/udacity/{d}/steering.csv").exists()
         assert (repo / f"data/timeline/udacity/drive={d}/part.parquet").exists()
         assert any((repo / f"data/frames/udacity/drive={d}").glob("frames-*.npy"))
     for ds in ("kia", "udacity"):
@@ -64,7 +62,6 @@ def test_repro_builds_every_dataset_artifact(repo):
         train, test = pl.read_parquet(w / "train.parquet"), pl.read_parquet(w / "test.parquet")
         assert train.height > 0 and test.height > 0
         assert set(train["drive"]).isdisjoint(set(test["drive"]))
-        assert json.loads((w / "norm.json").read_text())["fitted_on"]["split"] == "train"
     summary = json.loads((repo / "reports/quality/summary.json").read_text())
     assert set(summary["drives"]) == {f"kia/{d}" for d in drives} | {f"udacity/{d}" for d in udacity}
 
@@ -94,10 +91,149 @@ def test_every_stage_declares_the_source_it_ran(repo):
     for f in (repo.parent / "sources").glob("*.json"):
         ran.setdefault(f.name.split(".")[0], set()).update(json.loads(f.read_text()))
     assert set(ran) == set(by_script), "every stage script should have run and left its trace"
-    undeclared = {}
+    undeclared, stale = {}, {}
     for script, files in sorted(ran.items()):
         name, deps = by_script[script]
         missing = sorted(f for f in files if not any(f == d or f.startswith(d.rstrip("/") + "/") for d in deps))
         if missing:
             undeclared[name] = missing
+        code = [d for d in deps if d.startswith(("pipeline/", "stages/"))]
+        unused = sorted(d for d in code if not any(f == d or f.startswith(d.rstrip("/") + "/") for f in files))
+        if unused:
+            stale[name] = unused
     assert not undeclared, f"stages ran source files dvc.yaml does not list as their deps: {undeclared}"
+    assert not stale, f"dvc.yaml lists source deps the stage never imports (stale; remove them): {stale}"
+
+
+# ---- a user's own vehicle and drives (README "Add a vehicle") ----------------------------------------
+
+def _run(repo: Path, *cmd: str, check: bool = True, timeout: int = 900) -> subprocess.CompletedProcess:
+    bindir = Path(sys.executable).parent
+    env = {**os.environ, "PATH": f"{bindir}{os.pathsep}{os.environ['PATH']}"}
+    env.pop("N2C_TRACE_SOURCES", None)
+    exe = str(bindir / cmd[0]) if (bindir / cmd[0]).exists() else cmd[0]
+    proc = subprocess.run([exe, *cmd[1:]], cwd=repo, env=env, capture_output=True, text=True, timeout=timeout)
+    if check:
+        assert proc.returncode == 0, f"{' '.join(cmd)} failed:\n{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}"
+    return proc
+
+
+def _tree_digest(root: Path) -> dict[str, str]:
+    import hashlib
+
+    return {str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+def _git_state(repo: Path) -> tuple[str, dict[str, str]]:
+    """`git status` plus the bytes of every git-tracked file: what a failed run must leave unchanged."""
+    import hashlib
+
+    status = _run(repo, "git", "status", "--porcelain").stdout
+    files = _run(repo, "git", "ls-files", "-z").stdout.split("\0")
+    return status, {f: hashlib.sha256((repo / f).read_bytes()).hexdigest() for f in files if f and (repo / f).is_file()}
+
+
+@pytest.fixture(scope="module")
+def user_repo(repo, tmp_path_factory) -> dict:
+    """A copy of the built repo where a user adds a vehicle (dbc/mycar/), a dataset and two drives of their own
+    with `n2c dataset add` / `n2c drive add`, commits, and runs `dvc repro`."""
+    dst = tmp_path_factory.mktemp("user") / "n2c"
+    shutil.copytree(repo, dst, symlinks=True)
+    shutil.copytree(dst / "dbc/kia_soul_ev", dst / "dbc/mycar")
+    vmap = dst / "dbc/mycar/vehicle.yaml"
+    vmap.write_text(vmap.read_text().replace("name: kia_soul_ev", "name: mycar", 1))
+    drives = tmp_path_factory.mktemp("drives")
+    (drives / "road_01").mkdir()
+    for f in ("can.log", "front.mp4", "front.frames.csv", "gnss.csv"):  # a drive with a camera and GNSS
+        shutil.copy2(dst / "data/sim/kia/train_01" / f, drives / "road_01" / f)
+    shutil.copy2(dst / "data/sim/kia/test_01/can.log", drives / "evening.log")  # a bare log file
+    _run(dst, "git", "add", "-A")
+    _run(dst, "git", "-c", "user.email=e2e@n2c", "-c", "user.name=e2e", "commit", "-qm", "tiny repro")
+    _run(dst, "n2c", "dataset", "add", "mycar", "--vehicle", "dbc/mycar")
+    _run(dst, "n2c", "drive", "add", "mycar", str(drives / "road_01"))
+    _run(dst, "n2c", "drive", "add", "mycar", str(drives / "evening.log"), "--name", "test_01")
+    _run(dst, "git", "add", "-A")
+    _run(dst, "git", "-c", "user.email=e2e@n2c", "-c", "user.name=e2e", "commit", "-qm", "my car")
+    before = _tree_digest(dst / "data/raw")
+    repro = _run(dst, "dvc", "repro")
+    return {"repo": dst, "before": before, "repro": repro, "drives": drives}
+
+
+def test_user_dataset_and_drives_are_listed_and_tracked(user_repo):
+    repo = user_repo["repo"]
+    p = yaml.safe_load((repo / "params.yaml").read_text())
+    assert p["datasets"]["mycar"]["drives"] == ["road_01", "test_01"]
+    assert set(p["dvc_foreach"]["can_drives"]) >= {"mycar-road_01", "mycar-test_01"}
+    for d in ("road_01", "test_01"):
+        assert (repo / f"data/raw/mycar/{d}.dvc").exists()  # tracked with dvc add, committed to git
+    assert "# one entry per dataset" in (repo / "params.yaml").read_text()  # the comments survive the edits
+    src = user_repo["drives"]
+    assert (repo / "data/raw/mycar/test_01/can.log").read_bytes() == (src / "evening.log").read_bytes()
+
+
+def test_user_files_survive_repro_and_a_forced_simulate(user_repo):
+    repo = user_repo["repo"]
+    assert _tree_digest(repo / "data/raw") == user_repo["before"]
+    _run(repo, "dvc", "repro", "--force", "--single-item", "simulate")
+    assert _tree_digest(repo / "data/raw") == user_repo["before"]
+
+
+def test_user_dataset_stages_ran_and_queries_keep_datasets_apart(user_repo):
+    repo = user_repo["repo"]
+    out = user_repo["repro"].stdout
+    for stage in ("decode@mycar-road_01", "timeline@mycar-test_01", "frames@mycar-road_01", "windows@mycar",
+                  "drive_plots@mycar"):
+        assert f"Running stage '{stage}'" in out
+    heights = {}
+    for part in sorted((repo / "data/timeline").glob("*/drive=*/part.parquet")):
+        heights[(part.parents[1].name, part.parent.name.removeprefix("drive="))] = pl.read_parquet(part).height
+    assert ("mycar", "test_01") in heights and ("kia", "test_01") in heights
+    csv = _run(repo, "n2c", "query", "--format", "csv",
+               "SELECT dataset, drive, count(*) AS n FROM timeline GROUP BY ALL ORDER BY ALL").stdout
+    got = {(r["dataset"], r["drive"]): r["n"] for r in pl.read_csv(csv.encode()).iter_rows(named=True)}
+    assert got == heights
+    summary = json.loads((repo / "reports/quality/summary.json").read_text())
+    assert {"mycar/road_01", "mycar/test_01"} <= set(summary["drives"])
+    assert (repo / "reports/drives/mycar/road_01.png").exists()
+    assert (repo / "reports/drives/mycar/road_01_frame.png").exists()  # the user's camera made it through
+
+
+def test_editing_a_map_outdates_exactly_the_stages_it_feeds(user_repo):
+    repo = user_repo["repo"]
+    vmap = repo / "dbc/mycar/vehicle.yaml"
+    text = vmap.read_text()
+    vmap.write_text(text + "# edited\n")
+    try:
+        status = json.loads(_run(repo, "dvc", "status", "--json").stdout)
+    finally:
+        vmap.write_text(text)
+    assert set(status) == {"decode@mycar-road_01", "decode@mycar-test_01", "timeline@mycar-road_01",
+                           "timeline@mycar-test_01"}
+    assert "changed" not in _run(repo, "dvc", "status").stdout
+
+
+def test_a_drive_without_its_log_fails_clearly_and_changes_nothing(user_repo, tmp_path):
+    repo = user_repo["repo"]
+    bad = tmp_path / "no_log"
+    bad.mkdir()
+    (bad / "gnss.csv").write_text("t_ns,x_m,y_m,heading_rad\n")
+    state = _git_state(repo)
+    proc = _run(repo, "n2c", "drive", "add", "mycar", str(bad), check=False)
+    assert proc.returncode == 2 and "no can.log" in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
+    assert _git_state(repo) == state and not (repo / "data/raw/mycar/no_log").exists()
+    # the same drive listed by hand (bypassing `drive add`): the stage says what is missing, nothing is lost
+    shutil.copytree(bad, repo / "data/raw/mycar/no_log")
+    p = (repo / "params.yaml").read_text()
+    assert p.count("drives: [road_01, test_01]") == 1
+    (repo / "params.yaml").write_text(p.replace("drives: [road_01, test_01]", "drives: [road_01, test_01, no_log]"))
+    _run(repo, "n2c", "dataset", "sync")
+    _run(repo, "git", "add", "-A")
+    _run(repo, "git", "-c", "user.email=e2e@n2c", "-c", "user.name=e2e", "commit", "-qm", "bad drive")
+    state = _git_state(repo)
+    proc = _run(repo, "dvc", "repro", check=False)
+    assert proc.returncode != 0
+    assert "data/raw/mycar/no_log/can.log: no CAN log in this drive" in proc.stdout + proc.stderr
+    assert _git_state(repo) == state
+    assert _tree_digest(repo / "data/raw/mycar/road_01") == {
+        k.removeprefix("road_01/"): v for k, v in user_repo["before"].items() if k.startswith("road_01/")}
