@@ -13,7 +13,6 @@ in which that bias cancels (left/right symmetry, the shift between two renders) 
 from __future__ import annotations
 
 import math
-import time
 
 import numpy as np
 import pytest
@@ -329,14 +328,19 @@ def test_bad_inputs_raise_clear_errors():
         RoadScene(x, y, h, LANE).render(np.nan, 0.0, 0.0, frame_index=7)
 
 
-def test_render_speed_is_far_above_realtime_at_pilotnet_size():
+def test_a_reused_scene_renders_every_frame_of_a_drive_like_a_fresh_scene():
+    """One RoadScene renders a whole drive at PilotNet size (what the recorder does): the state it keeps
+    between frames (per-camera precomputation, the noise ring) must not change a byte of any frame.
+    Throughput is measured by bench/sim_bench.py, not here."""
     x, y, h = straight_road(x1=2000.0)
-    sc = RoadScene(x, y, h, LANE, Lighting("shadows", seed=1))
     c = CameraParams()
-    sc.render(0.0, 0.0, 0.0, c)
     n = 200
-    t0 = time.perf_counter()
-    for k in range(n):
-        sc.render(5.0 * k, 0.1, 0.01, c, k)
-    fps = n / (time.perf_counter() - t0)
-    assert fps > 100.0, fps  # ~600 fps when the machine is idle; generous for a loaded CI host
+    px, py, pyaw = [5.0 * k for k in range(n)], [0.1] * n, [0.01] * n
+    frames = list(RoadScene(x, y, h, LANE, Lighting("shadows", seed=1)).render_many(px, py, pyaw, c))
+    assert len(frames) == n
+    assert all(f.dtype == np.uint8 and f.shape == (c.height, c.width, 3) for f in frames)
+    for k in range(0, n, 10):  # the same pose and frame index, from a scene built for this frame alone
+        fresh = render_frame(x, y, h, LANE, px[k], py[k], pyaw[k], Lighting("shadows", seed=1), c, frame_index=k)
+        assert fresh.tobytes() == frames[k].tobytes(), k
+    # the car moves 5 m a frame: no frame repeats the one before
+    assert all(a.tobytes() != b.tobytes() for a, b in zip(frames, frames[1:], strict=False))

@@ -236,4 +236,4 @@ def test_a_drive_without_its_log_fails_clearly_and_changes_nothing(user_repo, tm
     assert "data/raw/mycar/no_log/can.log: no CAN log in this drive" in proc.stdout + proc.stderr
     assert _git_state(repo) == state
     assert _tree_digest(repo / "data/raw/mycar/road_01") == {
-        k.removeprefix("road_01/"): v for k, v in user_repo["before"].items() if k.startswith("road_01/")}
+        k.removeprefix("mycar/road_01/"): v for k, v in user_repo["before"].items() if k.startswith("mycar/road_01/")}
