@@ -18,13 +18,27 @@ pq = lazy_import("pyarrow.parquet")  # on first use: `n2c --help` (whose parser 
 T = TypeVar("T")
 
 
-def temp_path(path: str | Path) -> Path:
-    """A new empty temp file beside `path` (same directory, so os.replace onto `path` is atomic)."""
+def temp_path(path: str | Path, suffix: str = ".tmp") -> Path:
+    """A new empty temp file beside `path` (same directory, so os.replace onto `path` is atomic).
+
+    Its name ends in `suffix` (a writer that picks the container by extension, like OpenCV's video
+    writer, needs e.g. ``".tmp.mp4"``)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix, dir=path.parent)
     os.close(fd)
     return Path(tmp)
+
+
+def move_into_place(tmp: str | Path, path: str | Path) -> Path:
+    """Move a finished temp file (from `temp_path(path)`) onto `path` (mode 644), as write_atomic does.
+
+    For writers that fill the temp file over several steps, where a `write(tmp)` callback does not fit;
+    the caller removes `tmp` if anything fails before this.
+    """
+    os.chmod(tmp, 0o644)
+    os.replace(tmp, path)
+    return Path(path)
 
 
 def write_atomic(path: str | Path, write: Callable[[Path], object]) -> Path:

@@ -54,8 +54,8 @@ import cv2
 import numpy as np
 import polars as pl
 
+from pipeline.frame_store import ShardIndex, write_frame_shards
 from pipeline.timeline import TimelineReport, build_timeline
-from pipeline.video import ShardIndex, write_frame_shards
 
 # --------------------------------------------------------------------------------------------- format
 

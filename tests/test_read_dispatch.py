@@ -205,3 +205,39 @@ def test_out_of_order_input_is_sorted_and_reported(tmp_path):
     frames, report = read_frames(path)
     assert frames["id"].to_list() == [1, 2, 3]
     assert any("stable-sorted" in n for n in report.notes)
+
+
+def test_the_frames_package_has_no_import_cycle():
+    """Readers import their shared helpers from pipeline.frames.common, never the dispatcher that imports
+    them; no module of the package is reachable from itself, counting imports inside functions."""
+    import ast
+    from pathlib import Path
+
+    import pipeline.frames
+
+    root = Path(pipeline.frames.__file__).parent
+    modules = {p.stem: p for p in root.glob("*.py") if p.stem != "__init__"}
+    graph: dict[str, set[str]] = {}
+    for name, path in modules.items():
+        deps = set()
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            if isinstance(node, ast.ImportFrom) and node.module and node.module.startswith("pipeline.frames"):
+                targets = [node.module] + [f"{node.module}.{a.name}" for a in node.names]
+            elif isinstance(node, ast.Import):
+                targets = [a.name for a in node.names]
+            else:
+                continue
+            deps |= {t.rsplit(".", 1)[-1] for t in targets if t.startswith("pipeline.frames.")} & modules.keys()
+        graph[name] = deps - {name}
+
+    def reachable(start: str) -> set[str]:
+        seen, todo = set(), list(graph[start])
+        while todo:
+            m = todo.pop()
+            if m not in seen:
+                seen.add(m)
+                todo.extend(graph[m])
+        return seen
+
+    assert "common" in graph["gvret"] and "read" not in graph["gvret"]
+    assert [m for m in graph if m in reachable(m)] == []

@@ -15,17 +15,15 @@ import polars as pl
 import pyarrow.parquet as pq
 import pytest
 
+from pipeline import video
+from pipeline.frame_store import open_frame_shards, read_frame_index, write_frame_index, write_frame_shards
 from pipeline.sim.camera import CameraParams, Lighting, render_frames
 from pipeline.video import (
     VideoCodecError,
     choose_codec,
     codec_roundtrip_ok,
     extract_frames,
-    open_frame_shards,
-    read_frame_index,
     read_video,
-    write_frame_index,
-    write_frame_shards,
     write_video,
 )
 
@@ -292,3 +290,20 @@ def test_damage_mid_stream_shows_as_a_gap_at_the_right_place(frames, tmp_path):
     after = [i for i in got if i > rep.dropped[-1] + 15]
     assert len(after) > 10
     assert min(psnr(got[i], frames[i]) for i in after) > 30.0
+
+
+def test_video_re_exports_the_frame_store_and_leaves_no_temp_files(frames, tmp_path):
+    """The frame store moved to pipeline.frame_store; pipeline.video still offers it. Writes through
+    pipeline.atomic leave only the final files, readable by everyone (mode 644)."""
+    import pipeline.frame_store as store
+
+    for name in store.__all__:
+        assert getattr(video, name) is getattr(store, name)
+    path = tmp_path / "v" / "front.mp4"
+    write_video(frames[:10], path, FPS)
+    write_frame_index(tmp_path / "v" / "front.frames.csv", range(10), T0_NS + np.arange(10) * 33_000_000)
+    write_frame_shards(read_video(path), tmp_path / "shards", size=(64, 32), shard_frames=4)
+    files = sorted(p.relative_to(tmp_path).as_posix() for p in tmp_path.rglob("*") if p.is_file())
+    assert files == ["shards/frames-00000.npy", "shards/frames-00001.npy", "shards/frames-00002.npy",
+                     "shards/index.parquet", "v/front.frames.csv", "v/front.mp4"]
+    assert {(tmp_path / f).stat().st_mode & 0o777 for f in files} == {0o644}

@@ -17,7 +17,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from pipeline._startup import lazy_import
-from pipeline.frames.read import fail_if_nothing_parsed, finish_frames, load_source
+from pipeline.frames.common import fail_if_nothing_parsed, finish_frames, load_source
 from pipeline.frames.schema import MAX_BAD_SHOWN, FrameReadError, ParseReport
 
 pl = lazy_import("polars")  # on first use: decoding a candump log to Parquet needs no polars
@@ -50,8 +50,8 @@ def _blank(cols: list[str]) -> pl.Expr:
 
 def read_gvret(source: str | Path | bytes, *, name: str | None = None) -> tuple[pl.DataFrame, ParseReport]:
     """Read a GVRET/SavvyCAN CSV log; t_ns = microseconds x 1000 (epoch, or capture-relative if small)."""
-    raw_bytes, label = load_source(source, name)
-    report = ParseReport(source=label)
+    raw_bytes, report = load_source(source, name)
+    label = report.source
     cols = [f"c{i}" for i in range(_MAX_COLUMNS)]
     # one row per line (no quoting in this format): row index + 1 is the line number
     table = pl.read_csv(

@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import io
 import json
-import os
 import re
 from collections.abc import Callable
 from pathlib import Path
@@ -33,7 +32,8 @@ from mcap.writer import CompressionType, Writer
 from mcap_ros2.decoder import DecoderFactory
 
 from pipeline import __version__
-from pipeline.frames.read import columns_table, fail_if_nothing_parsed, finish_frames, load_source
+from pipeline.atomic import write_atomic
+from pipeline.frames.common import columns_table, fail_if_nothing_parsed, finish_frames, load_source
 from pipeline.frames.schema import FrameReadError, ParseReport, conform
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
@@ -215,8 +215,8 @@ def read_mcap_frames(
     source: str | Path | bytes, *, topics: list[str] | None = None, name: str | None = None
 ) -> tuple[pl.DataFrame, ParseReport]:
     """Read CAN frames from an MCAP file (ROS 2 can_msgs/msg/Frame or JSON channels), optionally only `topics`."""
-    raw_bytes, label = load_source(source, name)
-    report = ParseReport(source=label)
+    raw_bytes, report = load_source(source, name)
+    label = report.source
     if not raw_bytes.startswith(MCAP_MAGIC):
         raise FrameReadError(f"{label}: not an MCAP file (no MCAP magic at the start)")
     stream = io.BytesIO(raw_bytes)
@@ -439,8 +439,8 @@ def write_mcap_frames(
         for i, data in zip(part["_i"].to_list(), encoded, strict=True):
             payload[i] = data
     path = Path(path)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
+
+    def write(tmp: Path) -> None:
         with tmp.open("wb") as fh:
             writer = Writer(fh, compression=CompressionType.ZSTD)
             writer.start(profile="ros2" if encoding == "ros2" else "", library=f"n2c/{__version__}")
@@ -462,7 +462,6 @@ def write_mcap_frames(
             ):
                 writer.add_message(channel_ids[b], log_time=t, data=data, publish_time=t, sequence=seq)
             writer.finish()
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
+
+    write_atomic(path, write)
     return path

@@ -34,7 +34,7 @@ import polars as pl
 from can.io.asc import ASC_MESSAGE_REGEX, ASC_TRIGGER_REGEX
 from can.util import dlc2len
 
-from pipeline.frames.read import (
+from pipeline.frames.common import (
     columns_table,
     fail_if_nothing_parsed,
     finish_frames,
@@ -326,8 +326,8 @@ def read_asc(
     source: str | Path | bytes, *, tz: str = "UTC", name: str | None = None
 ) -> tuple[pl.DataFrame, ParseReport]:
     """Read a Vector ASC log; header times are wall clock in `tz`; bus is the ASC channel number (1-based)."""
-    raw_bytes, label = load_source(source, name)
-    report = ParseReport(source=label)
+    raw_bytes, report = load_source(source, name)
+    label = report.source
     zi = zone(tz, label)
     if not _ASC_HEADER.search(raw_bytes[:4096]):
         head = raw_bytes.lstrip()[:60].decode("latin-1")
@@ -381,8 +381,9 @@ def read_blf(
     source: str | Path | bytes, *, tz: str = "UTC", name: str | None = None
 ) -> tuple[pl.DataFrame, ParseReport]:
     """Read a Vector BLF log; the header SYSTEMTIME is wall clock in `tz`; bus is the BLF channel (1-based)."""
-    raw_bytes, label = load_source(source, name)
-    report, zi = ParseReport(source=label), zone(tz, label)
+    raw_bytes, report = load_source(source, name)
+    label = report.source
+    zi = zone(tz, label)
     reader = _open_binary(can.BLFReader, raw_bytes, label, b"LOGG", "BLF file (no 'LOGG' signature)")
     problems: Problems = []
     start_s = float(reader.start_timestamp or 0.0)  # python-can reads SYSTEMTIME (ms) as UTC
@@ -413,8 +414,8 @@ def read_trc(
     source: str | Path | bytes, *, tz: str = "UTC", name: str | None = None
 ) -> tuple[pl.DataFrame, ParseReport]:
     """Read a PEAK TRC trace (versions 1.0, 1.1, 1.3, 2.0, 2.1); `$STARTTIME` is wall clock in `tz`."""
-    raw_bytes, label = load_source(source, name)
-    report = ParseReport(source=label)
+    raw_bytes, report = load_source(source, name)
+    label = report.source
     zi = zone(tz, label)
     lines = _NumberedLines(raw_bytes.decode("utf-8", errors="replace"))
     problems: Problems = []
@@ -462,8 +463,9 @@ def read_mf4(
     source: str | Path | bytes, *, tz: str = "UTC", name: str | None = None
 ) -> tuple[pl.DataFrame, ParseReport]:
     """Read an ASAM MDF4 CAN bus log (CAN_DataFrame groups); needs asammdf: `pip install 'n2c[mf4]'`."""
-    raw_bytes, label = load_source(source, name)
-    report, zi = ParseReport(source=label), zone(tz, label)
+    raw_bytes, report = load_source(source, name)
+    label = report.source
+    zi = zone(tz, label)
     try:
         import asammdf  # noqa: F401
     except ImportError:
