@@ -2,7 +2,9 @@
 
 Both run as whole processes on the same generated candump log (a realistic KIA Soul EV message mix at
 the rates the testbed sends them, plus background traffic on unknown IDs). Prints frames/s of each,
-the ratio, peak memory (max RSS of each process), and checks that the outputs are bit-exact.
+the ratio, peak memory (max RSS of each process), and checks that the outputs are bit-exact. Then the
+candump reader alone, in this process: lines/s of n2c's read_candump_log against python-can's
+CanutilsLogReader on the same first lines of that log (best of --repeat each, ratio printed).
 """
 
 from __future__ import annotations
@@ -112,6 +114,33 @@ def compare(peer_dir: Path, ours_dir: Path) -> tuple[int, int]:
     return compared, mismatches
 
 
+def reader_only(log: Path, lines: int, repeat: int) -> dict:
+    """Lines/s of the candump reader alone (no DBC, no files) against python-can's reader, same lines."""
+    import can
+
+    from pipeline.frames.candump import read_candump_log
+
+    text = b"".join(log.open("rb").readlines()[:lines])
+    part = log.with_name("reader_part.log")
+    part.write_bytes(text)
+    n = text.count(b"\n")
+    read_candump_log(text[:100_000])  # warm-up (imports, first allocations)
+    ours, peer = [], []
+    for _ in range(max(1, repeat)):
+        t = time.perf_counter()
+        df, _ = read_candump_log(text)
+        ours.append(time.perf_counter() - t)
+        t = time.perf_counter()
+        got = sum(1 for _ in can.CanutilsLogReader(str(part)))
+        peer.append(time.perf_counter() - t)
+        assert df.height == got == n, (df.height, got, n)
+    t_ours, t_peer = min(ours), min(peer)
+    print(f"  reader only: {n:,} lines: n2c read_candump_log {n / t_ours:12,.0f} lines/s, python-can "
+          f"CanutilsLogReader {n / t_peer:10,.0f} lines/s: {t_peer / t_ours:.1f}x the peer", flush=True)
+    return {"reader_lines": n, "reader_n2c_lines_per_s": round(n / t_ours), "reader_peer_lines_per_s": round(n / t_peer),
+            "reader_ratio": round(t_peer / t_ours, 1)}
+
+
 def main(argv: list[str] | None = None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--frames", type=int, default=2_000_000)
@@ -152,6 +181,7 @@ def main(argv: list[str] | None = None) -> dict:
               "n2c_fps": round(n / t_ours), "peer_fps": round(n / t_peer), "ratio": round(ratio, 1),
               "n2c_peak_mib": round(m_ours), "peer_peak_mib": round(m_peer), "values_compared": compared,
               "mismatches": bad}
+    result |= reader_only(log, min(n, 200_000), args.repeat)
     if not args.keep:
         import shutil
 

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import gzip
 import random
-import time
 from datetime import datetime
 from decimal import Decimal
 from pathlib import Path
@@ -660,28 +659,30 @@ def test_sniff(pycan_log):
     assert sniff_candump(b"") is None
 
 
-# ----------------------------------------------------------------------------------------- throughput
+# ----------------------------------------------------------------------------------------- large logs
 
 
 @pytest.mark.slow
-def test_log_reader_is_vectorised():
-    """200k lines must read at well over 1 M lines/s of CPU time (a per-line Python loop manages ~0.2 M)."""
+def test_a_large_log_reads_exactly_across_its_chunks():
+    """200k lines (several 2 MiB text chunks of the vectorised reader) come back frame for frame: time, id,
+    bus, payload, in file order. Lines per second are measured by bench/decode_bench.py, not here."""
     rng = np.random.default_rng(0)
     n = 200_000
     t = 1_600_000_000_000_000 + np.cumsum(rng.integers(50, 400, n))
     ids = rng.choice(np.array([0x2B0, 0x4B0, 0x220, 0x251]), n)
     data = rng.integers(0, 256, (n, 8), dtype=np.uint8)
     text = "".join(
-        f"({t[i] // 10**6}.{t[i] % 10**6:06d}) can0 {ids[i]:03X}#{data[i].tobytes().hex().upper()}\n"
+        f"({t[i] // 10**6}.{t[i] % 10**6:06d}) can{i % 2} {ids[i]:03X}#{data[i].tobytes().hex().upper()}\n"
         for i in range(n)
     ).encode()
-    read_candump_log(text[:100_000])  # warm-up
-    c0 = time.process_time()
-    df, _ = read_candump_log(text)
-    cpu = time.process_time() - c0
-    assert df.height == n
-    assert df["t_ns"][12345] == int(t[12345]) * 1000
-    assert n / cpu > 1_000_000, f"{n / cpu:.0f} lines/s"
+    assert len(text) > 3 * candump._CHUNK_BYTES
+    df, rep = read_candump_log(text)
+    assert df.height == n and rep.bad_lines == []
+    np.testing.assert_array_equal(df["t_ns"].to_numpy(), t * 1000)
+    np.testing.assert_array_equal(df["id"].to_numpy(), ids)
+    assert df["bus"].to_list() == [f"can{i % 2}" for i in range(n)]
+    assert not df["extended"].any() and not df["fd"].any() and (df["dlc"] == 8).all()
+    assert df["data"].to_list() == [bytes(row) for row in data]
 
 
 def test_console_records_in_a_minority_timestamp_mode_are_bad():

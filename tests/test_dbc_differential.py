@@ -16,7 +16,6 @@ from decimal import Decimal
 import cantools
 import numpy as np
 import polars as pl
-import pytest
 from cantools.database.can import Database, Message, Signal
 from cantools.database.conversion import BaseConversion
 from cantools.database.errors import DecodeError
@@ -249,13 +248,10 @@ def compare(db: Database, msg: Message, payloads: list[bytes], *, allow_truncate
 
 
 TOTAL = {"values": 0, "messages": 0, "nested": 0, "extended_mux": 0, "span9": 0, "exact_int_beyond_64": 0,
-         "python_arith": 0, "float": 0, "rejected": 0}
+         "python_arith": 0, "float": 0, "rejected": 0}  # this run's coverage, reset by the test that uses it
 
 
-@settings(max_examples=400, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much,
-                                                                  HealthCheck.data_too_large])
-@given(message_spec(), st.integers(0, 2**32 - 1))
-def test_random_dbc_matches_cantools(msg: Message | None, seed: int) -> None:
+def _one_random_dbc(msg: Message | None, seed: int) -> None:
     if msg is None:
         return
     text = Database([msg]).as_dbc_string()
@@ -279,9 +275,17 @@ def test_random_dbc_matches_cantools(msg: Message | None, seed: int) -> None:
     TOTAL["float"] += any(s.float_bits for s in plan.signals)
 
 
-def test_differential_coverage() -> None:
-    """The random run above really exercised the hard cases (runs after it in file order)."""
-    if TOTAL["messages"] == 0:
-        pytest.skip("run together with test_random_dbc_matches_cantools")
+# derandomize: the same 400 examples on every run and every xdist worker, so the coverage below is fixed
+_random_dbcs_match_cantools = settings(
+    max_examples=400, deadline=None, derandomize=True, database=None,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much, HealthCheck.data_too_large],
+)(given(message_spec(), st.integers(0, 2**32 - 1))(_one_random_dbc))
+
+
+def test_random_dbc_matches_cantools_and_covers_the_hard_cases() -> None:
+    """Every value of 400 random DBCs equals cantools'; and that same run (counted here, not by another
+    test) really exercised the hard cases: nested and extended multiplexing, fields over 9 bytes."""
+    TOTAL.update(dict.fromkeys(TOTAL, 0))
+    _random_dbcs_match_cantools()
     assert TOTAL["values"] > 50_000 and TOTAL["rejected"] < 0.05 * TOTAL["messages"], TOTAL
     assert TOTAL["nested"] > 0 and TOTAL["extended_mux"] > 0 and TOTAL["span9"] > 0, TOTAL

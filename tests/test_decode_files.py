@@ -5,7 +5,8 @@ CAN FD and extended ids, remote and error frames, ids no DBC knows, and then get
 and CRLF lines at known line numbers and a stretch whose clock jumps back. Tiny text chunks and chunk
 sizes force many chunks (and the threaded parser); the result must equal both the whole-file decode and
 the frames-table path (read_inputs -> decode_frames -> write_messages), file by file and value by value,
-with the bad-line numbers where they were put.
+with the bad-line numbers where they were put. Since those all run the same decoder, the values are
+also checked against cantools' decode_message on each frame's payload, frame by frame.
 """
 
 from __future__ import annotations
@@ -102,7 +103,8 @@ def _write_log(path: Path, msgs: list[can.Message], rng: random.Random) -> list[
 
 
 @pytest.fixture(scope="module")
-def setup(tmp_path_factory):
+def recording(tmp_path_factory):
+    """(folder, log, bad line numbers, loaded DBC, the python-can messages in the order written)."""
     d = tmp_path_factory.mktemp("decode_files")
     rng = random.Random(5)
     msgs = _messages(rng, 6000)
@@ -112,9 +114,15 @@ def setup(tmp_path_factory):
                         is_remote_frame=m.is_remote_frame, is_error_frame=m.is_error_frame, dlc=m.dlc)
             for m in msgs[4000:4600]]
     log = d / "drive.log"
-    bad = _write_log(log, msgs[:4600] + back + msgs[4600:], rng)
+    written = msgs[:4600] + back + msgs[4600:]
+    bad = _write_log(log, written, rng)
     dbcs = load_dbcs([str(_dbc(d / "test.dbc"))])
-    return d, log, bad, dbcs
+    return d, log, bad, dbcs, written
+
+
+@pytest.fixture(scope="module")
+def setup(recording):
+    return recording[:4]
 
 
 def _files(out: Path) -> dict[str, tuple[pl.DataFrame, dict, dict]]:
@@ -168,6 +176,65 @@ def test_chunked_equals_whole_and_table_path(setup, tmp_path, monkeypatch):
     speed = pl.read_parquet(tmp_path / "chunked" / "SPEED.parquet")
     assert speed["bus"].unique().sort().to_list() == ["can0", "can1"]  # one message, two buses, merged
     assert speed["t_ns"].is_sorted()
+
+
+def _cantools_tables(dbc: Path, written: list[can.Message]) -> dict[str, pl.DataFrame]:
+    """What cantools makes of every frame python-can wrote: per message, rows of (t_ns, bus, every signal)
+    in time order (stable: file order among equal times); frames shorter than the message are left out."""
+    db = cantools.database.load_file(dbc)
+    rows: dict[str, list[dict]] = {m.name: [] for m in db.messages}
+    for m in written:
+        if m.is_error_frame or m.is_remote_frame:
+            continue
+        try:
+            msg = db.get_message_by_frame_id(m.arbitration_id)
+        except KeyError:
+            continue
+        if msg.is_extended_frame != m.is_extended_id or len(m.data) < msg.length:
+            continue
+        sec, frac = f"{m.timestamp:f}".split(".")  # the text python-can wrote, to the microsecond
+        row = {"t_ns": (int(sec) * 10**6 + int(frac)) * 1000, "bus": m.channel}
+        row |= dict.fromkeys((s.name for s in msg.signals), None)
+        try:
+            row |= db.decode_message(m.arbitration_id, bytes(m.data), decode_choices=False)
+        except cantools.database.errors.DecodeError:
+            assert msg.name == "MUXED"  # cantools refuses an unknown multiplexer value: no x, no y ...
+            row["sel"] = m.data[0] & 0x0F  # ... and sel, the low nibble of byte 0, as a number
+        rows[msg.name].append(row)
+    return {name: pl.DataFrame(r, infer_schema_length=None).sort("t_ns", maintain_order=True)
+            for name, r in rows.items() if r}
+
+
+def _assert_values_as_cantools(out: Path, expected: dict[str, pl.DataFrame]) -> None:
+    files = sorted(p.stem for p in out.glob("*.parquet"))
+    assert files == sorted(expected) == ["BRAKE", "ENGINE", "FDMSG", "MUXED", "SPEED"]
+    for name in files:
+        got, want = pl.read_parquet(out / f"{name}.parquet"), expected[name]
+        assert got.columns == want.columns, name
+        assert got.height == want.height, (name, got.height, want.height)
+        assert got["t_ns"].to_list() == want["t_ns"].to_list(), name
+        assert got["bus"].to_list() == want["bus"].to_list(), name
+        for col in want.columns[2:]:
+            g, w = got[col].to_list(), want[col].to_list()
+            bad = [i for i, (x, y) in enumerate(zip(g, w, strict=True)) if x != y or type(x) is not type(y)]
+            assert not bad, f"{name}.{col}: row {bad[0]} n2c={g[bad[0]]!r} cantools={w[bad[0]]!r} ({len(bad)} rows)"
+
+
+def test_decoded_values_are_cantools_values_frame_by_frame(recording, tmp_path, monkeypatch):
+    """The files (whole and chunked) hold, for every frame python-can wrote, what cantools' decode_message
+    gives for its payload: signed big-endian BRAKE.pressure, the 64-byte FD frame, the extended id, the
+    multiplexed x/y (null where cantools leaves them out), every signal of every message."""
+    d, log, bad, dbcs, written = recording
+    expected = _cantools_tables(d / "test.dbc", written)
+    pressure = expected["BRAKE"]["pressure"]
+    assert pressure.min() < -1000 and pressure.max() > 1000  # both signs, far from zero: a flip shows
+    assert expected["MUXED"]["x"].null_count() > 0 and expected["MUXED"]["y"].null_count() > 0
+    assert (expected["MUXED"]["sel"] == 3).any()  # frames cantools refuses are in the log too
+    decode_files([log], dbcs, tmp_path / "whole", chunk_frames=None)
+    _assert_values_as_cantools(tmp_path / "whole", expected)
+    monkeypatch.setattr(candump, "_CHUNK_BYTES", 4096)
+    decode_files([log], dbcs, tmp_path / "chunked", chunk_frames=500)
+    _assert_values_as_cantools(tmp_path / "chunked", expected)
 
 
 def test_counts_in_metadata_are_totals(setup, tmp_path, monkeypatch):

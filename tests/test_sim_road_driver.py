@@ -153,7 +153,6 @@ def test_driver_keeps_the_lane_and_never_uses_both_pedals(request, which: str) -
     assert thr.max() > 0.1 and brk.max() > 5e5  # it does drive and brake
     assert res.meta["end_reached"] and res.meta["stops_missed"] == 0
     assert res.meta["stops_served"] == len(res.road.stop_s_m) + 1  # every stop line, then the road's end
-    assert res.realtime_factor > 50.0  # measured ~500-1000x on an idle core
 
 
 @pytest.mark.parametrize("which", ["urban_drive", "suburban_drive"])

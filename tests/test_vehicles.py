@@ -114,8 +114,12 @@ def test_conversions_against_cantools_and_physics(vehicle, db):
 
     d = _decode(db, "E_EMS11", {"Accel_Pedal_Pos": 127})
     assert vehicle.channels["throttle"].to_si(d["Accel_Pedal_Pos"]) == pytest.approx(0.5)
-    d = _decode(db, "E_EMS11", {"Accel_Pedal_Pos": 254})
-    assert vehicle.channels["throttle"].normalise(vehicle.channels["throttle"].to_si(254)) == pytest.approx(1.0)
+    # the floored pedal as it comes off the bus: raw 254 counts in bits 31..38 (little-endian, laid out here
+    # from the DBC's documented layout), decoded by cantools; physics: floored is full throttle
+    d = db.decode_message("E_EMS11", (254 << 31).to_bytes(8, "little"), decode_choices=False)
+    throttle = vehicle.channels["throttle"]
+    assert throttle.to_si(d["Accel_Pedal_Pos"]) == pytest.approx(1.0)
+    assert throttle.normalise(throttle.to_si(d["Accel_Pedal_Pos"])) == pytest.approx(1.0)
 
     d = _decode(db, "MDPS12", {"CR_Mdps_StrColTq": 2.5})
     tq = vehicle.channels["steering_torque"]
