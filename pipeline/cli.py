@@ -318,6 +318,8 @@ def build_parser() -> argparse.ArgumentParser:
     from pipeline.dataset_cli import add_subparsers as add_dataset_commands
 
     add_dataset_commands(sub, add)
+    from pipeline.dbc_cli import add_subparsers as add_dbc_commands
+    add_dbc_commands(sub, add)
     return parser
 
 

@@ -27,7 +27,8 @@ import numpy as np
 import polars as pl
 import yaml
 
-from pipeline.features import VEHICLE_SPEED_CHANNEL, WHEEL_CHANNELS
+WHEEL_CHANNELS = ("wheel_speed_fl", "wheel_speed_fr", "wheel_speed_rl", "wheel_speed_rr")
+VEHICLE_SPEED_CHANNEL = "vehicle_speed"  # m/s; feeds speed_mps when the map has no wheel speeds
 
 # ----------------------------------------------------------------------------------------------------
 # Vocabulary
@@ -258,8 +259,9 @@ class Vehicle:
         return [n for n, c in self.channels.items() if c.required]
 
     def databases(self) -> dict[str, cantools.database.Database]:
-        """The loaded (cached, strict) cantools database of every bus."""
-        return {bus: _load_dbc(p) for bus, p in self.bus_dbcs.items()}
+        """The cantools database of every bus, loaded as every n2c stage loads DBCs (pipeline.dbc.load_dbc:
+        strict, else lenient; dialects normalised), cached per file."""
+        return {bus: _load_dbc(p).db for bus, p in self.bus_dbcs.items()}
 
     def channels_by_message(self) -> dict[tuple[str | None, str], list[Channel]]:
         """Channels grouped by (bus or None, message): what a decoder must decode to fill the timeline."""
@@ -280,12 +282,16 @@ class VehicleMapError(ValueError):
 
 
 @functools.lru_cache(maxsize=32)
-def _load_dbc_cached(path: str, mtime_ns: int, size: int) -> cantools.database.Database:
-    return cantools.database.load_file(path, strict=True)
+def _load_dbc_cached(path: str, mtime_ns: int, size: int) -> Any:
+    from pipeline.dbc import load_dbc  # lazy: stages that only read the map need no DBC loader
+
+    return load_dbc(path)
 
 
-def _load_dbc(path: str | Path) -> cantools.database.Database:
-    """Load a DBC with cantools (strict), cached per file content stamp (path, mtime, size)."""
+def _load_dbc(path: str | Path) -> Any:
+    """The `pipeline.dbc.LoadedDbc` of a DBC file (n2c's one loading policy: strict, else lenient with the
+    overlapping signals as a warning; dialects normalised; the compiled-DBC cache), cached per file content
+    stamp (path, mtime, size). Raises pipeline.dbc.DbcError (a ValueError) for a DBC that cannot be used."""
     p = Path(path).resolve()
     st = p.stat()
     return _load_dbc_cached(str(p), st.st_mtime_ns, st.st_size)
@@ -599,6 +605,15 @@ def _check_channel_source(
             f"{_suggest(ch.signal, [s.name for s in message.signals])}{hint}"
         )
         return
+    from pipeline.dbc.load import overlapping_signals
+
+    others = overlapping_signals(message).get(sig.name)
+    if others:
+        problems.append(
+            f"{where}: signal {sig.name} of message {message.name} overlaps {', '.join(others)} in the DBC "
+            f"(which loads only with strict=False), so its decoded values are not its own: map a signal that "
+            "does not overlap, or fix the DBC"
+        )
     dbc_unit = sig.unit or ""
     if dbc_unit and normalise_unit(dbc_unit) != normalise_unit(ch.unit):
         problems.append(f"{where}: unit {ch.unit!r} does not match the DBC unit {dbc_unit!r} of {ch.dbc_signal}")
@@ -646,9 +661,10 @@ def _check_speed_channels(vehicle: Vehicle, problems: list[str]) -> None:
             problems.append(f"canonical channel {name!r} ({CANONICAL_CHANNELS[name].meaning}) is not mapped{hint}")
 
 
-def check_vehicle(vehicle: Vehicle) -> list[str]:
+def check_vehicle(vehicle: Vehicle, warnings: list[str] | None = None) -> list[str]:
     """Validate a vehicle map against its DBC(s) or its CSV export format; every problem is one clear
-    sentence (empty list = valid)."""
+    sentence (empty list = valid). The DBC loader's warnings (a DBC loaded with strict=False, a dialect
+    normalised) are appended to `warnings` when given: they do not fail the check."""
     problems: list[str] = []
     dbs: dict[str, cantools.database.Database] = {}
     if vehicle.source not in SOURCES:
@@ -661,9 +677,16 @@ def check_vehicle(vehicle: Vehicle) -> list[str]:
             problems.append(f"bus {bus!r}: DBC file {dbc_path} lies outside the vehicle folder {vehicle.path.parent}/; "
                             "copy it in (the stages depend on that folder, so an edit outside it would go unseen)")
         try:
-            dbs[bus] = _load_dbc(dbc_path)
-        except Exception as e:  # cantools raises many types for bad DBCs
-            problems.append(f"bus {bus!r}: DBC file {dbc_path} cannot be loaded by cantools (strict): {e}")
+            loaded = _load_dbc(dbc_path)
+            dbs[bus] = loaded.db
+        except ValueError as e:  # pipeline.dbc.DbcError: names the file and why
+            problems.append(f"bus {bus!r}: {e}")
+            continue
+        except Exception as e:  # what cantools raises where the file changed while it was read
+            problems.append(f"bus {bus!r}: DBC file {dbc_path} cannot be loaded: {e}")
+            continue
+        if warnings is not None:
+            warnings.extend(f"bus {bus!r}: {w}" for w in loaded.warnings)
     _check_constants(vehicle, problems)
     _check_speed_channels(vehicle, problems)
     for name in CORE_CHANNELS:
@@ -683,8 +706,10 @@ def check_vehicle(vehicle: Vehicle) -> list[str]:
 # ----------------------------------------------------------------------------------------------------
 
 
-def format_check_report(vehicle: Vehicle | None, problems: list[str], path: str | Path | None = None) -> str:
-    """The text `n2c vehicle check` prints: the map as understood, then OK or the numbered problems."""
+def format_check_report(vehicle: Vehicle | None, problems: list[str], path: str | Path | None = None,
+                        warnings: list[str] | tuple[str, ...] = ()) -> str:
+    """The text `n2c vehicle check` prints: the map as understood, the DBC loader's warnings, then OK or the
+    numbered problems."""
     lines: list[str] = []
     title = path if path is not None else (vehicle.path if vehicle is not None else "?")
     lines.append(f"n2c vehicle check: {title}")
@@ -707,6 +732,7 @@ def format_check_report(vehicle: Vehicle | None, problems: list[str], path: str 
                 f" range [{ch.range[0]:g}, {ch.range[1]:g}] {ch.resample}, stale {ch.stale_s:g} s,"
                 f" normalise {ch.normalisation}, {flags}" + (f", bus {ch.bus}" if ch.bus else "")
             )
+    lines.extend(f"warning: {w}" for w in warnings)
     if problems:
         lines.append(f"FAILED: {len(problems)} problem(s):")
         lines.extend(f"  {i}. {p}" for i, p in enumerate(problems, 1))
@@ -723,8 +749,9 @@ def vehicle_check_main(path: str | Path) -> int:
     except VehicleMapError as e:
         sys.stdout.write(format_check_report(None, e.problems, path))
         return 2
-    problems = check_vehicle(vehicle)
-    sys.stdout.write(format_check_report(vehicle, problems, path))
+    warnings: list[str] = []
+    problems = check_vehicle(vehicle, warnings)
+    sys.stdout.write(format_check_report(vehicle, problems, path, warnings))
     return 2 if problems else 0
 
 

@@ -7,8 +7,10 @@ from pipeline.dbc.decode import (
     decode_frames,
     summary_dict,
 )
+from pipeline.dbc.dialects import Normalised, normalise_dbc
+from pipeline.dbc.ids import EXT_FLAG, j1939_pgn
 from pipeline.dbc.load import ALL_BUSES, BusDbcs, DbcError, LoadedDbc, load_dbc, load_dbcs, parse_dbc_spec
-from pipeline.dbc.plan import MessagePlan, SignalPlan, compile_message, describe_dbc, j1939_pgn
+from pipeline.dbc.plan import MessagePlan, SignalPlan, compile_message, describe_dbc
 from pipeline.dbc.write import message_arrow_table, write_messages
 
 __all__ = [
@@ -16,10 +18,12 @@ __all__ = [
     "BusDbcs",
     "DbcError",
     "DecodeResult",
+    "EXT_FLAG",
     "LoadedDbc",
     "MessageCounts",
     "MessagePlan",
     "MessageTable",
+    "Normalised",
     "SignalPlan",
     "compile_message",
     "decode_frames",
@@ -28,6 +32,7 @@ __all__ = [
     "load_dbc",
     "load_dbcs",
     "message_arrow_table",
+    "normalise_dbc",
     "parse_dbc_spec",
     "summary_dict",
     "write_messages",

@@ -4,9 +4,12 @@ Loading a DBC with cantools (the import, then the parse) costs ~0.1 s for the KI
 the large public ones; a short `n2c decode` would spend most of its time there. What the decoder needs of
 a DBC is small: per message its name, frame id and the compiled MessagePlan (or the reason it cannot be
 compiled), plus whether the file loaded strictly and the loader's warnings. That is stored per DBC, keyed
-by everything it depends on: the file's bytes, its path (warnings name it), the text encoding, the n2c
-code that builds plans (the source of plan.py, load.py and this module) and the installed cantools
-release. Any change gives a new key, so an entry is never stale; an unreadable entry counts as a miss.
+by everything it depends on: the file's bytes, its path (warnings name it), the text encoding, the text
+cantools parsed where the DBC dialect normaliser rewrote the file (pipeline.dbc.dialects), the n2c code
+that builds plans (the source of plan.py, load.py, dialects.py, ids.py and this module) and the installed
+cantools release. Any change gives a new key, so an entry is never stale; an unreadable entry counts as
+a miss. A DBC that needs no rewrite is keyed as before the normaliser existed (bytes, path, encoding,
+code, cantools).
 
 Location: ``$N2C_CACHE_DIR/dbc`` if set (``N2C_CACHE_DIR=`` (empty) turns the cache off), else
 ``$XDG_CACHE_HOME/n2c/dbc``, else ``~/.cache/n2c/dbc``. Entries are pickles read with an unpickler that
@@ -59,7 +62,7 @@ def _fingerprint() -> str | None:
         h = hashlib.sha256(f"format {_FORMAT}\n".encode())
         here = Path(__file__).resolve().parent
         try:
-            for name in ("plan.py", "load.py", "cache.py"):
+            for name in ("plan.py", "load.py", "cache.py", "dialects.py", "ids.py"):
                 h.update((here / name).read_bytes())
         except OSError:
             return None
@@ -83,14 +86,18 @@ def _cantools_release() -> str:
     return f"{pkg} {os.stat(spec.origin).st_mtime_ns}"  # a source checkout: its __init__.py's modification time
 
 
-def cache_key(raw: bytes, path: str, encoding: str | None) -> str | None:
-    """The cache key of a DBC file's contents as loaded from `path` with `encoding` (None: cache off)."""
+def cache_key(raw: bytes, path: str, encoding: str | None, normalised: str | None = None) -> str | None:
+    """The cache key of a DBC file's contents as loaded from `path` with `encoding` (None: cache off);
+    `normalised`: the text cantools parses where the dialect normaliser rewrote the file (else None)."""
     code = _fingerprint()
     if code is None or cache_dir() is None:
         return None
     h = hashlib.sha256(code.encode())
     h.update(f"\n{path}\n{encoding}\n".encode())
     h.update(raw)
+    if normalised is not None:
+        h.update(b"\n\0normalised\0\n")
+        h.update(normalised.encode("utf-8", "surrogatepass"))
     return h.hexdigest()
 
 

@@ -1,8 +1,14 @@
 """Load DBC files with cantools (strict first, lenient on failure) and map CAN buses to their DBCs.
 
+This is the one DBC loading policy of n2c: `n2c decode`, `n2c inspect`, the vehicle maps
+(pipeline.vehicles), `n2c dbc check|show` and the dataset stages all load DBCs with `load_dbc`.
+
 Real-world DBCs are often imperfect (overlapping signals, signals past the DLC, duplicate ids). We try
 ``strict=True`` first; if cantools rejects the file we reload it with ``strict=False`` and keep the strict
-error as a warning, so the CLI can show it and decoding still goes ahead.
+error as a warning (it names the overlapping signals and their message), so the CLI can show it and
+decoding still goes ahead. Before either, the text of a .dbc file is normalised for the dialects public
+DBCs are written in (pipeline.dbc.dialects: a warning per rewritten construct, with its line); a DBC that
+needs no rewrite is parsed from its file exactly as before.
 
 A loaded DBC is known to the decoder by its messages (`DbcMessage`: name, frame id, plan). Those come
 from the compiled-DBC cache (pipeline.dbc.cache) when the same file was loaded before, and then the
@@ -24,6 +30,9 @@ from typing import TYPE_CHECKING, Any
 
 from pipeline._startup import lazy_import
 from pipeline.dbc import cache
+from pipeline.dbc.dialects import Normalised, normalise_dbc
+from pipeline.dbc.errors import DbcError
+from pipeline.dbc.ids import EXT_FLAG, j1939_pgn
 
 if TYPE_CHECKING:
     from cantools.database.can import Database, Message
@@ -34,10 +43,6 @@ pl = lazy_import("polars")  # on first use: decoding a candump log to Parquet ne
 
 ALL_BUSES = "*"
 _BUS_SPEC = re.compile(r"^(?P<bus>[A-Za-z0-9_.:\-]+)=(?P<path>.+)$")
-
-
-class DbcError(ValueError):
-    """A DBC that cannot be used at all (missing, unreadable, not a CAN database): names the file and why."""
 
 
 class DbcMessage:
@@ -119,13 +124,17 @@ class LoadedDbc:
         return self.entries
 
     def _parse(self) -> Database:
-        import cantools
-
         raw = Path(self.path).read_bytes()
         if hashlib.sha256(raw).hexdigest() != self.sha256:
             raise DbcError(f"DBC file {self.path!r} changed since it was loaded")
-        kw = {"encoding": self.encoding} if self.encoding else {}
-        return cantools.database.load_file(self.path, strict=self.strict, **kw)
+        p, norm = Path(self.path), _normalised(raw, self.encoding)
+        try:
+            return _cantools_load(p, self.encoding, norm, self.strict)
+        except Exception:  # as in _parse_dbc: the full scan where the quick test passed a file cantools rejects
+            forced = _normalised(raw, self.encoding, force=True) if norm is None else None
+            if forced is None:
+                raise
+            return _cantools_load(p, self.encoding, forced, self.strict)
 
 
 class _Collect(logging.Handler):
@@ -162,14 +171,23 @@ def load_dbc(path: str | os.PathLike[str]) -> LoadedDbc:
             encoding = "utf-8"
         except UnicodeDecodeError:
             encoding = "cp1252"
+    norm = _normalised(raw, encoding)
 
-    key = cache.cache_key(raw, str(p), encoding)
+    key = cache.cache_key(raw, str(p), encoding, norm.text if norm is not None else None)
     hit = cache.load(key) if key else None
     if hit is not None:
         entries = tuple(DbcMessage(n, i, e, plan=pl_, error=err) for n, i, e, pl_, err in hit.messages)
         return LoadedDbc(path=str(p), sha256=sha, warnings=hit.warnings, strict=hit.strict, encoding=encoding,
                          entries=entries)
-    db, strict, warnings = _parse_dbc(p, encoding)
+    try:
+        db, strict, warnings = _parse_dbc(p, encoding, norm)
+    except DbcError:
+        # The quick test of the dialect normaliser cleared the file but cantools rejects it: scan it in full
+        # (a VAL_ for a signal its message lacks shows only there) and retry if that rewrote anything.
+        forced = _normalised(raw, encoding, force=True) if norm is None else None
+        if forced is None:
+            raise
+        db, strict, warnings = _parse_dbc(p, encoding, forced)
     loaded = LoadedDbc(path=str(p), sha256=sha, warnings=tuple(warnings), strict=strict, encoding=encoding,
                        database=db)
     if key:
@@ -177,24 +195,41 @@ def load_dbc(path: str | os.PathLike[str]) -> LoadedDbc:
     return loaded
 
 
-def _parse_dbc(p: Path, encoding: str | None) -> tuple[Database, bool, list[str]]:
-    """cantools' Database of a DBC file, whether it loaded strictly, and the warnings (see load_dbc)."""
+def _normalised(raw: bytes, encoding: str | None, force: bool = False) -> Normalised | None:
+    """The dialect-normalised text of a .dbc file (`encoding` set), or None where it needs no rewrite
+    (`force`: scan even a text the quick test clears; see pipeline.dbc.dialects.normalise_dbc)."""
+    if encoding is None:
+        return None
+    norm = normalise_dbc(raw.decode(encoding), force=force)
+    return norm if norm.changed else None
+
+
+def _cantools_load(p: Path, encoding: str | None, norm: Normalised | None, strict: bool) -> Database:
+    """cantools' Database of the file, or of its normalised text where it has one."""
     import cantools
+
+    if norm is not None:
+        return cantools.database.load_string(norm.text, database_format="dbc", strict=strict)
+    kw = {"encoding": encoding} if encoding else {}
+    return cantools.database.load_file(str(p), strict=strict, **kw)
+
+
+def _parse_dbc(p: Path, encoding: str | None, norm: Normalised | None = None) -> tuple[Database, bool, list[str]]:
+    """cantools' Database of a DBC file, whether it loaded strictly, and the warnings (see load_dbc)."""
     from cantools.database.can import Database
 
-    kw = {"encoding": encoding} if encoding else {}
     logger = logging.getLogger("cantools")
     handler = _Collect()
     logger.addHandler(handler)
     try:
-        warnings: list[str] = []
+        warnings: list[str] = norm.warnings(str(p)) if norm is not None else []
         strict = True
         try:
-            db = cantools.database.load_file(str(p), strict=True, **kw)
+            db = _cantools_load(p, encoding, norm, True)
         except Exception as strict_error:  # cantools raises many types (ParseError, Error, UnicodeError, ...)
             strict = False
             try:
-                db = cantools.database.load_file(str(p), strict=False, **kw)
+                db = _cantools_load(p, encoding, norm, False)
             except Exception as e:
                 raise DbcError(f"DBC file {str(p)!r} cannot be parsed by cantools: {e}") from e
             warnings.append(
@@ -210,6 +245,48 @@ def _parse_dbc(p: Path, encoding: str | None) -> tuple[Database, bool, list[str]
     if not db.messages:
         warnings.append(f"{p}: the DBC defines no messages")
     return db, strict, warnings
+
+
+def _signal_bits(signal: Any) -> range | list[int]:
+    """The payload bits a signal occupies, numbered 8*byte + bit (bit 0 = a byte's least significant)."""
+    n = int(signal.length)
+    if signal.byte_order == "big_endian":
+        first = 8 * (signal.start // 8) + 7 - signal.start % 8  # network order: MSB of byte 0 is 0
+        return [8 * (k // 8) + 7 - k % 8 for k in range(first, first + n)]
+    return range(signal.start, signal.start + n)
+
+
+def overlapping_signals(message: Message) -> dict[str, tuple[str, ...]]:
+    """Signal -> the signals it shares payload bits with, where cantools' strict check rejects that (the
+    same multiplexer branch; signals of different branches of one multiplexer may share bits). Every pair,
+    not only the first one cantools names; empty for a message whose signals do not overlap."""
+    by_name = {s.name: s for s in message.signals}
+    found: dict[str, set[str]] = {}
+
+    def place(bits: dict[int, str], name: str) -> None:
+        for b in _signal_bits(by_name[name]):
+            other = bits.get(b)
+            if other is None:
+                bits[b] = name
+            elif other != name:
+                found.setdefault(name, set()).add(other)
+                found.setdefault(other, set()).add(name)
+
+    def walk(bits: dict[int, str], tree: Sequence[Any]) -> None:  # cantools' Message._check_signal_tree
+        for node in tree:
+            if isinstance(node, dict):
+                ((mux, children),) = node.items()
+                place(bits, mux)
+                base = dict(bits)
+                for mux_id in sorted(children):
+                    child = dict(base)
+                    walk(child, children[mux_id])
+                    bits.update(child)
+            else:
+                place(bits, node)
+
+    walk({}, message.signal_tree)
+    return {name: tuple(sorted(others)) for name, others in found.items()}
 
 
 @dataclass
@@ -261,9 +338,6 @@ class BusDbcs:
         return out
 
 
-EXT_FLAG = 0x80000000
-
-
 class MessageLookup:
     """Frame id -> (DBC, DbcMessage) for one bus: exact id first, then (J1939) the PGN.
 
@@ -280,7 +354,7 @@ class MessageLookup:
             for k, v in own.items():
                 self.exact.setdefault(k, v)
                 if j1939 and k & EXT_FLAG:
-                    pgn = _pgn(k & 0x1FFFFFFF)
+                    pgn = j1939_pgn(k & 0x1FFFFFFF)
                     if pgn in self.by_pgn and self.by_pgn[pgn][1] is not v[1]:
                         self.warnings.append(
                             f"bus {bus}: J1939 PGN 0x{pgn:X} defined by {self.by_pgn[pgn][1].name} and "
@@ -292,13 +366,8 @@ class MessageLookup:
         """The DBC message for a frame id, or None."""
         hit = self.exact.get(frame_id | (EXT_FLAG if extended else 0))
         if hit is None and self.j1939 and extended:
-            hit = self.by_pgn.get(_pgn(frame_id))
+            hit = self.by_pgn.get(j1939_pgn(frame_id))
         return hit
-
-
-def _pgn(frame_id: int) -> int:
-    pgn = (frame_id >> 8) & 0x3FFFF
-    return pgn & 0x3FF00 if ((pgn >> 8) & 0xFF) < 240 else pgn
 
 
 def parse_dbc_spec(spec: str) -> tuple[str, str]:

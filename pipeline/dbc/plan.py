@@ -22,11 +22,14 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
-from pipeline.dbc.load import DbcError, LoadedDbc, _pgn
+from pipeline.dbc.errors import DbcError
+from pipeline.dbc.ids import j1939_pgn
 
 if TYPE_CHECKING:  # cantools is imported where a plan is compiled, not to use one (see pipeline.dbc.cache)
     from cantools.database.can import Message, Signal
     from cantools.database.conversion import BaseConversion
+
+    from pipeline.dbc.load import LoadedDbc
 
 RESERVED_COLUMNS = ("t_ns", "bus", "j1939_sa")
 INT64_MIN, INT64_MAX, UINT64_MAX = -(2**63), 2**63 - 1, 2**64 - 1
@@ -149,11 +152,6 @@ class MessagePlan:
                 for s in self.signals
             ],
         }
-
-
-def j1939_pgn(frame_id: int) -> int:
-    """PGN of a 29-bit id as cantools.j1939.pgn_from_frame_id computes it (PDU1: PS cleared)."""
-    return _pgn(frame_id)
 
 
 def network_start(signal: Signal) -> int:
