@@ -6,11 +6,12 @@ import json
 import sys
 from pathlib import Path
 
-from bench import dataset_bench, decode_bench, sim_bench, timeline_bench
+from bench import dataset_bench, decode_bench, sim_bench, startup_bench, timeline_bench
 
 
 def main() -> int:
     results = {
+        "stage_startup": startup_bench.main([]),
         "decode": decode_bench.main(sys.argv[1:] or ["--repeat", "3"]),
         "dataset": dataset_bench.main(),
         "timeline": timeline_bench.main([]),

@@ -1,4 +1,4 @@
-"""Start-up cost control for n2c's own processes (the CLI, the DVC stages), and import-light Arrow -> polars.
+"""Start-up cost control for n2c's own processes (the CLI, the DVC stages) and lazy imports.
 
 python-can imports asammdf at import time just to offer MF4 (and asammdf pulls in pandas and sympy):
 about 0.5 s before the first frame is read; python-can itself costs ~60 ms and cantools imports it only
@@ -9,9 +9,8 @@ BLF/ASC/TRC/MF4 file pays for neither (`preload_can_without_mf4()` does that and
 It also tunes CPython's garbage collector for a batch process (`tune_gc_for_batch`). Library users who
 import `pipeline` are not affected.
 
-`polars_from_arrow` / `polars_from_numpy` hand Arrow buffers to polars through the Arrow C data
-interface, zero-copy: `pl.from_arrow` would import pyarrow.compute, `pl.Series(ndarray)` numpy.ma, and
-`pa.array(ndarray)` pandas (~0.25 s together), none of which a decode needs.
+The Arrow -> polars helpers that lived here are in `pipeline.arrow_capsule` (still importable from this
+module by their old names, loaded on first use).
 
 `lazy_import("polars")` is a module object that imports polars on first attribute access (the
 scientific-Python SPEC 1 pattern): the candump -> Parquet path (`n2c decode`) is numpy + pyarrow only,
@@ -168,72 +167,14 @@ def mf4_module() -> ModuleType:
     return mf4
 
 
-# ----------------------------------------------------------------------------- Arrow buffers -> polars
+_MOVED_TO_ARROW_CAPSULE = frozenset({"arrow_from_numpy", "polars_from_arrow", "polars_from_arrow_table",
+                                     "polars_from_numpy"})
 
 
-class _ArrowCapsule:
-    """Exposes a pyarrow array through the Arrow PyCapsule protocol only (so polars skips its pyarrow path)."""
+def __getattr__(name: str) -> Any:
+    """The Arrow helpers' old home: `from pipeline._startup import polars_from_arrow` still works (PEP 562)."""
+    if name in _MOVED_TO_ARROW_CAPSULE:
+        from pipeline import arrow_capsule
 
-    __slots__ = ("_array",)
-
-    def __init__(self, array: Any) -> None:
-        self._array = array
-
-    def __arrow_c_array__(self, requested_schema: Any = None) -> Any:
-        return self._array.__arrow_c_array__(requested_schema)
-
-
-def polars_from_arrow(array: Any, name: str = "") -> Any:
-    """A polars Series over a pyarrow Array, zero-copy via the C data interface (no pyarrow.compute import)."""
-    import polars as pl
-
-    return pl.Series(name, _ArrowCapsule(array)).alias(name)
-
-
-_ARROW_TYPES = {"int64": "int64", "uint64": "uint64", "float64": "float64", "int32": "int32", "uint32": "uint32",
-                "uint8": "uint8", "int8": "int8", "uint16": "uint16", "int16": "int16", "float32": "float32"}
-
-
-def arrow_from_numpy(values: Any, valid: Any = None) -> Any:
-    """A pyarrow Array over a 1-d numeric or bool numpy array (zero-copy except bools), null where ~valid."""
-    import numpy as np
-    import pyarrow as pa
-
-    n = int(values.shape[0])
-    validity, nulls = None, 0
-    if valid is not None:
-        nulls = n - int(np.count_nonzero(valid))
-        if nulls:
-            validity = pa.py_buffer(np.packbits(valid, bitorder="little"))
-    if values.dtype == np.bool_:
-        return pa.Array.from_buffers(pa.bool_(), n, [validity, pa.py_buffer(np.packbits(values, bitorder="little"))],
-                                     null_count=nulls)
-    values = np.ascontiguousarray(values)
-    if not values.dtype.isnative:
-        values = values.astype(values.dtype.newbyteorder("="))
-    atype = getattr(pa, _ARROW_TYPES[values.dtype.name])()
-    return pa.Array.from_buffers(atype, n, [validity, pa.py_buffer(values)], null_count=nulls)
-
-
-class _ArrowStreamCapsule:
-    """Exposes a pyarrow Table through the Arrow PyCapsule stream protocol only (see _ArrowCapsule)."""
-
-    __slots__ = ("_table",)
-
-    def __init__(self, table: Any) -> None:
-        self._table = table
-
-    def __arrow_c_stream__(self, requested_schema: Any = None) -> Any:
-        return self._table.__arrow_c_stream__(requested_schema)
-
-
-def polars_from_arrow_table(table: Any) -> Any:
-    """A polars DataFrame over a pyarrow Table, zero-copy via the C stream interface (one chunk per column)."""
-    import polars as pl
-
-    return pl.DataFrame(_ArrowStreamCapsule(table.combine_chunks() if table.num_rows else table))
-
-
-def polars_from_numpy(values: Any, name: str = "", valid: Any = None) -> Any:
-    """A polars Series over a 1-d numpy array (zero-copy for numbers), null where ~valid (no numpy.ma import)."""
-    return polars_from_arrow(arrow_from_numpy(values, valid), name)
+        return getattr(arrow_capsule, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -34,8 +34,8 @@ from typing import Any
 import numpy as np
 import polars as pl
 
-WHEEL_CHANNELS = ("wheel_speed_fl", "wheel_speed_fr", "wheel_speed_rl", "wheel_speed_rr")
-VEHICLE_SPEED_CHANNEL = "vehicle_speed"  # m/s; feeds speed_mps when the map has no wheel speeds
+from pipeline.vehicles import VEHICLE_SPEED_CHANNEL, WHEEL_CHANNELS
+
 DEFAULT_INPUTS = ("speed_mps", "steer_rad")
 DEFAULT_TARGETS = ("throttle", "brake", "torque")
 NORM_VERSION = 1

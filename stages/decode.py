@@ -5,17 +5,15 @@ import sys
 
 from _params import ROOT, drive
 
-from pipeline._startup import hide_mf4_until_needed
 from pipeline.dataset import can_quality_drive, decode_drive
 from pipeline.vehicles import load_vehicle
 
-hide_mf4_until_needed()
 dataset, name = sys.argv[1], sys.argv[2]
 spec = drive(dataset, name)
 raw, out, vehicle = ROOT / spec.drive_dir(name), ROOT / "data/decoded" / dataset / f"drive={name}", load_vehicle(ROOT / spec.vehicle)
 rep = decode_drive(raw, vehicle, out, log_name=spec.log_name)
 can_quality_drive(raw, vehicle, out, log_name=spec.log_name)
-for w in rep["dbc_warnings"] + rep["decode"].get("warnings", []):
+for w in dict.fromkeys(rep["dbc_warnings"] + rep["decode"].get("warnings", [])):  # each once, in order
     print(f"warning: {dataset}/{name}: {w}", file=sys.stderr)
 print(f"{dataset}/{name}: {rep['frames_read']:,} frames, {rep['decode']['decoded']:,} decoded, "
       f"{sum(p['bad'] for p in rep['parse'])} bad lines", file=sys.stderr)

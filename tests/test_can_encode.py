@@ -19,9 +19,9 @@ import numpy as np
 import polars as pl
 import pytest
 
+from pipeline.dbc.rules import CHECKSUMS, message_bus, message_roles
 from pipeline.frames.schema import FRAMES_SCHEMA, conform
 from pipeline.sim.can_encode import (
-    CHECKSUMS,
     EncodeError,
     clip_to_signal_ranges,
     concat_frames,
@@ -29,8 +29,6 @@ from pipeline.sim.can_encode import (
     encode_messages,
     encode_payloads,
     format_candump,
-    message_bus,
-    message_roles,
     write_candump_log,
 )
 

@@ -15,18 +15,17 @@ import polars as pl
 import pytest
 
 from pipeline.dbc import decode_frames, load_dbcs
+from pipeline.dbc.rules import field_bits, field_raw, message_roles
 from pipeline.frames.schema import FRAMES_SCHEMA, ParseReport
 from pipeline.quality import (
     can_quality,
     drive_quality,
-    field_bits,
-    field_raw,
     stale_s_from_vehicle,
     timeline_quality,
     video_quality,
     write_quality_report,
 )
-from pipeline.sim.can_encode import concat_frames, encode_frames, message_roles
+from pipeline.sim.can_encode import concat_frames, encode_frames
 from pipeline.video import VideoReport
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -4,9 +4,10 @@
 signal's physical values to raw integers exactly as cantools' `Message.encode(scaling=True)` does
 (`round((value - offset) / scale)`, Python/numpy round-half-to-even; float signals as IEEE bits),
 packs them into payload bytes for little- and big-endian signals, and fills the n2c signal roles that
-the DBC declares (attributes, see docs/vehicle-map.md):
+the DBC declares (attributes, see docs/vehicle-map.md; the rules and the bit layout are defined once in
+`pipeline.dbc.rules`, which the quality report checks against):
 
-  N2cRole "counter"   rolling counter, +1 per frame, wraps at max+1 (or 2**length)
+  N2cRole "counter"   rolling counter, +1 per frame, wraps at the raw value of max + 1 (or 2**length)
   N2cRole "checksum"  computed over the packed frame with the algorithm named by N2cChecksum
   N2cRole "magic"     constant (DBC min == max), e.g. OSCC's 0x05 0xCC; any signal with min == max counts
 
@@ -19,8 +20,7 @@ from __future__ import annotations
 import difflib
 import os
 import tempfile
-from collections.abc import Callable, Iterable, Mapping
-from dataclasses import dataclass
+from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -28,11 +28,20 @@ import numpy as np
 import polars as pl
 import pyarrow as pa
 
+from pipeline.dbc.rules import (
+    BUS_ATTRIBUTE,
+    CHECKSUMS,
+    MessageRoles,
+    RoleError,
+    byte_shifts,
+    counter_modulus,
+    fits,
+    message_bus,
+    message_roles,
+    motorola_lsb,
+    raw_limits,
+)
 from pipeline.frames.schema import FRAMES_SCHEMA
-
-ROLE_ATTRIBUTE = "N2cRole"
-CHECKSUM_ATTRIBUTE = "N2cChecksum"
-BUS_ATTRIBUTE = "N2cBus"
 
 _VALID_FD_LENGTHS = frozenset((0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64))
 
@@ -41,101 +50,17 @@ class EncodeError(ValueError):
     """Values that cannot be encoded into a message: names the message, the signal and the first bad row."""
 
 
-# ----------------------------------------------------------------------------------------------------
-# checksums (vectorised over a (frames, bytes) uint8 matrix whose checksum field is still zero)
-# ----------------------------------------------------------------------------------------------------
-
-
-def checksum_hyundai_nibble_sum(payload: np.ndarray) -> np.ndarray:
-    """Hyundai/Kia 4-bit checksum: (16 - sum of all nibbles mod 16) mod 16 (comma.ai panda)."""
-    p = payload.astype(np.uint32)
-    s = ((p & 0x0F) + (p >> 4)).sum(axis=1)
-    return ((16 - (s % 16)) % 16).astype(np.uint64)
-
-
-def checksum_sum8(payload: np.ndarray) -> np.ndarray:
-    """8-bit sum of all payload bytes mod 256 (openpilot create_mdps12)."""
-    return (payload.astype(np.uint32).sum(axis=1) % 256).astype(np.uint64)
-
-
-# algorithm name (DBC attribute N2cChecksum) -> (function, checksum field width in bits)
-CHECKSUMS: dict[str, tuple[Callable[[np.ndarray], np.ndarray], int]] = {
-    "hyundai_nibble_sum": (checksum_hyundai_nibble_sum, 4),
-    "sum8": (checksum_sum8, 8),
-}
+def _roles(message: Any) -> MessageRoles:
+    """The message's n2c roles (pipeline.dbc.rules); a DBC whose roles are unusable is an EncodeError."""
+    try:
+        return message_roles(message)
+    except RoleError as exc:
+        raise EncodeError(str(exc)) from exc
 
 
 # ----------------------------------------------------------------------------------------------------
-# signal roles from the DBC
+# physical -> raw, and bit packing (the bit layout is pipeline.dbc.rules')
 # ----------------------------------------------------------------------------------------------------
-
-
-def _attr(obj: Any, name: str) -> str | None:
-    dbc = getattr(obj, "dbc", None)
-    if dbc is None or name not in dbc.attributes:
-        return None
-    value = dbc.attributes[name].value
-    return str(value) if value not in (None, "") else None
-
-
-@dataclass(frozen=True)
-class MessageRoles:
-    """What the encoder fills by itself for one message: counter, checksum (+ algorithm), constants."""
-
-    counter: str | None
-    checksum: str | None
-    checksum_algorithm: str | None
-    constants: dict[str, float]
-
-
-def message_roles(message: Any) -> MessageRoles:
-    """Read the n2c roles (counter / checksum / magic constant) of a cantools message from its DBC attributes."""
-    counter = checksum = None
-    constants: dict[str, float] = {}
-    for s in message.signals:
-        role = _attr(s, ROLE_ATTRIBUTE) or "data"
-        if role == "counter":
-            if counter is not None:
-                raise EncodeError(f"message {message.name}: two counter signals ({counter}, {s.name})")
-            counter = s.name
-        elif role == "checksum":
-            if checksum is not None:
-                raise EncodeError(f"message {message.name}: two checksum signals ({checksum}, {s.name})")
-            checksum = s.name
-        elif role == "magic" or (s.minimum is not None and s.minimum == s.maximum):
-            if s.minimum is None or s.minimum != s.maximum:
-                raise EncodeError(f"message {message.name}: magic signal {s.name} needs DBC min == max")
-            constants[s.name] = float(s.minimum)
-        elif role != "data":
-            raise EncodeError(f"message {message.name}: signal {s.name} has unknown {ROLE_ATTRIBUTE} {role!r}")
-    algorithm = _attr(message, CHECKSUM_ATTRIBUTE)
-    if checksum is not None:
-        if algorithm is None:
-            raise EncodeError(f"message {message.name}: checksum signal {checksum} but no {CHECKSUM_ATTRIBUTE}")
-        if algorithm not in CHECKSUMS:
-            raise EncodeError(
-                f"message {message.name}: unknown checksum algorithm {algorithm!r}; known: {', '.join(CHECKSUMS)}"
-            )
-        width = CHECKSUMS[algorithm][1]
-        length = message.get_signal_by_name(checksum).length
-        if length != width:
-            raise EncodeError(f"message {message.name}: {algorithm} needs a {width}-bit field, {checksum} has {length}")
-    return MessageRoles(counter, checksum, algorithm if checksum is not None else None, constants)
-
-
-def message_bus(message: Any) -> str | None:
-    """The bus the DBC assigns to a message (attribute N2cBus), or None."""
-    return _attr(message, BUS_ATTRIBUTE)
-
-
-# ----------------------------------------------------------------------------------------------------
-# physical -> raw, and bit packing
-# ----------------------------------------------------------------------------------------------------
-
-
-def _raw_limits(sig: Any) -> tuple[int, int]:
-    n = sig.length
-    return (-(1 << (n - 1)), (1 << (n - 1)) - 1) if sig.is_signed else (0, (1 << n) - 1)
 
 
 def _first_bad(mask: np.ndarray) -> int:
@@ -164,7 +89,7 @@ def _to_raw(message: Any, sig: Any, phys: np.ndarray) -> np.ndarray:
         raise EncodeError(f"{where}: float signals must be 32 or 64 bits, not {sig.length}")
     conv = sig.conversion
     raw_f = np.rint((phys - conv.offset) / conv.scale)  # rint: round half to even, like Python's round()
-    rlo, rhi = _raw_limits(sig)
+    rlo, rhi = raw_limits(sig)
     bad = (raw_f < rlo) | (raw_f > rhi)
     if bad.any():
         i = _first_bad(bad)
@@ -177,38 +102,15 @@ def _to_raw(message: Any, sig: Any, phys: np.ndarray) -> np.ndarray:
     return raw_f.astype(np.int64).astype(np.uint64) & mask
 
 
-def _be_lsb(sig: Any, length: int) -> int:
-    """Bit of the big-endian frame integer (8 * length bits) holding the raw LSB of a Motorola signal."""
-    msb_seq = 8 * (sig.start // 8) + (7 - sig.start % 8)  # DBC sawtooth start -> sequential MSB position
-    return 8 * length - msb_seq - sig.length
-
-
-def _byte_shifts(sig: Any, length: int) -> list[tuple[int, int]]:
-    """(payload byte, shift) pairs: byte |= (raw >> shift) & 0xFF for shift >= 0, else (raw << -shift)."""
-    if sig.byte_order == "little_endian":
-        lsb = sig.start  # bit of the little-endian payload integer holding the raw LSB
-        first, last = lsb // 8, (lsb + sig.length - 1) // 8
-        return [(b, 8 * b - lsb) for b in range(first, last + 1)]
-    lsb_int = _be_lsb(sig, length)
-    msb_seq = 8 * length - lsb_int - sig.length
-    first, last = msb_seq // 8, (msb_seq + sig.length - 1) // 8
-    return [(b, 8 * (length - 1 - b) - lsb_int) for b in range(first, last + 1)]
-
-
 def _check_fits(message: Any, sig: Any) -> None:
     """A signal must lie inside the message (non-strict DBCs can break this; cantools strict refuses them)."""
-    bits = 8 * message.length
-    if sig.byte_order == "little_endian":
-        inside = sig.start + sig.length <= bits
-    else:
-        inside = 0 <= _be_lsb(sig, message.length) <= bits - sig.length
-    if not inside:
+    if not fits(sig, message.length):
         raise EncodeError(f"message {message.name}: signal {sig.name} does not fit in {message.length} bytes")
 
 
 def _scatter(payload: np.ndarray, raw: np.ndarray, sig: Any) -> None:
     length = payload.shape[1]
-    for b, shift in _byte_shifts(sig, length):
+    for b, shift in byte_shifts(sig, length):
         part = raw >> np.uint64(shift) if shift >= 0 else raw << np.uint64(-shift)
         payload[:, b] |= (part & np.uint64(0xFF)).astype(np.uint8)
 
@@ -237,7 +139,7 @@ def encode_payloads(
     a checksum is always recomputed). Raises EncodeError for missing/unknown signals, non-finite or
     out-of-range values, naming the signal and the first bad row.
     """
-    roles = message_roles(message)
+    roles = _roles(message)
     names = {s.name for s in message.signals}
     unknown = [k for k in values if k not in names]
     if unknown:
@@ -261,7 +163,7 @@ def encode_payloads(
         if sig.name in values:
             phys = _column(values[sig.name], n, message, sig.name)
         elif sig.name == roles.counter:
-            modulus = int(sig.maximum) + 1 if sig.maximum is not None else 1 << sig.length
+            modulus = counter_modulus(sig)
             phys = ((counter_start + np.arange(n, dtype=np.int64)) % modulus) * sig.scale + sig.offset
         else:
             phys = np.full(n, roles.constants[sig.name])
@@ -272,7 +174,7 @@ def encode_payloads(
         elif sig.byte_order == "little_endian":
             le_word |= raw << np.uint64(sig.start)
         else:
-            be_word |= raw << np.uint64(_be_lsb(sig, length))
+            be_word |= raw << np.uint64(motorola_lsb(sig, length))
     if words:
         payload |= le_word.astype("<u8").view(np.uint8).reshape(n, 8)[:, :length]
         aligned = be_word << np.uint64(64 - 8 * length)
@@ -357,7 +259,7 @@ def clip_to_signal_ranges(
         lo = -np.inf if sig.minimum is None else sig.minimum
         hi = np.inf if sig.maximum is None else sig.maximum
         if not sig.is_float:
-            rlo, rhi = _raw_limits(sig)
+            rlo, rhi = raw_limits(sig)
             plo, phi = sorted((rlo * sig.scale + sig.offset, rhi * sig.scale + sig.offset))
             lo, hi = max(lo, plo), min(hi, phi)
         clipped = np.clip(a, lo, hi)

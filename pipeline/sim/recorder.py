@@ -24,6 +24,7 @@ import yaml
 
 from pipeline import __version__
 from pipeline.atomic import write_bytes_atomic
+from pipeline.dbc.rules import message_roles
 from pipeline.sim.camera import CameraParams, Lighting
 from pipeline.sim.can_encode import (
     binary_series,
@@ -31,10 +32,10 @@ from pipeline.sim.can_encode import (
     clip_to_signal_ranges,
     concat_frames,
     encode_frames,
-    message_roles,
 )
 from pipeline.sim.render_pool import render_frames_parallel
 from pipeline.sim.simulate import SimResult
+from pipeline.sim.vehicle import cg_to_rear_m
 from pipeline.vehicles import Vehicle
 from pipeline.video import write_frame_index, write_video
 
@@ -231,12 +232,6 @@ def record_gnss(result: SimResult, rec: RecordingParams, rng: np.random.Generato
         "t_ns": times, "lat_deg": lat, "lon_deg": lon, "x_m": x, "y_m": y,
         "heading_rad": heading, "speed_mps": np.abs(s["speed_mps"] + rng.normal(0, 0.02, len(times))),
     })
-
-
-def cg_to_rear_m(result: SimResult) -> float:
-    """Distance from the centre of gravity (the truth pose) back to the rear axle (the camera's reference)."""
-    v = result.meta["vehicle"]
-    return float(v["wheelbase_m"]) - float(v["cg_to_front_axle_m"])
 
 
 def record_camera(result: SimResult, rec: RecordingParams, out_dir: Path, rng: np.random.Generator,

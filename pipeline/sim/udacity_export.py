@@ -48,9 +48,8 @@ import polars as pl
 
 from pipeline.sim.camera import CameraParams, Lighting, RoadScene
 from pipeline.sim.driver import gauss_markov_noise
-from pipeline.sim.recorder import cg_to_rear_m
 from pipeline.sim.simulate import SimResult
-from pipeline.sim.vehicle import GRAVITY_MPS2
+from pipeline.sim.vehicle import GRAVITY_MPS2, cg_to_rear_m
 from pipeline.udacity import UDACITY_COLUMNS, csv_text, enu_to_geodetic, pandas_datetime_str, py2_float_str
 
 THROTTLE_PEDAL_RANGE = (0.15, 0.80)  # dbw_mkz_msgs ThrottleReport.msg: "Unitless, range 0.15 to 0.80"

@@ -37,6 +37,7 @@ import math
 import os
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass, fields, replace
+from typing import Any
 
 import numpy as np
 
@@ -263,6 +264,13 @@ class VehicleParams:
     def to_dict(self) -> dict[str, object]:
         """All constants as a plain dict (for metadata)."""
         return asdict(self)
+
+
+def cg_to_rear_m(result: Any) -> float:
+    """Distance from the centre of gravity (the truth pose) back to the rear axle (the camera's reference)
+    of a simulated drive (a SimResult: its meta["vehicle"] holds the VehicleParams.to_dict() driven)."""
+    v = result.meta["vehicle"]
+    return float(v["wheelbase_m"]) - float(v["cg_to_front_axle_m"])
 
 
 def max_motor_torque_nm(p: VehicleParams, speed_mps: float) -> float:

@@ -1,0 +1,438 @@
+"""The CAN section of the quality report: what the frames of one drive say about the bus.
+
+  can_quality(frames, parse_report, dbcs)  per bus/ID: frames, measured vs nominal rate, period jitter, gaps
+                                           over the staleness limit, rolling-counter jumps (frames lost),
+                                           checksum failures, magic-byte mismatches, short/long frames;
+                                           plus unknown IDs, unparsable lines, remote/error frames and a
+                                           ledger that balances the frames table against the decode.
+
+Integrity rules (DBC attributes, defined once in pipeline.dbc.rules, which the simulator's encoder fills):
+N2cRole "counter" signals must advance by 1 modulo their wrap (DBC max + 1, else 2**length) from one frame
+of a (bus, id) stream to the next; a step d != 1 is a jump that lost d - 1 frames, where the wrap count is
+recovered from the time step over the stream's median period (so 30 frames lost behind a 4-bit counter
+count 30, not 14); d == 0 is a repeat. N2cRole "checksum" signals are recomputed with the N2cChecksum
+algorithm over the first DBC-length bytes with the field zeroed. A checksum signal whose DBC comment
+contains the word ASSUMPTION has an unverified algorithm: its failures are reported apart
+(`checksum_failures_unverified`), never mixed with verified failures. Magic signals (N2cRole "magic", or
+DBC min == max) must hold their constant. Timestamps are int64 UTC epoch ns (`*_ns`) or float seconds (`*_s`).
+
+pipeline.dbc (whose package imports the decoder) is imported by the functions that decode, not by this
+module: the quality stage, which reads the can_quality.json that decode@ wrote, never loads it.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import numpy as np
+import polars as pl
+
+from pipeline.frames.schema import ParseReport
+from pipeline.inspect import frame_stats
+from pipeline.quality.common import MAX_LISTED, jsonable
+
+DEFAULT_STALE_CYCLES = 5  # gap limit when none is given: this many nominal cycle times
+
+
+def _ratio(a: float | None, b: float | None) -> float | None:
+    if a is None or b is None or b == 0:
+        return None
+    return float(a) / float(b)
+
+
+def _reports(parse_report: ParseReport | Sequence[ParseReport] | None) -> list[ParseReport]:
+    if parse_report is None:
+        return []
+    if isinstance(parse_report, ParseReport):
+        return [parse_report]
+    return list(parse_report)
+
+
+def stale_s_from_vehicle(vehicle: Any) -> dict[str, float]:
+    """Gap limit per DBC message from a vehicle map: the smallest `stale_s` of the channels it feeds."""
+    out: dict[str, float] = {}
+    for ch in vehicle.channels.values():
+        out[ch.message] = min(out.get(ch.message, math.inf), float(ch.stale_s))
+    return out
+
+
+def _integrity(frames: pl.DataFrame, msg: Any, length: int, roles: Any, assumed: bool) -> dict[str, Any]:
+    """Counter, checksum and magic checks over one (bus, id) stream (sorted by time), whole columns."""
+    from pipeline.dbc.decode import payload_buffers, payload_matrix
+    from pipeline.dbc.rules import CHECKSUMS, constant_raw, counter_modulus, field_bits, field_mask, field_raw
+
+    t = frames["t_ns"].to_numpy()
+    starts, ends, vals = payload_buffers(frames["data"])
+    lens = ends - starts
+    role_signals = [n for n in (roles.counter, roles.checksum, *roles.constants) if n is not None]
+    last_byte = max((b for n in role_signals for b, _ in field_bits(msg.get_signal_by_name(n))), default=0)
+    mat = payload_matrix(starts, lens, vals, max(length, last_byte + 1))
+    full = lens >= length
+    out: dict[str, Any] = {"counter": None, "checksum": None, "magic": None}
+
+    if roles.counter is not None:
+        sig = msg.get_signal_by_name(roles.counter)
+        bits = field_bits(sig)
+        covered = lens * 8 >= max(b for b, _ in bits) * 8 + 8
+        modulus = counter_modulus(sig)
+        c = field_raw(mat[covered], bits).astype(np.int64)
+        tc = t[covered]
+        jumps = lost = repeats = 0
+        first: list[int] = []
+        if c.size > 1 and modulus >= 2:
+            d = np.mod(np.diff(c), modulus)
+            dt = np.diff(tc)
+            pos = dt[dt > 0]
+            period = float(np.median(pos)) if pos.size else 0.0
+            if period > 0:  # recover whole wraps hidden by the modulus from the time step
+                steps = dt / period
+                wraps = np.maximum(np.rint((steps - d) / modulus), 0).astype(np.int64)
+            else:
+                wraps = np.zeros_like(d)
+            d_eff = d + modulus * wraps
+            jump = d_eff >= 2
+            jumps = int(np.count_nonzero(jump))
+            lost = int((d_eff[jump] - 1).sum())
+            repeats = int(np.count_nonzero(d_eff == 0))
+            first = tc[1:][jump][:MAX_LISTED].tolist()
+        out["counter"] = {
+            "signal": roles.counter,
+            "modulus": modulus,
+            "checked": int(c.size),
+            "jumps": jumps,
+            "frames_lost": lost,
+            "repeats": repeats,
+            "first_jumps_t_ns": first,
+        }
+
+    if roles.checksum is not None and roles.checksum_algorithm is not None:
+        sig = msg.get_signal_by_name(roles.checksum)
+        bits = field_bits(sig)
+        fn, _ = CHECKSUMS[roles.checksum_algorithm]
+        m = mat[full][:, :length]
+        expected = fn(m & ~field_mask(bits, length))
+        actual = field_raw(m, bits)
+        bad = expected.astype(np.uint64) != actual
+        out["checksum"] = {
+            "signal": roles.checksum,
+            "algorithm": roles.checksum_algorithm,
+            "algorithm_assumed": assumed,
+            "checked": int(m.shape[0]),
+            "failures": int(np.count_nonzero(bad)),
+            "first_failures_t_ns": t[full][bad][:MAX_LISTED].tolist(),
+        }
+
+    if roles.constants:
+        m = mat[full]
+        bad = np.zeros(m.shape[0], dtype=bool)
+        for name, value in roles.constants.items():
+            sig = msg.get_signal_by_name(name)
+            bad |= field_raw(m, field_bits(sig)) != np.uint64(constant_raw(sig, value))
+        out["magic"] = {
+            "signals": sorted(roles.constants),
+            "checked": int(m.shape[0]),
+            "mismatches": int(np.count_nonzero(bad)),
+            "first_mismatches_t_ns": t[full][bad][:MAX_LISTED].tolist(),
+        }
+    return out
+
+
+def _message_index(result: Any) -> dict[tuple[str, int, bool], Any]:
+    """(bus, frame id, extended) -> MessageTable of a DecodeResult, for every bus the message was seen on."""
+    index = {}
+    for mt in result.messages.values():
+        for bus in mt.buses:
+            index[(bus, int(mt.plan.frame_id), bool(mt.plan.extended))] = mt
+    return index
+
+
+def _cantools_message(mt: Any) -> Any:
+    db = mt.dbc.db
+    try:
+        return db.get_message_by_name(mt.plan.name)
+    except KeyError:
+        return db.get_message_by_frame_id(mt.plan.frame_id)
+
+
+def _per_id_timing(frames: pl.DataFrame, keys: pl.DataFrame) -> pl.DataFrame:
+    """Per (bus, id): short/long frames against the DBC length and gaps over the staleness limit."""
+    per = (
+        frames.select("bus", "id", "t_ns", pl.col("data").bin.size().alias("nbytes"))
+        .join(keys, on=["bus", "id"], how="left")
+        .sort("bus", "id", "t_ns", maintain_order=True)
+        .with_columns(dt=pl.col("t_ns").diff().over("bus", "id"))
+        .with_columns(is_gap=(pl.col("dt") > pl.col("stale_ns")).fill_null(False))
+    )
+    return per.group_by("bus", "id", maintain_order=True).agg(
+        short=(pl.col("nbytes") < pl.col("length")).sum(),
+        long=(pl.col("nbytes") > pl.col("length")).sum(),
+        first_ns=pl.col("t_ns").min(),
+        last_ns=pl.col("t_ns").max(),
+        gaps=pl.col("is_gap").sum(),
+        longest_gap_ns=pl.col("dt").filter(pl.col("is_gap")).max(),
+        gap_start_ns=(pl.col("t_ns") - pl.col("dt")).filter(pl.col("is_gap")).head(MAX_LISTED),
+        gap_end_ns=pl.col("t_ns").filter(pl.col("is_gap")).head(MAX_LISTED),
+    )
+
+
+def _bus_dbcs(dbcs_or_db: Any) -> Any:
+    """A BusDbcs from what decode_frames accepts, or from DBC paths / CLI specs (`bus=path.dbc`)."""
+    from pipeline.dbc import load_dbcs
+    from pipeline.dbc.load import as_bus_dbcs
+
+    if isinstance(dbcs_or_db, str | os.PathLike):
+        return load_dbcs([os.fspath(dbcs_or_db)])
+    if isinstance(dbcs_or_db, list | tuple) and all(isinstance(x, str | os.PathLike) for x in dbcs_or_db):
+        return load_dbcs([os.fspath(x) for x in dbcs_or_db])
+    return as_bus_dbcs(dbcs_or_db)
+
+
+def can_quality(
+    frames: pl.DataFrame,
+    parse_report: ParseReport | Sequence[ParseReport] | None,
+    dbcs_or_db: Any,
+    *,
+    stale_s_by_message: Mapping[str, float] | None = None,
+    decoded: Any | None = None,
+) -> dict[str, Any]:
+    """The CAN section of the quality report for one drive (see the module docstring for the rules).
+
+    `dbcs_or_db`: whatever `pipeline.dbc.decode_frames` accepts (BusDbcs from load_dbcs, a LoadedDbc,
+    a cantools Database, a mapping bus -> DBC) or DBC paths / `bus=path` specs.
+    `stale_s_by_message` gives the gap limit per message
+    name (e.g. `stale_s_from_vehicle(vehicle)`); messages without one use DEFAULT_STALE_CYCLES x their
+    DBC cycle time, event messages (no cycle time) and unknown IDs get no gap check. Pass `decoded` (the
+    DecodeResult of these frames) to avoid decoding twice.
+    """
+    from pipeline.dbc import decode_frames
+    from pipeline.dbc.rules import RoleError, checksum_assumed, message_roles
+
+    bus_dbcs = _bus_dbcs(dbcs_or_db)
+    result = decoded if decoded is not None else decode_frames(frames, bus_dbcs)
+    stale_by = dict(stale_s_by_message or {})
+    reports = _reports(parse_report)
+    warnings: list[str] = list(result.warnings)
+
+    # which message each (bus, id) decodes as, with its DBC facts
+    index = _message_index(result)
+    ids = frames.group_by("bus", "id", maintain_order=True).agg(pl.col("extended").first()).sort("bus", "id")
+    rows: list[dict[str, Any]] = []
+    resolved: dict[tuple[str, int], Any] = {}
+    for bus, fid, ext in ids.iter_rows():
+        mt = index.get((bus, int(fid), bool(ext) or int(fid) > 0x7FF))
+        if mt is None:
+            continue
+        resolved[(bus, int(fid))] = mt
+        msg = _cantools_message(mt)
+        cycle_ms = msg.cycle_time if msg.cycle_time else None
+        stale_s = stale_by.get(mt.name, stale_by.get(mt.plan.name))
+        if stale_s is None and cycle_ms:
+            stale_s = DEFAULT_STALE_CYCLES * cycle_ms / 1000.0
+        rows.append(
+            {
+                "bus": bus,
+                "id": int(fid),
+                "message": mt.name,
+                "length": int(mt.plan.length),
+                "cycle_ms": float(cycle_ms) if cycle_ms else None,
+                "stale_s": stale_s,
+                "stale_ns": int(round(stale_s * 1e9)) if stale_s is not None else None,
+            }
+        )
+    keys = pl.DataFrame(
+        rows,
+        schema={
+            "bus": pl.String,
+            "id": pl.UInt32,
+            "message": pl.String,
+            "length": pl.Int64,
+            "cycle_ms": pl.Float64,
+            "stale_s": pl.Float64,
+            "stale_ns": pl.Int64,
+        },
+    )
+    names = {(r["bus"], r["id"]): r["message"] for r in rows}
+    stats = frame_stats(frames, names) if frames.height else None
+    timing = _per_id_timing(frames, keys.select("bus", "id", "length", "stale_ns"))
+    table = (
+        stats.drop("message")
+        .join(keys, on=["bus", "id"], how="left")
+        .join(timing, on=["bus", "id"], how="left")
+        if stats is not None
+        else None
+    )
+
+    # integrity checks, one (bus, id) stream at a time (whole columns inside)
+    integrity: dict[tuple[str, int], dict[str, Any]] = {}
+    assumptions: list[dict[str, Any]] = []
+    seen_assumed: set[str] = set()
+    if resolved:
+        parts = frames.sort("t_ns", maintain_order=True).partition_by("bus", "id", as_dict=True)
+        for (bus, fid), mt in resolved.items():
+            msg = _cantools_message(mt)
+            try:
+                roles = message_roles(msg)
+            except RoleError as exc:
+                warnings.append(f"{mt.name}: integrity roles unreadable, not checked: {exc}")
+                continue
+            if roles.counter is None and roles.checksum is None and not roles.constants:
+                continue
+            assumed = False
+            if roles.checksum is not None:
+                sig = msg.get_signal_by_name(roles.checksum)
+                comment = sig.comment or ""
+                assumed = checksum_assumed(sig)
+                if assumed and mt.name not in seen_assumed:
+                    seen_assumed.add(mt.name)
+                    assumptions.append(
+                        {
+                            "message": mt.name,
+                            "signal": roles.checksum,
+                            "algorithm": roles.checksum_algorithm,
+                            "dbc_comment": comment,
+                        }
+                    )
+            integrity[(bus, fid)] = _integrity(parts[(bus, fid)], msg, int(mt.plan.length), roles, assumed)
+
+    per_id: list[dict[str, Any]] = []
+    for r in table.iter_rows(named=True) if table is not None else []:
+        key = (r["bus"], int(r["id"]))
+        known = key in resolved
+        nominal_hz = 1000.0 / r["cycle_ms"] if r["cycle_ms"] else None
+        checks = integrity.get(key, {"counter": None, "checksum": None, "magic": None})
+        per_id.append(
+            {
+                "bus": r["bus"],
+                "id": int(r["id"]),
+                "id_hex": f"0x{int(r['id']):X}",
+                "extended": bool(r["extended"]),
+                "message": r["message"] if known else None,
+                "frames": int(r["frames"]),
+                "first_ns": int(r["first_ns"]),
+                "last_ns": int(r["last_ns"]),
+                "rate_hz": r["rate_hz"],
+                "nominal_rate_hz": nominal_hz,
+                "rate_ratio": _ratio(r["rate_hz"], nominal_hz),
+                "period_ms": r["period_ms"],
+                "nominal_period_ms": r["cycle_ms"],
+                "jitter_ms": r["jitter_ms"],
+                "dlcs": [int(d) for d in r["dlcs"]],
+                "dbc_length": r["length"],
+                "short": int(r["short"] or 0) if known else 0,
+                "long": int(r["long"] or 0) if known else 0,
+                "stale_s": r["stale_s"],
+                "gaps": int(r["gaps"] or 0),
+                "longest_gap_s": (r["longest_gap_ns"] / 1e9) if r["longest_gap_ns"] is not None else None,
+                "first_gaps_ns": [
+                    [int(a), int(b)]
+                    for a, b in zip(r["gap_start_ns"] or [], r["gap_end_ns"] or [], strict=True)
+                ],
+                **checks,
+            }
+        )
+
+    unknown = [
+        {"bus": b, "id": int(i), "id_hex": f"0x{int(i):X}", "extended": bool(e), "frames": int(n)}
+        for b, i, e, n in result.unknown.select("bus", "id", "extended", "frames").iter_rows()
+    ]
+    parse = _parse_section(reports)
+    totals = _can_totals(frames, per_id, unknown, parse, result)
+    decoded_frames = int(result.decoded_frames)
+    short_dropped = (
+        0 if result.allow_truncated else sum(int(m.counts.short) for m in result.messages.values())
+    )
+    accounting = {
+        "records_read": parse["records"],
+        "unparsable_lines": parse["unparsable_lines"],
+        "remote_frames": parse["remote_frames"],
+        "error_frames": parse["error_frames"],
+        "frames_reported_by_readers": parse["frames"],
+        "frames_in_table": int(frames.height),
+        "decoded_frames": decoded_frames,
+        "unknown_id_frames": totals["unknown_id_frames"],
+        "short_frames_dropped": short_dropped,
+        # frames in the table = decoded + unknown id + dropped as too short
+        "balanced": decoded_frames + totals["unknown_id_frames"] + short_dropped == frames.height,
+    }
+    return jsonable(
+        {
+            "frames": int(frames.height),
+            "buses": sorted(set(frames["bus"].unique().to_list())) if frames.height else [],
+            "accounting": accounting,
+            "totals": totals,
+            "checksum_assumptions": assumptions,
+            "parse": parse,
+            "unknown_ids": unknown,
+            "ids": per_id,
+            "dbcs": [{"path": d.path, "sha256": d.sha256} for d in bus_dbcs],
+            "warnings": warnings,
+        }
+    )
+
+
+def _parse_section(reports: list[ParseReport]) -> dict[str, Any]:
+    bad_lines: list[str] = []
+    examples: list[str] = []
+    for rep in reports:
+        bad_lines.extend(f"{rep.source}:{n}" for n in rep.bad_lines[: MAX_LISTED - len(bad_lines)])
+        examples.extend(f"{rep.source}: {e}" for e in rep.bad_examples[: MAX_LISTED - len(examples)])
+    return {
+        "sources": [rep.source for rep in reports],
+        "records": sum(rep.records for rep in reports),
+        "frames": sum(rep.frames for rep in reports),
+        "unparsable_lines": sum(rep.bad for rep in reports),
+        "remote_frames": sum(rep.remote for rep in reports),
+        "error_frames": sum(rep.error_frames for rep in reports),
+        "first_bad_lines": bad_lines,
+        "bad_examples": examples,
+        "notes": [f"{rep.source}: {n}" for rep in reports for n in rep.notes],
+    }
+
+
+def _check_sum(per_id: list[dict[str, Any]], check: str, field: str, *, assumed: bool | None = None) -> int:
+    total = 0
+    for r in per_id:
+        c = r.get(check)
+        if c is None or (assumed is not None and bool(c.get("algorithm_assumed")) != assumed):
+            continue
+        total += int(c[field])
+    return total
+
+
+def _can_totals(
+    frames: pl.DataFrame,
+    per_id: list[dict[str, Any]],
+    unknown: list[dict[str, Any]],
+    parse: dict[str, Any],
+    result: Any,
+) -> dict[str, Any]:
+    longest = [r["longest_gap_s"] for r in per_id if r["longest_gap_s"] is not None]
+    return {
+        "frames": int(frames.height),
+        "ids": len(per_id),
+        "known_ids": sum(1 for r in per_id if r["message"] is not None),
+        "unknown_ids": len(unknown),
+        "unknown_id_frames": sum(u["frames"] for u in unknown),
+        "short_frames": sum(r["short"] for r in per_id),
+        "dlc_mismatch_frames": sum(r["long"] for r in per_id),
+        "gaps": sum(r["gaps"] for r in per_id),
+        "longest_gap_s": max(longest) if longest else 0.0,
+        "counter_jumps": _check_sum(per_id, "counter", "jumps"),
+        "frames_lost": _check_sum(per_id, "counter", "frames_lost"),
+        "counter_repeats": _check_sum(per_id, "counter", "repeats"),
+        "checksums_checked": _check_sum(per_id, "checksum", "checked", assumed=False),
+        "checksum_failures": _check_sum(per_id, "checksum", "failures", assumed=False),
+        "checksums_checked_unverified": _check_sum(per_id, "checksum", "checked", assumed=True),
+        "checksum_failures_unverified": _check_sum(per_id, "checksum", "failures", assumed=True),
+        "magic_mismatches": _check_sum(per_id, "magic", "mismatches"),
+        "mux_unknown_frames": sum(int(m.counts.mux_unknown) for m in result.messages.values()),
+        "cantools_undecodable_frames": sum(
+            int(m.counts.cantools_undecodable) for m in result.messages.values()
+        ),
+        "unparsable_lines": parse["unparsable_lines"],
+        "remote_frames": parse["remote_frames"],
+        "error_frames": parse["error_frames"],
+    }

@@ -1,0 +1,77 @@
+"""Start-up hooks in real stage processes: stages/_params.py installs them before any stage imports cantools.
+
+Every stage script is run as DVC runs it (`python stages/<x>.py ...`) under `-X importtime`, with
+N2C_PARAMS naming no file, so it stops at its first read of params.yaml with everything it imports at
+module level loaded. With the hook in place first, cantools comes without its tester, so neither
+python-can nor asammdf (nor pandas and sympy, which asammdf pulls in) is imported; called late, or not
+at all, `import cantools` imports all four.
+"""
+
+from __future__ import annotations
+
+import ast
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+STAGES = sorted(p for p in (ROOT / "stages").glob("*.py") if not p.name.startswith("_"))
+KEPT_OUT = ("can", "asammdf", "pandas", "sympy", "cantools.tester")
+_IMPORTTIME = re.compile(r"^import time:\s+\d+ \|\s+\d+ \| ( *)(\S+)\s*$")
+
+
+def _imported(stderr: str) -> set[str]:
+    return {m.group(2) for line in stderr.splitlines() if (m := _IMPORTTIME.match(line))}
+
+
+@pytest.mark.parametrize("script", STAGES, ids=[p.stem for p in STAGES])
+def test_stage_process_starts_without_python_can_asammdf_pandas(script, tmp_path):
+    absent = tmp_path / "absent-params.yaml"
+    env = {**os.environ, "N2C_PARAMS": str(absent)}
+    env.pop("N2C_TRACE_SOURCES", None)
+    env.pop("N2C_DEBUG", None)
+    run = subprocess.run([sys.executable, "-X", "importtime", str(script), "__no_dataset__", "__no_drive__"],
+                         cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300, check=False)
+    errors = [line for line in run.stderr.splitlines() if not line.startswith("import time:")]
+    # it stopped where it first read the parameters, after all its module-level imports
+    assert run.returncode == 1 and any(f"n2c stage {script.stem}" in e and str(absent) in e for e in errors), errors
+    imported = _imported(run.stderr)
+    assert "pipeline._startup" in imported and "yaml" in imported
+    if "pipeline.vehicles" in imported:  # the stages that load a vehicle map import cantools at module level
+        assert "cantools" in imported
+    assert not [m for m in KEPT_OUT if m in imported], f"{script.name} imported {[m for m in KEPT_OUT if m in imported]}"
+
+
+def test_the_hook_is_called_once_in_params_and_by_no_stage():
+    """One call, in stages/_params.py (which every stage imports first); none left in the stages."""
+    calls = {}
+    for path in sorted((ROOT / "stages").glob("*.py")):
+        tree = ast.parse(path.read_text(encoding="utf-8"))
+        calls[path.name] = sum(
+            1 for node in ast.walk(tree)
+            if isinstance(node, ast.Call) and getattr(node.func, "id", getattr(node.func, "attr", None))
+            in {"hide_mf4_until_needed", "preload_can_without_mf4"}
+        )
+    assert calls.pop("_params.py") == 1
+    assert not {k: v for k, v in calls.items() if v}
+    for path in STAGES:  # and _params comes before any pipeline import of the stage
+        body = ast.parse(path.read_text(encoding="utf-8")).body
+        mods = [n.module for n in body if isinstance(n, ast.ImportFrom) and n.module]
+        mods = [m for m in mods if m == "_params" or m.startswith("pipeline")]
+        assert mods and mods[0] == "_params", f"{path.name}: {mods}"
+
+
+def test_arrow_helpers_moved_out_of_startup():
+    """pipeline.arrow_capsule holds the Arrow -> polars helpers; their old names in _startup still resolve."""
+    import pipeline._startup as startup
+    from pipeline import arrow_capsule
+
+    for name in ("arrow_from_numpy", "polars_from_arrow", "polars_from_arrow_table", "polars_from_numpy"):
+        assert name not in vars(startup)
+        assert getattr(startup, name) is getattr(arrow_capsule, name)
+    with pytest.raises(AttributeError):
+        startup.no_such_helper  # noqa: B018
