@@ -20,12 +20,14 @@ import textwrap
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import TYPE_CHECKING, Any, TypeVar
 
-import cantools
 import numpy as np
 import polars as pl
 import yaml
+
+if TYPE_CHECKING:  # cantools (with python-can, asammdf, pandas) is loaded only where a DBC is parsed
+    import cantools
 
 WHEEL_CHANNELS = ("wheel_speed_fl", "wheel_speed_fr", "wheel_speed_rl", "wheel_speed_rr")
 VEHICLE_SPEED_CHANNEL = "vehicle_speed"  # m/s; feeds speed_mps when the map has no wheel speeds
@@ -629,7 +631,7 @@ def _check_channel_source(
 
 def _check_csv_source(ch: Channel, problems: list[str]) -> None:
     """A udacity_csv channel: FILE.COLUMN must be a numeric signal column pipeline.udacity reads, in its unit."""
-    from pipeline.udacity import UDACITY_SIGNAL_UNITS  # lazy: pipeline.udacity pulls in the timeline
+    from pipeline.udacity_format import UDACITY_SIGNAL_UNITS
 
     where = f"channel {ch.name!r}"
     fname = f"{ch.message}.csv"

@@ -15,6 +15,9 @@ always counted:
 * multiplexer value that selects no branch (cantools raises): the row is kept, the branch's signals are null;
 * message cantools cannot unpack (DBC loaded with strict=False, overlapping or oversize signals): each signal
   is read at its declared bit position (bytes past the payload give null).
+
+This module is long because it is one job, the bit-exact decode path, whose parts (payload matrix, bit
+extraction, multiplexing, chunk totals) only make sense together and are tested as one against cantools.
 """
 
 from __future__ import annotations

@@ -12,6 +12,9 @@ the origin at the top-left corner of the top-left pixel: the centre of pixel (ro
 (u, v) = (c + 0.5, r + 0.5); the principal point is (width / 2, height / 2).  For a camera pitched down
 by theta the horizon (vanishing row of the ground) is v = cy - f * tan(theta).
 Frames are uint8 BGR [H, W, 3].  The same scene, pose, lighting and seed give identical bytes.
+
+This module is long because it is one job, rendering one frame from a pose, whose geometry (projection,
+clipping, road polygons, billboards, shadows) is shared by every step and tested as one.
 """
 
 from __future__ import annotations
