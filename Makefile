@@ -18,7 +18,7 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m compileall -q pipeline stages bench
 	touch $(STAMP)
 
-# `make repro PROFILE=paper` applies profiles/paper.yaml to params.yaml first (git checkout params.yaml to undo)
+# `make repro PROFILE=paper` applies profiles/paper.yaml to params.yaml first (`n2c profile apply smoke` to undo)
 repro: $(STAMP)
 	$(if $(PROFILE),$(BIN)/n2c profile apply $(PROFILE))
 	$(BIN)/dvc repro

@@ -13,14 +13,18 @@ stages:
       - stages/_params.py
       - pipeline/__init__.py
       - pipeline/_startup.py
+      - pipeline/arrow_capsule.py
       - pipeline/atomic.py
       - pipeline/dataset_config.py
+      - pipeline/dbc
       - pipeline/features.py
+      - pipeline/frame_store.py
       - pipeline/frames/__init__.py
       - pipeline/frames/schema.py
       - pipeline/sim
       - pipeline/timeline.py
       - pipeline/udacity.py
+      - pipeline/udacity_format.py
       - pipeline/vehicles.py
       - pipeline/video.py
       - ${simulate.kia_vehicle}
@@ -39,17 +43,15 @@ stages:
         - stages/_params.py
         - pipeline/__init__.py
         - pipeline/_startup.py
+        - pipeline/arrow_capsule.py
         - pipeline/atomic.py
         - pipeline/dataset.py
         - pipeline/dataset_config.py
         - pipeline/dbc
         - pipeline/decode_files.py
-        - pipeline/features.py
         - pipeline/frames
         - pipeline/inspect.py
-        - pipeline/quality.py
-        - pipeline/sim/__init__.py
-        - pipeline/sim/can_encode.py
+        - pipeline/quality
         - pipeline/vehicles.py
         - ${item.vehicle}
         - ${item.raw}
@@ -72,9 +74,9 @@ stages:
         - pipeline/dataset.py
         - pipeline/dataset_config.py
         - pipeline/features.py
+        - pipeline/frame_store.py
         - pipeline/timeline.py
         - pipeline/vehicles.py
-        - pipeline/video.py
         - ${item.vehicle}
         - ${item.raw}
         - data/decoded/${item.dataset}/drive=${item.drive}
@@ -84,24 +86,24 @@ stages:
       outs:
         - data/timeline/${item.dataset}/drive=${item.drive}
 
-  frames:
+  camera_frames:
     foreach: ${dvc_foreach.can_drives}
     do:
-      cmd: python stages/frames.py ${item.dataset} ${item.drive}
+      cmd: python stages/camera_frames.py ${item.dataset} ${item.drive}
       deps:
-        - stages/frames.py
+        - stages/camera_frames.py
         - stages/_params.py
         - pipeline/__init__.py
         - pipeline/_startup.py
         - pipeline/atomic.py
         - pipeline/dataset.py
         - pipeline/dataset_config.py
-        - pipeline/features.py
+        - pipeline/frame_store.py
         - pipeline/vehicles.py
         - pipeline/video.py
         - ${item.raw}
       params:
-        - frames
+        - camera_frames
       outs:
         - data/frames/${item.dataset}/drive=${item.drive}
 
@@ -118,10 +120,11 @@ stages:
         - pipeline/dataset.py
         - pipeline/dataset_config.py
         - pipeline/features.py
+        - pipeline/frame_store.py
         - pipeline/timeline.py
         - pipeline/udacity.py
+        - pipeline/udacity_format.py
         - pipeline/vehicles.py
-        - pipeline/video.py
         - ${item.vehicle}
         - ${item.raw}
       params:
@@ -130,12 +133,12 @@ stages:
       outs:
         - data/timeline/${item.dataset}/drive=${item.drive}
 
-  udacity_frames:
+  udacity_camera_frames:
     foreach: ${dvc_foreach.udacity_drives}
     do:
-      cmd: python stages/udacity_frames.py ${item.dataset} ${item.drive}
+      cmd: python stages/udacity_camera_frames.py ${item.dataset} ${item.drive}
       deps:
-        - stages/udacity_frames.py
+        - stages/udacity_camera_frames.py
         - stages/_params.py
         - pipeline/__init__.py
         - pipeline/_startup.py
@@ -143,13 +146,14 @@ stages:
         - pipeline/dataset.py
         - pipeline/dataset_config.py
         - pipeline/features.py
+        - pipeline/frame_store.py
         - pipeline/timeline.py
         - pipeline/udacity.py
+        - pipeline/udacity_format.py
         - pipeline/vehicles.py
-        - pipeline/video.py
         - ${item.raw}
       params:
-        - frames
+        - camera_frames
       outs:
         - data/frames/${item.dataset}/drive=${item.drive}
 
@@ -192,9 +196,7 @@ stages:
       - pipeline/frames/__init__.py
       - pipeline/frames/schema.py
       - pipeline/inspect.py
-      - pipeline/quality.py
-      - pipeline/sim/__init__.py
-      - pipeline/sim/can_encode.py
+      - pipeline/quality
       - pipeline/timeline.py
       - pipeline/vehicles.py
       - data/decoded
@@ -218,6 +220,7 @@ stages:
         - pipeline/_startup.py
         - pipeline/atomic.py
         - pipeline/dataset_config.py
+        - pipeline/frame_store.py
         - pipeline/plots.py
         - pipeline/video.py
         - ${item.raw}

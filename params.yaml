@@ -65,7 +65,7 @@ windows:                            # sequences for the controllers, shaped [sam
   inputs: [speed_mps, steer_rad]    # model inputs (the paper: speed and steering angle)
   targets: [throttle, brake, torque]  # model outputs (throttle, brake in [0,1], torque in [-1,1])
 
-frames:                             # camera frames for the image models
+camera_frames:                      # camera frames for the image models (stages camera_frames@, udacity_camera_frames@)
   width: 200                        # stored frame width (px)
   height: 66                        # stored frame height (px)
   shard_frames: 2048                # frames per .npy shard (a few large files, never one per frame)

@@ -19,6 +19,6 @@ simulate:
     test_03: {scenario: test, seed: 23, duration_s: 1150, start_utc: "2020-06-06T09:00:00Z", road_seed: 2202, length_m: 14000, style: sporty, lighting: shadows}
   recording:
     camera: {width: 1440, height: 1080}
-frames:
+camera_frames:
   width: 400
   height: 400

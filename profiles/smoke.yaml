@@ -18,6 +18,6 @@ simulate:
   recording:
     camera: {width: 200, height: 66}
     render_workers: null
-frames:
+camera_frames:
   width: 200
   height: 66

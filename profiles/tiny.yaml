@@ -13,6 +13,6 @@ simulate:
   recording:
     camera: {width: 64, height: 32}
     render_workers: 2               # exercise the camera's process pool from the real stage script
-frames:
+camera_frames:
   width: 32
   height: 16

@@ -52,7 +52,7 @@ def test_apply_profile_writes_merged_params(tmp_path):
     merged = apply_profile(tmp_path / "params.yaml", ROOT / "profiles/paper.yaml")
     again = yaml.safe_load((tmp_path / "params.yaml").read_text())
     assert again == merged and again["profile"] == "paper"
-    assert again["frames"]["width"] == 400 and again["timeline"] == BASE["timeline"]
+    assert again["camera_frames"]["width"] == 400 and again["timeline"] == BASE["timeline"]
     with pytest.raises(FileNotFoundError, match="available"):
         apply_profile(tmp_path / "params.yaml", ROOT / "profiles/nope.yaml")
 
@@ -210,7 +210,7 @@ def test_smoke_yaml_equals_params_yaml():
 
 
 @pytest.mark.parametrize("previous, cut, named", [
-    ("paper", lambda s: s[: s.index("\nframes:")] + "\n", "frames.width, frames.height"),  # a whole section
+    ("paper", lambda s: s[: s.index("\ncamera_frames:")] + "\n", "camera_frames.width, camera_frames.height"),  # a whole section
     ("tiny", lambda s: s.replace("    render_workers: null\n", ""), "simulate.recording.render_workers"),
 ])
 def test_restoring_a_key_smoke_yaml_lacks_is_an_error_naming_it(repo, capsys, previous, cut, named):

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from scipy.optimize import brentq
 
-from pipeline.sim.vehicle import GRAVITY_MPS2, Vehicle, VehicleParams, wheel_speeds
+from pipeline.sim.vehicle import GRAVITY_MPS2, SimVehicle, VehicleParams, wheel_speeds
 
 DT = 0.01
 
@@ -20,7 +20,7 @@ def _circle_fit(x: np.ndarray, y: np.ndarray) -> float:
     return math.sqrt(c[2] + 0.25 * (c[0] ** 2 + c[1] ** 2))
 
 
-def _drive_at(veh: Vehicle, v_set: float, swa: float, seconds: float) -> tuple[np.ndarray, np.ndarray]:
+def _drive_at(veh: SimVehicle, v_set: float, swa: float, seconds: float) -> tuple[np.ndarray, np.ndarray]:
     """Hold speed with a P controller on the pedal (test-side, not the driver) at a fixed steering-wheel angle."""
     xs, ys = [], []
     n = int(seconds / DT)
@@ -49,7 +49,7 @@ def test_constant_pedal_reaches_the_force_balance_terminal_speed(pedal: float, o
 
     v_term = brentq(net_force, 1.0, 80.0)
     assert v_term < 0.97 * p.top_speed_mps  # inside the un-faded part of the motor map
-    veh = Vehicle(p, speed_mps=0.7 * v_term)
+    veh = SimVehicle(p, speed_mps=0.7 * v_term)
     for _ in range(int(450 / DT)):
         veh.step_angle(pedal, 0.0, 0.0, DT)
     assert veh.vx == pytest.approx(v_term, rel=2e-3)
@@ -65,12 +65,12 @@ def test_creep_speed_balances_creep_torque_and_resistance() -> None:
         return p.creep_torque_nm * (1 - v / p.creep_speed_mps) * k - p.rolling_resistance * p.total_mass_kg * GRAVITY_MPS2 - c_aero * v * v
 
     v_creep = brentq(net, 0.0, p.creep_speed_mps)
-    veh = Vehicle(p)
+    veh = SimVehicle(p)
     for _ in range(int(150 / DT)):  # time constant ~11 s
         veh.step_angle(0.0, 0.0, 0.0, DT)
     assert veh.vx == pytest.approx(v_creep, rel=1e-3)
     # a held brake keeps the car at rest against creep and never rolls it backwards
-    veh = Vehicle(p)
+    veh = SimVehicle(p)
     veh.p_brake = 1.0e6  # parked with the brake applied
     for _ in range(int(10 / DT)):
         veh.step_angle(0.0, 1.0e6, 0.0, DT)
@@ -85,7 +85,7 @@ def test_braking_at_constant_pressure_stops_within_the_modelled_distance() -> No
     a_brake = p.brake_gain_n_per_pa * pressure / m_eff  # modelled brake deceleration
     a_res_max = (0.5 * p.air_density_kgpm3 * p.drag_coefficient * p.frontal_area_m2 * v0**2
                  + p.rolling_resistance * p.total_mass_kg * GRAVITY_MPS2) / m_eff
-    veh = Vehicle(p, speed_mps=v0)
+    veh = SimVehicle(p, speed_mps=v0)
     t, decel_mid = 0.0, None
     while veh.vx > 0.0:
         veh.step_angle(0.0, pressure, 0.0, DT)
@@ -104,7 +104,7 @@ def test_braking_at_constant_pressure_stops_within_the_modelled_distance() -> No
 
 def test_braking_is_capped_by_tyre_road_friction() -> None:
     p = VehicleParams()
-    veh = Vehicle(p, speed_mps=25.0)
+    veh = SimVehicle(p, speed_mps=25.0)
     peak = 0.0
     for _ in range(int(1.0 / DT)):
         veh.step_angle(0.0, 3.0e7, 0.0, DT)  # 300 bar: far above the friction limit
@@ -118,7 +118,7 @@ def test_braking_is_capped_by_tyre_road_friction() -> None:
 def test_low_speed_turn_has_the_kinematic_radius() -> None:
     p = VehicleParams()
     delta = 0.3
-    veh = Vehicle(p)
+    veh = SimVehicle(p)
     x, y = _drive_at(veh, 2.0, delta * p.steering_ratio, 40.0)
     # kinematic bicycle: rear axle on R = L / tan(delta); the CG sits b ahead of it, on R_cg = hypot(R, b)
     r_rear = p.wheelbase_m / math.tan(delta)
@@ -132,7 +132,7 @@ def test_steady_turn_at_speed_follows_the_understeer_gradient(speed: float, delt
     a = p.cg_to_front_axle_m
     b = L - a
     k_us = m * (b / p.cornering_stiffness_front_npr - a / p.cornering_stiffness_rear_npr) / L  # rad/(m/s^2)
-    veh = Vehicle(p, speed_mps=speed)
+    veh = SimVehicle(p, speed_mps=speed)
     x, y = _drive_at(veh, speed, delta * p.steering_ratio, 60.0)
     v = veh.speed_mps
     r_expected = (L + k_us * v * v) / delta  # delta = L / R + K_us * v^2 / R (small angles)
@@ -144,7 +144,7 @@ def test_steady_turn_at_speed_follows_the_understeer_gradient(speed: float, delt
 
 def test_wheel_speeds_match_the_motion_of_each_wheel_centre() -> None:
     p = VehicleParams()
-    veh = Vehicle(p, speed_mps=8.0)
+    veh = SimVehicle(p, speed_mps=8.0)
     swa = 0.08 * p.steering_ratio
     states = []
     for _ in range(int(30 / DT)):
@@ -177,7 +177,7 @@ def test_wheel_speeds_match_the_motion_of_each_wheel_centre() -> None:
 def test_column_torque_balances_assist_self_aligning_moment_and_centring() -> None:
     p = VehicleParams()
     v_set, torque = 15.0, 1.5
-    veh = Vehicle(p, speed_mps=v_set)
+    veh = SimVehicle(p, speed_mps=v_set)
     for _ in range(int(20 / DT)):
         thr = min(max(0.05 + 0.5 * (v_set - veh.vx), 0.0), 1.0)
         veh.step(thr, 0.0, torque, DT)
@@ -196,7 +196,7 @@ def test_parking_steering_is_heavy_and_speed_makes_it_light() -> None:
     p = VehicleParams()
     rates = []
     for v in (0.0, 6.0):
-        veh = Vehicle(p, speed_mps=v)
+        veh = SimVehicle(p, speed_mps=v)
         for _ in range(int(0.3 / DT)):
             veh.step(0.0 if v == 0 else 0.05, 1e6 if v == 0 else 0.0, 2.0, DT)
         rates.append(veh.theta_dot)

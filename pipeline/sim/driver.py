@@ -27,7 +27,7 @@ from scipy.signal import lfilter
 from pipeline.sim.road import Road, RoadTracker
 from pipeline.sim.vehicle import (
     GRAVITY_MPS2,
-    Vehicle,
+    SimVehicle,
     VehicleParams,
     max_motor_torque_nm,
     zero_pedal_torque_nm,
@@ -238,7 +238,7 @@ class Driver:
             + 0.5 * p_comfort / style.brake_rate_paps
         )
 
-    def step(self, k: int, t: float, veh: Vehicle, s: float, tracker: RoadTracker) -> tuple[float, float, float]:
+    def step(self, k: int, t: float, veh: SimVehicle, s: float, tracker: RoadTracker) -> tuple[float, float, float]:
         """Decide and apply the controls for step k at time t from the vehicle state and road position."""
         st, p, dt = self.st, self.p, self.dt
         v = veh.vx

@@ -33,7 +33,7 @@ import polars as pl
 
 from pipeline.sim.driver import Driver, DriverStyle, gauss_markov_noise, speed_profile
 from pipeline.sim.road import Road, RoadTracker, wrap_angle
-from pipeline.sim.vehicle import Vehicle, VehicleParams, wheel_speeds
+from pipeline.sim.vehicle import SimVehicle, VehicleParams, wheel_speeds
 
 DEFAULT_START_EPOCH_NS = 1_590_969_600_000_000_000  # 2020-06-01T00:00:00Z
 END_PARK_S = 5.0  # with duration_s=None: keep recording this long after stopping at the road's end
@@ -127,7 +127,7 @@ def simulate_drive(
         gauss_markov_noise(n_max, style.torque_noise_nm, style.noise_bandwidth_hz, dt_s, rngs[2]),
     )
 
-    veh = Vehicle(params, x_m=float(road.x_m[0]), y_m=float(road.y_m[0]), yaw_rad=float(road.heading_rad[0]))
+    veh = SimVehicle(params, x_m=float(road.x_m[0]), y_m=float(road.y_m[0]), yaw_rad=float(road.heading_rad[0]))
     tracker = RoadTracker(road)
     driver = Driver(road, style, params, dt_s, noise)
     rows: list[tuple[float, ...]] = []

@@ -300,7 +300,7 @@ def steady_state_column_torque_nm(p: VehicleParams, speed_mps: float, road_wheel
     return hold / (1.0 + ka)
 
 
-class Vehicle:
+class SimVehicle:
     """Mutable state of one car plus the integrator; plain floats for speed (one step ~ a few microseconds).
 
     State: x, y (CG, m), yaw (rad, continuous), vx, vy (body frame, m/s), r (yaw rate, rad/s),

@@ -1,4 +1,4 @@
-"""DVC stage `frames@<dataset>-<drive>`: front.mp4 -> resized uint8 frame shards data/frames/<dataset>/drive=<drive>/.
+"""DVC stage `camera_frames@<dataset>-<drive>`: front.mp4 -> resized uint8 frame shards data/frames/<dataset>/drive=<drive>/.
 
 A drive without a camera (no front.mp4) gets a video_report.json that says so, and no shards."""
 
@@ -10,7 +10,7 @@ from pipeline.dataset import write_json
 from pipeline.video import extract_frames
 
 dataset, name = sys.argv[1], sys.argv[2]
-f = params()["frames"]
+f = params()["camera_frames"]
 raw, out = ROOT / drive(dataset, name).drive_dir(name), ROOT / "data/frames" / dataset / f"drive={name}"
 if not (raw / "front.mp4").exists():
     write_json({"camera": False, "note": f"no front.mp4 in {raw}/: this drive has no camera"}, out / "video_report.json")

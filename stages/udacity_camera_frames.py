@@ -1,4 +1,4 @@
-"""DVC stage `udacity_frames@<dataset>-<drive>`: center/*.jpg of a Udacity export -> frame shards data/frames/<dataset>/drive=<drive>/."""
+"""DVC stage `udacity_camera_frames@<dataset>-<drive>`: center/*.jpg of a Udacity export -> frame shards data/frames/<dataset>/drive=<drive>/."""
 
 import sys
 
@@ -8,7 +8,7 @@ from pipeline.dataset import write_json
 from pipeline.udacity import udacity_frames
 
 dataset, name = sys.argv[1], sys.argv[2]
-f = params()["frames"]
+f = params()["camera_frames"]
 out = ROOT / "data/frames" / dataset / f"drive={name}"
 index, report = udacity_frames(ROOT / drive(dataset, name).drive_dir(name), out, size=(f["width"], f["height"]),
                                shard_frames=f["shard_frames"])
