@@ -5,9 +5,10 @@ lists and scalars replace).
 the smoke defaults, never over another profile: `n2c profile apply NAME` first puts back, from
 `profiles/smoke.yaml`, every key that the profile named by params.yaml's `profile:` key set (a key it
 added to a mapping smoke.yaml holds whole, e.g. a drive only `paper` has, is removed; a key smoke.yaml
-cannot give back is an error naming it), then merges `profiles/NAME.yaml` and sets `profile: NAME`. So `apply paper` then `apply tiny` equals `apply tiny`, and
-`apply smoke` returns to the default. `profiles/smoke.yaml` holds the smoke value of every key any other
-profile sets (tests/test_profiles.py checks it covers them and matches params.yaml).
+cannot give back is an error naming it), then merges `profiles/NAME.yaml` and sets `profile: NAME`. So
+`apply paper` then `apply tiny` equals `apply tiny`, and `apply smoke` returns to the default.
+`profiles/smoke.yaml` holds the smoke value of every key any other profile sets (tests/test_profiles.py
+checks it covers them and matches params.yaml).
 
 params.yaml is edited in place (pipeline.params_file, ruamel.yaml): its comments, key order and flow style
 are kept, and only the keys the two profiles set change: user-added datasets and every other section
@@ -57,7 +58,8 @@ def profile_description(path: str | Path) -> str:
 
 def list_profiles(profiles_dir: str | Path) -> list[tuple[str, str]]:
     """(name, description) of every profile in the directory, sorted by name."""
-    return [(name, profile_description(Path(profiles_dir) / f"{name}.yaml")) for name in profile_names(profiles_dir)]
+    return [(name, profile_description(Path(profiles_dir) / f"{name}.yaml"))
+            for name in profile_names(profiles_dir)]
 
 
 def current_profile(params_path: str | Path) -> str:
@@ -75,7 +77,8 @@ def _profile_path(profiles_dir: Path, name: str) -> Path:
     path = profiles_dir / f"{name}.yaml"
     if not path.is_file():
         names = profile_names(profiles_dir)
-        raise FileNotFoundError(f"no profile {name!r} in {profiles_dir}/ (available: {', '.join(names) or 'none'})")
+        raise FileNotFoundError(f"no profile {name!r} in {profiles_dir}/ "
+                                f"(available: {', '.join(names) or 'none'})")
     return path
 
 
@@ -127,13 +130,13 @@ def _copy(node: Any, flow: bool | None = None) -> Any:
 
 
 def _set(doc: Any, key: str, value: Any, after: str | None = None) -> None:
-    """doc[key] = value, leaving the text alone where the value does not change; a new key goes after `after`."""
+    """doc[key] = value, leaving the text alone where the value is unchanged; a new key goes after `after`."""
     if key in doc:
         old = doc[key]
         if _same(_plain(old), _plain(value)):
             return
-        same_kind = isinstance(old, Mapping) == isinstance(value, Mapping) and isinstance(old, list) == isinstance(
-            value, list)
+        same_kind = (isinstance(old, Mapping) == isinstance(value, Mapping)
+                     and isinstance(old, list) == isinstance(value, list))
         doc[key] = _copy(value, _is_flow(old) if same_kind else None)
     elif after is not None and after in doc:
         doc.insert(list(doc).index(after) + 1, key, _copy(value))
@@ -184,7 +187,8 @@ def _restore(doc: Any, previous: Mapping[str, Any], smoke: Mapping[str, Any], ct
         current = doc.get(key)
         if key in smoke:
             default = smoke[key]
-            if isinstance(set_value, Mapping) and isinstance(default, Mapping) and isinstance(current, Mapping):
+            if (isinstance(set_value, Mapping) and isinstance(default, Mapping)
+                    and isinstance(current, Mapping)):
                 _restore(current, set_value, default, ctx, (*path, str(key)))
             else:
                 _set(doc, key, default)
@@ -193,13 +197,14 @@ def _restore(doc: Any, previous: Mapping[str, Any], smoke: Mapping[str, Any], ct
             raise ProfileError(f"{keys}: set by profile {name!r} but not in {smoke_path}, so the smoke value "
                                f"cannot be restored; add it to {smoke_path}")
         elif key in doc:
-            # Removing it is right only if smoke.yaml holds this mapping whole (every other key params.yaml has
-            # here is in smoke.yaml or was set by the profile): else smoke.yaml merely forgot the key.
+            # Removing it is right only if smoke.yaml holds this mapping whole (every other key params.yaml
+            # has here is in smoke.yaml or was set by the profile): else smoke.yaml merely forgot the key.
             others = [k for k in doc if k not in smoke and k not in previous]
             if others or not _covers(set_value, current):
                 parent = ".".join(path)
-                raise ProfileError(f"{dotted}: set by profile {name!r} but not in {smoke_path}, which does not hold "
-                                   f"{parent} whole, so the smoke value cannot be restored; add it to {smoke_path}")
+                raise ProfileError(f"{dotted}: set by profile {name!r} but not in {smoke_path}, which does "
+                                   f"not hold {parent} whole, so the smoke value cannot be restored; "
+                                   f"add it to {smoke_path}")
             del doc[key]
 
 
@@ -238,7 +243,8 @@ def _realign_comments(old: str, new: str) -> str:
     columns = Counter()
     for line in old_lines:
         at = _comment_at(line)
-        if at is not None and len(line[:at].rstrip()) + 2 < at:  # padded to the column, not pushed by its value
+        # padded to the column, not pushed by its value
+        if at is not None and len(line[:at].rstrip()) + 2 < at:
             columns[at] += 1
     if not columns:
         return new
@@ -294,12 +300,13 @@ def apply_profile(params_path: str | Path, profile_path: str | Path) -> dict[str
     if was != SMOKE:  # params.yaml holds smoke + the edits of a person: nothing to undo
         previous_path = profiles_dir / f"{was}.yaml"
         if not previous_path.is_file():
-            raise ProfileError(f"{params_path} says `profile: {was}` but {previous_path} does not exist, so its keys "
-                               f"cannot be restored to smoke (available: {', '.join(profile_names(profiles_dir))})")
+            raise ProfileError(f"{params_path} says `profile: {was}` but {previous_path} does not exist, "
+                               "so its keys cannot be restored to smoke "
+                               f"(available: {', '.join(profile_names(profiles_dir))})")
         _restore(doc, _load(previous_path), _load(smoke_path), (was, smoke_path))
     _merge_into(doc, target)
     if "dvc_foreach" in doc:  # derived from `datasets` (a profile may set their drives): keep it in step
-        from pipeline.dataset_cli import sync_foreach
+        from pipeline.dataset_edit import sync_foreach
 
         sync_foreach(doc)
     if "profile" in doc:

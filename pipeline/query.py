@@ -1,4 +1,5 @@
-"""`n2c query`: SQL (DuckDB) over the pipeline's hive-partitioned Parquet, returned as a polars table.
+"""SQL (DuckDB) over the pipeline's hive-partitioned Parquet, returned as a polars table (the library under
+`n2c query`, whose command line is pipeline/cli/query.py).
 
 Layouts under `root` (default `data/`) and the views each one gets:
 
@@ -22,7 +23,6 @@ from __future__ import annotations
 
 import os
 import re
-import sys
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, Literal
@@ -37,8 +37,6 @@ LAYOUTS: tuple[str, ...] = ("timeline", "decoded", "windows")
 FORMATS: tuple[str, ...] = ("table", "csv", "parquet")
 WINDOW_SPLITS: tuple[str, ...] = ("train", "test")
 MAX_COLUMNS_IN_ERROR = 24
-EXIT_OK = 0
-EXIT_ERROR = 2
 
 
 class QueryError(Exception):
@@ -279,58 +277,3 @@ def format_result(
 def format_schema(tables: dict[str, list[str]]) -> str:
     """The `--schema` listing: one table per line with its columns."""
     return "".join(f"{name}: {', '.join(cols)}\n" for name, cols in tables.items())
-
-
-def query_main(args: Any) -> int:
-    """What `n2c query "SQL" [--dataset ...] [--format ...] [--out FILE] [--root data] [--schema]` runs.
-
-    `args` is an argparse.Namespace-like object with `sql`, `dataset`, `format`, `out`, `root`, `schema`
-    (missing attributes take the defaults). Prints the result or one error line; returns the exit code.
-    """
-    sql = getattr(args, "sql", None)
-    dataset = getattr(args, "dataset", None) or "timeline"
-    fmt = getattr(args, "format", None) or "table"
-    out = getattr(args, "out", None)
-    root = Path(getattr(args, "root", None) or "data")
-    try:
-        if getattr(args, "schema", False):
-            sys.stdout.write(format_schema(list_tables(root, dataset)))
-            return EXIT_OK
-        if not sql:
-            raise QueryError('no SQL given: n2c query "SELECT ..." (or --schema to list the tables)')
-        text = format_result(run_query(sql, root=root, dataset=dataset), fmt, out)
-    except QueryError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return EXIT_ERROR
-    except OSError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return EXIT_ERROR
-    sys.stdout.write(text)
-    return EXIT_OK
-
-
-def add_query_arguments(p: Any) -> None:
-    """The `n2c query` options, on an argparse parser (the CLI and `python -m pipeline.query` share them)."""
-    p.add_argument(
-        "sql",
-        nargs="?",
-        help='SQL, e.g. "SELECT dataset, drive, avg(speed_mps) FROM timeline GROUP BY dataset, drive"',
-    )
-    p.add_argument("--dataset", choices=LAYOUTS, default="timeline", help="which layout's views to open")
-    p.add_argument("--format", choices=FORMATS, default="table")
-    p.add_argument("--out", type=Path, default=None, help="write the result to FILE instead of stdout")
-    p.add_argument("--root", type=Path, default=Path("data"), help="data directory (default: data)")
-    p.add_argument("--schema", action="store_true", help="list the tables and their columns")
-
-
-def parse_args(argv: Sequence[str] | None = None) -> Any:
-    """A standalone parser for `python -m pipeline.query`."""
-    import argparse
-
-    p = argparse.ArgumentParser(prog="n2c query", description="SQL over the pipeline's Parquet (DuckDB)")
-    add_query_arguments(p)
-    return p.parse_args(argv)
-
-
-if __name__ == "__main__":
-    sys.exit(query_main(parse_args()))

@@ -3,8 +3,8 @@
 A vehicle is a DBC plus this map (contract: docs/vehicle-map.md), or, with `source: udacity_csv`, a map
 whose signals are `<file stem>.<column>` of a udacity-driving-reader CSV export (no DBC). `load_vehicle`
 parses the YAML and reports every structural problem at once; `check_vehicle` validates the map against
-the DBC(s) or the export format and returns human-readable problems; `vehicle_check_main` is what
-`n2c vehicle check` runs.
+the DBC(s) or the export format and returns human-readable problems; `format_check_report` is what
+`n2c vehicle check` (pipeline/cli/vehicle.py) prints.
 
 `Channel.to_si`, `from_si`, `clip`, `normalise` and `denormalise` accept numpy arrays (and scalars),
 polars Series and polars Expr alike and return the same kind, so they work inside lazy queries.
@@ -15,7 +15,6 @@ from __future__ import annotations
 import difflib
 import functools
 import math
-import sys
 import textwrap
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -704,7 +703,7 @@ def check_vehicle(vehicle: Vehicle, warnings: list[str] | None = None) -> list[s
 
 
 # ----------------------------------------------------------------------------------------------------
-# Report / CLI entry
+# Report (printed by `n2c vehicle check`, pipeline/cli/vehicle.py)
 # ----------------------------------------------------------------------------------------------------
 
 
@@ -742,23 +741,3 @@ def format_check_report(vehicle: Vehicle | None, problems: list[str], path: str 
         against = "its DBC(s)" if vehicle is None or vehicle.source == "can" else f"the {vehicle.source} format"
         lines.append(f"OK: the map is consistent with {against}.")
     return "\n".join(lines) + "\n"
-
-
-def vehicle_check_main(path: str | Path) -> int:
-    """Load and check a vehicle map, print the report; return 0 when valid, 2 when there are problems."""
-    try:
-        vehicle = load_vehicle(path)
-    except VehicleMapError as e:
-        sys.stdout.write(format_check_report(None, e.problems, path))
-        return 2
-    warnings: list[str] = []
-    problems = check_vehicle(vehicle, warnings)
-    sys.stdout.write(format_check_report(vehicle, problems, path, warnings))
-    return 2 if problems else 0
-
-
-if __name__ == "__main__":  # python -m pipeline.vehicles dbc/kia_soul_ev/vehicle.yaml
-    if len(sys.argv) != 2:
-        sys.stderr.write("usage: python -m pipeline.vehicles <vehicle.yaml>\n")
-        raise SystemExit(2)
-    raise SystemExit(vehicle_check_main(sys.argv[1]))

@@ -1,5 +1,6 @@
-"""Datasets as params entries (pipeline.dataset_config), `n2c dataset` / `n2c drive` (pipeline.dataset_cli),
-and the atomic directory swap the report stages rely on (pipeline.atomic.replace_dir_atomic)."""
+"""Datasets as params entries (pipeline.dataset_config), `n2c dataset` / `n2c drive` (pipeline.dataset_edit,
+pipeline/cli/dataset.py), and the atomic directory swap the report stages rely on
+(pipeline.atomic.replace_dir_atomic)."""
 
 from __future__ import annotations
 

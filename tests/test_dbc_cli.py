@@ -84,7 +84,7 @@ def test_check_exits_2_with_the_reason_when_a_file_does_not_load(tmp_path, capsy
                      out, re.M)
     assert f"{missing}: FAILED: DBC file '{missing}' not found" in out
     assert out.splitlines()[-1] == "3 file(s): 1 loaded (1 strict, 0 lenient), 2 failed"
-    assert err.startswith("n2c dbc check: 2 of 3 file(s) cannot be loaded: DBC file")
+    assert err.startswith("n2c dbc: error: 2 of 3 file(s) cannot be loaded: DBC file") and err.count("\n") == 1
 
 
 def test_check_json_is_a_list_of_per_file_objects(tmp_path, capsys) -> None:

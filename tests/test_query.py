@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import argparse
 from pathlib import Path
 
 import duckdb
@@ -10,7 +9,8 @@ import numpy as np
 import polars as pl
 import pytest
 
-from pipeline.query import QueryError, format_result, list_tables, query_main, run_query
+from pipeline.cli import main
+from pipeline.query import QueryError, format_result, list_tables, run_query
 
 DRIVES = {("sim", "000"): 40, ("sim", "001"): 25, ("real", "007"): 30}
 
@@ -177,24 +177,20 @@ def test_format_result(root, tmp_path):
         format_result(win, "csv")
 
 
-def test_query_main(root, tmp_path, capsys):
-    ns = argparse.Namespace(
-        sql="SELECT count(*) AS n FROM timeline",
-        dataset="timeline",
-        format="csv",
-        out=None,
-        root=root,
-        schema=False,
-    )
-    assert query_main(ns) == 0
+def test_query_command(root, tmp_path, capsys):
+    """`n2c query` through pipeline.cli.main: the result on stdout, a query that cannot run as one line
+    `n2c query: error: ...` and exit 2."""
+    assert main(["query", "SELECT count(*) AS n FROM timeline", "--format", "csv", "--root", str(root)]) == 0
     assert capsys.readouterr().out == f"n\n{sum(DRIVES.values())}\n"
-    assert query_main(argparse.Namespace(sql=None, dataset="decoded", root=root, schema=True)) == 0
+    assert main(["query", "--dataset", "decoded", "--root", str(root), "--schema"]) == 0
     assert capsys.readouterr().out.startswith("SAS11: dataset, drive, t_ns, bus, SAS_Angle, MsgCount\n")
-    assert query_main(argparse.Namespace(sql="SELEC 1", root=root)) == 2
+    assert main(["query", "SELEC 1", "--root", str(root)]) == 2
     err = capsys.readouterr().err
-    assert err.startswith("error: SQL error:") and err.count("\n") == 1
-    assert query_main(argparse.Namespace(sql="SELECT 1", root=tmp_path / "none")) == 2
+    assert err.startswith("n2c query: error: SQL error:") and err.count("\n") == 1
+    assert main(["query", "SELECT 1", "--root", str(tmp_path / "none")]) == 2
     assert "dvc repro" in capsys.readouterr().err
+    assert main(["query", "--root", str(root)]) == 2
+    assert capsys.readouterr().err == 'n2c query: error: no SQL given: n2c query "SELECT ..." (or --schema to list the tables)\n'
 
 
 # ------------------------------------------------------------------ datasets whose drive ids collide
@@ -331,7 +327,7 @@ def test_message_view_exists_when_any_dataset_has_it(collide):
     ],
 )
 def test_schema_lists_dataset_first_once(collide, capsys, layout, first):
-    assert query_main(argparse.Namespace(sql=None, dataset=layout, root=collide, schema=True)) == 0
+    assert main(["query", "--dataset", layout, "--root", str(collide), "--schema"]) == 0
     lines = capsys.readouterr().out.splitlines()
     assert lines and all(line.split(": ", 1)[1].startswith(first) for line in lines)
     for line in lines:
@@ -388,7 +384,7 @@ def test_views_stay_lazy(collide):
     ],
 )
 def test_missing_table_hint_is_one_line(collide, capsys, layout, sql, line):
-    assert query_main(argparse.Namespace(sql=sql, dataset=layout, root=collide)) == 2
+    assert main(["query", sql, "--dataset", layout, "--root", str(collide)]) == 2
     captured = capsys.readouterr()
     assert captured.out == ""
-    assert captured.err == f"error: {line}\n"
+    assert captured.err == f"n2c query: error: {line}\n"

@@ -17,6 +17,7 @@ import polars as pl
 import pytest
 import yaml
 
+from pipeline.cli.vehicle import vehicle_check
 from pipeline.vehicles import (
     CANONICAL_CHANNELS,
     CORE_CHANNELS,
@@ -24,7 +25,6 @@ from pipeline.vehicles import (
     check_vehicle,
     format_check_report,
     load_vehicle,
-    vehicle_check_main,
 )
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -299,16 +299,16 @@ def test_numbers_written_as_yaml11_strings_are_accepted(tmp_path):
     assert veh.channels["brake"].scale == 1e5 and check_vehicle(veh) == []
 
 
-def test_vehicle_check_main(tmp_path, capsys):
-    assert vehicle_check_main(YAML_PATH) == 0
+def test_vehicle_check(tmp_path, capsys):
+    assert vehicle_check(YAML_PATH) == 0
     out = capsys.readouterr().out
     assert "OK:" in out and "steering_wheel_angle" in out and "SAS11.SAS_Angle" in out
-    assert vehicle_check_main(_write_map(tmp_path, _set("throttle", "resample", "cubic"))) == 2
+    assert vehicle_check(_write_map(tmp_path, _set("throttle", "resample", "cubic"))) == 2
     out = capsys.readouterr().out
     assert "FAILED: 1 problem(s)" in out and "1. channel 'throttle': unknown resample rule 'cubic'" in out
     bad = tmp_path / "bad.yaml"
     bad.write_text("- not a mapping\n")
-    assert vehicle_check_main(bad) == 2
+    assert vehicle_check(bad) == 2
     assert "FAILED" in capsys.readouterr().out
 
 
@@ -365,7 +365,7 @@ def test_shipped_udacity_map_is_valid(capsys):
     assert "vehicle_speed" in veh.channels and not any(w in veh.channels for w in WHEELS)
     assert veh.channels["vehicle_speed"].dbc_signal == "steering.speed"
     assert veh.channels["brake"].si_unit == "1" and veh.channels["brake"].normalisation == "unit"
-    assert vehicle_check_main(MKZ_PATH) == 0
+    assert vehicle_check(MKZ_PATH) == 0
     out = capsys.readouterr().out
     assert "source   udacity_csv" in out and "OK: the map is consistent with the udacity_csv format." in out
     assert load_vehicle(YAML_PATH).source == "can"  # the default

@@ -2,8 +2,9 @@
 
 Both load each file exactly as the pipeline does (pipeline.dbc.load_dbc: strict first, then strict=False
 with the overlapping signals as a warning; opendbc's dialects normalised with a warning per construct and
-line). `check` reports per file and exits 2 when any file cannot be loaded; `show` lists the messages,
-or one message's signals, as aligned text. Nothing heavy is imported until a command runs (`n2c --help`).
+line). `check` reports per file and, when any file cannot be loaded, ends with one error line and exit 2;
+`show` lists the messages, or one message's signals, as aligned text. Nothing heavy is imported until a
+command runs (`n2c --help`).
 """
 
 from __future__ import annotations
@@ -16,39 +17,35 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from pipeline.cli.common import EXIT_OK, HELP_FORMAT, CliError, examples
+
 EXAMPLES = """
-    examples:
-      n2c dbc check dbc/kia_soul_ev/kia_soul_ev.dbc ~/opendbc/opendbc/dbc/*.dbc
-      n2c dbc check --json dbc/mycar/*.dbc          # a list of per-file objects, for scripts
-      n2c dbc show dbc/kia_soul_ev/kia_soul_ev.dbc  # every message: id, extended, length, cycle time, senders
-      n2c dbc show dbc/kia_soul_ev/kia_soul_ev.dbc ESP12   # one message's signals (also by id: 0x220)
-    """
-
-class DbcCliError(ValueError):
-    """An error of `n2c dbc` the user can fix: printed as one line, exit 2."""
-
+examples:
+  n2c dbc check dbc/kia_soul_ev/kia_soul_ev.dbc ~/opendbc/opendbc/dbc/*.dbc
+  n2c dbc check --json dbc/mycar/*.dbc          # a list of per-file objects, for scripts
+  n2c dbc show dbc/kia_soul_ev/kia_soul_ev.dbc  # every message: id, extended, length, cycle time, senders
+  n2c dbc show dbc/kia_soul_ev/kia_soul_ev.dbc ESP12   # one message's signals (also by id: 0x220)
+"""
 
 _LINE_PREFIX = re.compile(r"^(lines? [\d, ]+(?: \(\+\d+ more\))?): (.*)$", re.DOTALL)
 _IN_MESSAGE = re.compile(r"in message (\w+)")
 _MESSAGE_DEF = re.compile(r"(?m)^[ \t]*BO_\s+(\d+)\s+(\w+)\s*:")
 
 
-def add_subparsers(sub, add) -> None:
+def add_subparser(sub, add) -> None:
     """The `dbc` command, on the top-level parser's subparsers (`add` makes a command)."""
-    import textwrap
-
-    fmt = argparse.RawDescriptionHelpFormatter
-    epilog = textwrap.dedent(EXAMPLES)
-    p = add("dbc", "DBC files as n2c loads them: check that they load (strict, lenient, dialects), show them")
+    epilog = examples(EXAMPLES)
+    p = add("dbc", "DBC files as n2c loads them: check that they load (strict, lenient, dialects), show them",
+            epilog)
     dsub = p.add_subparsers(dest="dbc_command", metavar="ACTION", required=True)
     c = dsub.add_parser("check", help="load each DBC as the pipeline does: messages, signals, strict or "
                         "lenient, every warning with its line; exit 2 if any cannot be loaded",
-                        epilog=epilog, formatter_class=fmt)
+                        epilog=epilog, formatter_class=HELP_FORMAT)
     c.add_argument("files", nargs="+", metavar="FILE", help="DBC files")
     c.add_argument("--json", action="store_true", help="print a JSON list of per-file objects")
     c.set_defaults(func=cmd_dbc_check)
     c = dsub.add_parser("show", help="the messages of a DBC, or with MESSAGE (name or id such as 0x220) "
-                        "its signals", epilog=epilog, formatter_class=fmt)
+                        "its signals", epilog=epilog, formatter_class=HELP_FORMAT)
     c.add_argument("file", metavar="FILE", help="a DBC file")
     c.add_argument("message", nargs="?", metavar="MESSAGE", help="message name or frame id (0x220, 544)")
     c.set_defaults(func=cmd_dbc_show)
@@ -148,11 +145,9 @@ def cmd_dbc_check(args: argparse.Namespace) -> int:
         print(f"{len(reports)} file(s): {len(ok)} loaded ({strict} strict, {len(ok) - strict} lenient), "
               f"{len(reports) - len(ok)} failed")
     failed = [r for r in reports if not r["ok"]]
-    if failed:
-        print(f"n2c dbc check: {len(failed)} of {len(reports)} file(s) cannot be loaded: {failed[0]['error']}",
-              file=sys.stderr)
-        return 2
-    return 0
+    if failed:  # after the report: one error line, exit 2
+        raise CliError(f"{len(failed)} of {len(reports)} file(s) cannot be loaded: {failed[0]['error']}")
+    return EXIT_OK
 
 
 # ----------------------------------------------------------------------------------------------------
@@ -172,7 +167,8 @@ def _table(header: list[str], rows: list[list[str]], right: set[int]) -> list[st
     widths = [max(len(r[i]) for r in [header, *rows]) for i in range(len(header))]
 
     def line(cells: list[str]) -> str:
-        parts = [c.rjust(w) if i in right else c.ljust(w) for i, (c, w) in enumerate(zip(cells, widths, strict=True))]
+        parts = [c.rjust(w) if i in right else c.ljust(w)
+                 for i, (c, w) in enumerate(zip(cells, widths, strict=True))]
         return "  ".join(parts).rstrip()
 
     return [line(header), *(line(r) for r in rows)]
@@ -191,10 +187,10 @@ def _find_message(db: Any, key: str) -> Any:
         exact = [m for m in hits if m.is_extended_frame == bool(fid & 0x80000000 or fid > 0x7FF)]
         if exact or hits:
             return (exact or hits)[0]
-        raise DbcCliError(f"no message with id 0x{fid:X} in the DBC")
+        raise CliError(f"no message with id 0x{fid:X} in the DBC")
     close = difflib.get_close_matches(key, [m.name for m in db.messages], n=3, cutoff=0.6)
     hint = f" (did you mean {', '.join(close)}?)" if close else ""
-    raise DbcCliError(f"no message {key!r} in the DBC{hint}")
+    raise CliError(f"no message {key!r} in the DBC{hint}")
 
 
 def _messages_table(db: Any) -> list[str]:
@@ -215,8 +211,8 @@ def _signals_table(msg: Any) -> list[str]:
         row = [s.name, str(s.start), str(s.length), "big" if s.byte_order == "big_endian" else "little", kind,
                _num(s.scale), _num(s.offset), _num(s.minimum), _num(s.maximum), s.unit or "-"]
         if mux:
-            row.append("M" if s.is_multiplexer else (",".join(map(str, s.multiplexer_ids)) if s.multiplexer_ids
-                                                   else "-"))
+            ids = ",".join(map(str, s.multiplexer_ids)) if s.multiplexer_ids else "-"
+            row.append("M" if s.is_multiplexer else ids)
         rows.append([*row, choices or "-"])
     header = ["SIGNAL", "START", "LENGTH", "ORDER", "TYPE", "FACTOR", "OFFSET", "MIN", "MAX", "UNIT"]
     header += ["MUX"] if mux else []
@@ -226,9 +222,8 @@ def _signals_table(msg: Any) -> list[str]:
 def cmd_dbc_show(args: argparse.Namespace) -> int:
     try:
         return _show(args)
-    except (DbcCliError, OSError) as exc:  # DbcError is a ValueError too: one line, exit 2
-        print(f"n2c dbc: error: {exc}", file=sys.stderr)
-        return 2
+    except OSError as exc:  # one line, exit 2
+        raise CliError(str(exc)) from exc
 
 
 def _show(args: argparse.Namespace) -> int:
@@ -238,14 +233,15 @@ def _show(args: argparse.Namespace) -> int:
         loaded = load_dbc(args.file)
         db = loaded.db
     except DbcError as exc:
-        raise DbcCliError(str(exc)) from exc
+        raise CliError(str(exc)) from exc
     for w in loaded.warnings:
         print(f"warning: {w}", file=sys.stderr)
     mode = "strict" if loaded.strict else "lenient (strict=False)"
     if args.message is None:
-        print(f"{args.file}: {len(db.messages)} messages, {sum(len(m.signals) for m in db.messages)} signals, {mode}")
+        signals = sum(len(m.signals) for m in db.messages)
+        print(f"{args.file}: {len(db.messages)} messages, {signals} signals, {mode}")
         print("\n".join(_messages_table(db)))
-        return 0
+        return EXIT_OK
     msg = _find_message(db, args.message)
     senders = ",".join(msg.senders) or "-"
     cycle = f"{msg.cycle_time} ms" if msg.cycle_time else "-"
@@ -254,4 +250,4 @@ def _show(args: argparse.Namespace) -> int:
     if msg.comment:
         print(f"comment: {msg.comment}")
     print("\n".join(_signals_table(msg)))
-    return 0
+    return EXIT_OK
