@@ -41,9 +41,22 @@ def test_stage_process_starts_without_python_can_asammdf_pandas(script, tmp_path
     assert run.returncode == 1 and any(f"n2c stage {script.stem}" in e and str(absent) in e for e in errors), errors
     imported = _imported(run.stderr)
     assert "pipeline._startup" in imported and "yaml" in imported
-    if "pipeline.vehicles" in imported:  # the stages that load a vehicle map import cantools at module level
-        assert "cantools" in imported
     assert not [m for m in KEPT_OUT if m in imported], f"{script.name} imported {[m for m in KEPT_OUT if m in imported]}"
+
+
+def test_a_stage_process_that_parses_a_dbc_still_loads_no_python_can(tmp_path):
+    """A stage process (stages/_params.py first, as every stage starts) that then parses a DBC with cantools,
+    as decode@ does on a DBC-cache miss: the hook keeps python-can, asammdf, pandas and sympy out."""
+    code = ("import sys; sys.path.insert(0, 'stages'); import _params; "
+            "from pipeline.vehicles import load_vehicle; "
+            "load_vehicle('dbc/kia_soul_ev').databases()")
+    env = {**os.environ, "N2C_CACHE_DIR": ""}  # the cache off: cantools must parse the file
+    run = subprocess.run([sys.executable, "-X", "importtime", "-c", code], cwd=ROOT, env=env,
+                         capture_output=True, text=True, timeout=300, check=False)
+    assert run.returncode == 0, run.stderr[-2000:]
+    imported = _imported(run.stderr)
+    assert "cantools" in imported and "cantools.database" in imported
+    assert not [m for m in KEPT_OUT if m in imported], [m for m in KEPT_OUT if m in imported]
 
 
 def test_the_hook_is_called_once_in_params_and_by_no_stage():
