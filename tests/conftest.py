@@ -7,7 +7,21 @@ import atexit
 import os
 import shutil
 import tempfile
+from pathlib import Path
+
+import pytest
 
 _CACHE = tempfile.mkdtemp(prefix="n2c-test-cache-")
 os.environ["N2C_CACHE_DIR"] = _CACHE
 atexit.register(shutil.rmtree, _CACHE, True)
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture
+def project(tmp_path, monkeypatch) -> Path:
+    """A scratch project: params.yaml (the repository's, comments and all) and the vehicle folders."""
+    shutil.copy2(ROOT / "params.yaml", tmp_path / "params.yaml")
+    shutil.copytree(ROOT / "dbc", tmp_path / "dbc")
+    monkeypatch.chdir(tmp_path)
+    return tmp_path

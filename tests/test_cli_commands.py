@@ -9,7 +9,6 @@ the commands there are, and importing the command modules loads no heavy library
 from __future__ import annotations
 
 import argparse
-import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -150,14 +149,6 @@ def test_vehicle_check(tmp_path, capsys):
     rc, out, _ = _run(capsys, "vehicle", "check", str(bad))
     assert rc == 2 and "FAILED" in out
 
-
-@pytest.fixture
-def project(tmp_path, monkeypatch) -> Path:
-    """A scratch project: the repository's params.yaml and vehicle folders."""
-    shutil.copy2(ROOT / "params.yaml", tmp_path / "params.yaml")
-    shutil.copytree(ROOT / "dbc", tmp_path / "dbc")
-    monkeypatch.chdir(tmp_path)
-    return tmp_path
 
 
 def test_dataset_list(project, capsys):

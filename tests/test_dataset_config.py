@@ -4,7 +4,6 @@ pipeline/cli/dataset.py), and the atomic directory swap the report stages rely o
 
 from __future__ import annotations
 
-import shutil
 from pathlib import Path
 
 import pytest
@@ -73,14 +72,6 @@ def test_unknown_dataset_suggests_the_near_miss():
     with pytest.raises(DatasetError, match=r"unknown dataset 'zzz' \(known: kia, udacity\)"):
         dataset_spec(p, "zzz")
 
-
-@pytest.fixture
-def project(tmp_path, monkeypatch) -> Path:
-    """A scratch project: params.yaml (the repository's, comments and all) and the vehicle folders."""
-    shutil.copy2(ROOT / "params.yaml", tmp_path / "params.yaml")
-    shutil.copytree(ROOT / "dbc", tmp_path / "dbc")
-    monkeypatch.chdir(tmp_path)
-    return tmp_path
 
 
 def test_dataset_add_keeps_comments_and_syncs_foreach(project, capsys):
