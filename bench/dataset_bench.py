@@ -62,7 +62,8 @@ def run_stages(work: str) -> None:
         decode_drive(w / "raw" / name, vehicle, w / "decoded" / f"drive={name}")
         times["decode"] += time.perf_counter() - t
         t = time.perf_counter()
-        timeline_drive(w / "decoded" / f"drive={name}", w / "raw" / name, vehicle, w / "timeline" / f"drive={name}",
+        timeline_drive(w / "decoded" / f"drive={name}", w / "raw" / name, vehicle,
+                       w / "timeline" / f"drive={name}",
                        rate_hz=50.0, frame_tol_s=0.025, pose_stale_s=0.5, drive=name)
         times["timeline"] += time.perf_counter() - t
     t = time.perf_counter()
@@ -76,7 +77,8 @@ def main(argv: list[str] | None = None) -> dict:
     work = Path(tempfile.mkdtemp(prefix="n2c-dsbench-"))
     t = time.perf_counter()
     lines = generate(work)
-    print(f"dataset bench: 1 h of driving, {lines:,} CAN lines generated in {time.perf_counter() - t:.1f} s", flush=True)
+    print(f"dataset bench: 1 h of driving, {lines:,} CAN lines generated in "
+          f"{time.perf_counter() - t:.1f} s", flush=True)
     cmd = [sys.executable, str(ROOT / "bench/_peak.py"), "bench.dataset_bench", "--child", str(work)]
     t = time.perf_counter()
     proc = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT)

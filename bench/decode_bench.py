@@ -54,7 +54,8 @@ def generate_log(path: Path, frames: int, seed: int = 0) -> int:
     t = np.concatenate(t_parts)
     order = np.argsort(t, kind="stable")
     t, ids = t[order], np.concatenate(id_parts)[order]
-    lens, ext, bus = np.concatenate(len_parts)[order], np.concatenate(ext_parts)[order], np.concatenate(bus_parts)[order]
+    lens, ext, bus = (np.concatenate(len_parts)[order], np.concatenate(ext_parts)[order],
+                      np.concatenate(bus_parts)[order])
     maxlen = int(lens.max())
     payload = rng.integers(0, 256, size=(len(t), maxlen), dtype=np.uint8)
     hexchars = np.frombuffer(b"0123456789ABCDEF", dtype="S1")
@@ -70,7 +71,8 @@ def generate_log(path: Path, frames: int, seed: int = 0) -> int:
             pl.col("t") // 1_000_000_000,
             ((pl.col("t") % 1_000_000_000) // 1000).cast(pl.String).str.zfill(6),
             pl.col("bus"),
-            pl.when(pl.col("ext")).then(pl.col("id").map_elements(lambda i: f"{i:08X}", return_dtype=pl.String))
+            pl.when(pl.col("ext"))
+            .then(pl.col("id").map_elements(lambda i: f"{i:08X}", return_dtype=pl.String))
             .otherwise(pl.col("id").map_elements(lambda i: f"{i:03X}", return_dtype=pl.String)),
             pl.col("hex").str.slice(0, pl.col("len") * 2),
         )
@@ -137,7 +139,8 @@ def reader_only(log: Path, lines: int, repeat: int) -> dict:
     t_ours, t_peer = min(ours), min(peer)
     print(f"  reader only: {n:,} lines: n2c read_candump_log {n / t_ours:12,.0f} lines/s, python-can "
           f"CanutilsLogReader {n / t_peer:10,.0f} lines/s: {t_peer / t_ours:.1f}x the peer", flush=True)
-    return {"reader_lines": n, "reader_n2c_lines_per_s": round(n / t_ours), "reader_peer_lines_per_s": round(n / t_peer),
+    return {"reader_lines": n, "reader_n2c_lines_per_s": round(n / t_ours),
+            "reader_peer_lines_per_s": round(n / t_peer),
             "reader_ratio": round(t_peer / t_ours, 1)}
 
 
@@ -158,24 +161,28 @@ def main(argv: list[str] | None = None) -> dict:
     # n2c's compiled-DBC cache starts empty: the first run parses the DBC with cantools, later ones do not
     cache = {"N2C_CACHE_DIR": str(work / "cache")}
     t_cold, _ = run_measured("pipeline.cli", n2c, cache)
-    print(f"  n2c decode : {t_cold:7.2f} s  {n / t_cold:12,.0f} frames/s  (first run: DBC not yet in the cache)",
+    print(f"  n2c decode : {t_cold:7.2f} s  {n / t_cold:12,.0f} frames/s  "
+          "(first run: DBC not yet in the cache)",
           flush=True)
     ours_runs, peer_runs = [], []
     for _ in range(max(1, args.repeat)):
         t_ours, m_ours = run_measured("pipeline.cli", n2c, cache)
         ours_runs.append(t_ours)
-        print(f"  n2c decode : {t_ours:7.2f} s  {n / t_ours:12,.0f} frames/s  peak {m_ours:7.0f} MiB", flush=True)
+        print(f"  n2c decode : {t_ours:7.2f} s  {n / t_ours:12,.0f} frames/s  peak {m_ours:7.0f} MiB",
+              flush=True)
         t_peer, m_peer = run_measured("bench.peer_decode", peer)
         peer_runs.append(t_peer)
-        print(f"  peer       : {t_peer:7.2f} s  {n / t_peer:12,.0f} frames/s  peak {m_peer:7.0f} MiB", flush=True)
+        print(f"  peer       : {t_peer:7.2f} s  {n / t_peer:12,.0f} frames/s  peak {m_peer:7.0f} MiB",
+              flush=True)
     t_ours, t_peer = min(ours_runs), min(peer_runs)
     compared, bad = compare(work / "peer", work / "ours")
     ratio = t_peer / t_ours
     if len(ours_runs) > 1:
         print(f"  best of {len(ours_runs)}  : n2c {t_ours:.2f} s, peer {t_peer:.2f} s")
-    print(f"  ratio      : {ratio:.1f}x the peer (whole process; {t_peer / t_cold:.1f}x for the first, uncached "
-          f"run); {compared:,} values compared, {bad} mismatches")
-    result = {"frames": n, "log_mib": round(size_mb, 1), "n2c_s": round(t_ours, 3), "peer_s": round(t_peer, 3),
+    print(f"  ratio      : {ratio:.1f}x the peer (whole process; {t_peer / t_cold:.1f}x for the first, "
+          f"uncached run); {compared:,} values compared, {bad} mismatches")
+    result = {"frames": n, "log_mib": round(size_mb, 1), "n2c_s": round(t_ours, 3),
+              "peer_s": round(t_peer, 3),
               "n2c_first_run_s": round(t_cold, 3), "ratio_first_run": round(t_peer / t_cold, 1),
               "n2c_runs_s": [round(t, 3) for t in ours_runs], "peer_runs_s": [round(t, 3) for t in peer_runs],
               "n2c_fps": round(n / t_ours), "peer_fps": round(n / t_peer), "ratio": round(ratio, 1),

@@ -30,7 +30,8 @@ def main(duration_s: float = 300.0) -> dict:
     vehicle = load_vehicle(ROOT / "dbc/kia_soul_ev/vehicle.yaml")
     rec = RecordingParams()
     t = time.perf_counter()
-    res = simulate_drive(generate_road("train"), VehicleParams.from_dict(vehicle.constants, ignore_unknown=True),
+    res = simulate_drive(generate_road("train"),
+                         VehicleParams.from_dict(vehicle.constants, ignore_unknown=True),
                          "normal", duration_s=duration_s, seed=1)
     t_dyn = time.perf_counter() - t
     t = time.perf_counter()

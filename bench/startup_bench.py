@@ -61,7 +61,8 @@ def stage_startup(script: Path, *, python: str = sys.executable) -> dict:
         run = subprocess.run([python, "-c", code, str(script)], capture_output=True, text=True, env=env,
                              cwd=ROOT, check=False)
     if run.returncode != 0 or not run.stdout.strip():
-        raise RuntimeError(f"{script.name}: start-up probe failed (rc {run.returncode}):\n{run.stderr[-2000:]}")
+        raise RuntimeError(f"{script.name}: start-up probe failed (rc {run.returncode}):\n"
+                           f"{run.stderr[-2000:]}")
     return json.loads(run.stdout.strip().splitlines()[-1])
 
 
@@ -71,7 +72,8 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("stages", nargs="*", help="stage names (default: every stages/*.py)")
     args = ap.parse_args(argv)
     scripts = [STAGES / f"{s}.py" for s in args.stages] if args.stages else stage_scripts()
-    print(f"stage start-up: imports before the first line of work (best of {args.repeat}; target < {TARGET_S} s)")
+    print("stage start-up: imports before the first line of work "
+          f"(best of {args.repeat}; target < {TARGET_S} s)")
     out: dict[str, dict] = {}
     for script in scripts:
         runs = [stage_startup(script) for _ in range(max(1, args.repeat))]

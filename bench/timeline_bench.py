@@ -57,7 +57,8 @@ def child(args) -> dict:
 
     veh = load_vehicle(YAML)
     chans = dict(veh.channels)
-    chans["accel_lat"] = dataclasses.replace(chans["accel_lat"], resample="hold", stale_s=0.25)  # the 10 Hz one
+    # accel_lat: the 10 Hz one
+    chans["accel_lat"] = dataclasses.replace(chans["accel_lat"], resample="hold", stale_s=0.25)
     veh = dataclasses.replace(veh, channels=chans)
     timings = {}
     t = time.perf_counter()
@@ -66,7 +67,8 @@ def child(args) -> dict:
     work = Path(args.work)
 
     t = time.perf_counter()
-    tl, rep = timeline.build_timeline(data, veh, rate_hz=50, frames_t_ns=frames, frame_tol_ns=20_000_000, pose=pose)
+    tl, rep = timeline.build_timeline(data, veh, rate_hz=50, frames_t_ns=frames, frame_tol_ns=20_000_000,
+                                      pose=pose)
     timings["build_timeline_s"] = time.perf_counter() - t
     t = time.perf_counter()
     timeline.write_timeline(tl, work / "timeline" / "part.parquet", report=rep, vehicle=veh)
@@ -111,8 +113,8 @@ def main(argv: list[str] | None = None) -> dict:
         print(json.dumps(child(args)))
         return {}
     with tempfile.TemporaryDirectory(prefix="n2c-tlbench-") as work:
-        cmd = [sys.executable, "-m", "bench.timeline_bench", "--child", "--work", work, "--hours", str(args.hours),
-               "--length", str(args.length), "--stride", str(args.stride)]
+        cmd = [sys.executable, "-m", "bench.timeline_bench", "--child", "--work", work,
+               "--hours", str(args.hours), "--length", str(args.length), "--stride", str(args.stride)]
         start = time.perf_counter()
         proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=ROOT)
         _, status, ru = os.wait4(proc.pid, 0)
@@ -123,7 +125,8 @@ def main(argv: list[str] | None = None) -> dict:
     result = json.loads(out.strip().splitlines()[-1])
     result["process_wall_s"] = round(wall, 3)
     result["peak_rss_mib"] = round(ru.ru_maxrss / 1024)
-    print(f"timeline bench: {result['hours']} h, {result['channel_samples']:,} samples -> {result['timeline_rows']:,} "
+    print(f"timeline bench: {result['hours']} h, {result['channel_samples']:,} samples -> "
+          f"{result['timeline_rows']:,} "
           f"rows, {result['windows']:,} windows of {result['length']}: pipeline {result['total_s']:.2f} s "
           f"(process {wall:.2f} s), peak {result['peak_rss_mib']} MiB")
     return result

@@ -67,7 +67,7 @@ class _CanWithoutMf4Finder:
 
 
 class _LazyModule(ModuleType):
-    """A module imported on its first attribute access; then its namespace is copied in (no further indirection)."""
+    """A module imported on first attribute access, then its namespace copied in (no further indirection)."""
 
     def __init__(self, name: str) -> None:
         super().__init__(name)
@@ -172,7 +172,7 @@ _MOVED_TO_ARROW_CAPSULE = frozenset({"arrow_from_numpy", "polars_from_arrow", "p
 
 
 def __getattr__(name: str) -> Any:
-    """The Arrow helpers' old home: `from pipeline._startup import polars_from_arrow` still works (PEP 562)."""
+    """Arrow helpers' old home: `from pipeline._startup import polars_from_arrow` still works (PEP 562)."""
     if name in _MOVED_TO_ARROW_CAPSULE:
         from pipeline import arrow_capsule
 

@@ -13,7 +13,7 @@ from typing import Any
 
 
 class _ArrowCapsule:
-    """Exposes a pyarrow array through the Arrow PyCapsule protocol only (so polars skips its pyarrow path)."""
+    """Exposes a pyarrow array via the Arrow PyCapsule protocol only (so polars skips its pyarrow path)."""
 
     __slots__ = ("_array",)
 
@@ -25,14 +25,15 @@ class _ArrowCapsule:
 
 
 def polars_from_arrow(array: Any, name: str = "") -> Any:
-    """A polars Series over a pyarrow Array, zero-copy via the C data interface (no pyarrow.compute import)."""
+    """A polars Series over a pyarrow Array, zero-copy via the C data interface (without pyarrow.compute)."""
     import polars as pl
 
     return pl.Series(name, _ArrowCapsule(array)).alias(name)
 
 
-_ARROW_TYPES = {"int64": "int64", "uint64": "uint64", "float64": "float64", "int32": "int32", "uint32": "uint32",
-                "uint8": "uint8", "int8": "int8", "uint16": "uint16", "int16": "int16", "float32": "float32"}
+_ARROW_TYPES = {"int64": "int64", "uint64": "uint64", "float64": "float64", "int32": "int32",
+                "uint32": "uint32", "uint8": "uint8", "int8": "int8", "uint16": "uint16", "int16": "int16",
+                "float32": "float32"}
 
 
 def arrow_from_numpy(values: Any, valid: Any = None) -> Any:
@@ -47,7 +48,8 @@ def arrow_from_numpy(values: Any, valid: Any = None) -> Any:
         if nulls:
             validity = pa.py_buffer(np.packbits(valid, bitorder="little"))
     if values.dtype == np.bool_:
-        return pa.Array.from_buffers(pa.bool_(), n, [validity, pa.py_buffer(np.packbits(values, bitorder="little"))],
+        return pa.Array.from_buffers(pa.bool_(), n,
+                                     [validity, pa.py_buffer(np.packbits(values, bitorder="little"))],
                                      null_count=nulls)
     values = np.ascontiguousarray(values)
     if not values.dtype.isnative:
@@ -69,12 +71,12 @@ class _ArrowStreamCapsule:
 
 
 def polars_from_arrow_table(table: Any) -> Any:
-    """A polars DataFrame over a pyarrow Table, zero-copy via the C stream interface (one chunk per column)."""
+    """A polars DataFrame over a pyarrow Table, zero-copy via the C stream interface (a chunk per column)."""
     import polars as pl
 
     return pl.DataFrame(_ArrowStreamCapsule(table.combine_chunks() if table.num_rows else table))
 
 
 def polars_from_numpy(values: Any, name: str = "", valid: Any = None) -> Any:
-    """A polars Series over a 1-d numpy array (zero-copy for numbers), null where ~valid (no numpy.ma import)."""
+    """A polars Series of a 1-d numpy array (zero-copy for numbers), null where ~valid (without numpy.ma)."""
     return polars_from_arrow(arrow_from_numpy(values, valid), name)

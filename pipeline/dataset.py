@@ -48,7 +48,7 @@ def vehicle_dbcs(vehicle: Vehicle):
 
 
 def decode_drive(raw_dir: Path, vehicle: Vehicle, out_dir: Path, *, log_name: str = "can.log") -> dict:
-    """Decode `raw_dir/can.log` with the vehicle's DBCs into `out_dir/<MESSAGE>.parquet` + decode_report.json."""
+    """Decode `raw_dir/can.log` by the vehicle's DBCs to `out_dir/<MESSAGE>.parquet` + decode_report.json."""
     from pipeline.decode_files import decode_files
 
     log = Path(raw_dir) / log_name
@@ -88,8 +88,9 @@ def can_quality_drive(raw_dir: Path, vehicle: Vehicle, out_dir: Path, *, log_nam
     return can
 
 
-def read_channels(decoded_dir: Path, vehicle: Vehicle) -> tuple[dict[str, tuple[np.ndarray, np.ndarray]], list[str]]:
-    """Each mapped channel's (t_ns, decoded values) from the per-message Parquet; and the channels not found."""
+def read_channels(decoded_dir: Path,
+                  vehicle: Vehicle) -> tuple[dict[str, tuple[np.ndarray, np.ndarray]], list[str]]:
+    """Each mapped channel's (t_ns, decoded values) from per-message Parquet; and the channels not found."""
     channels: dict[str, tuple[np.ndarray, np.ndarray]] = {}
     missing: list[str] = []
     for (bus, message), chans in vehicle.channels_by_message().items():
@@ -147,7 +148,8 @@ def timeline_drive(decoded_dir: Path, raw_dir: Path, vehicle: Vehicle, out_dir: 
     return report
 
 
-def windows_dataset(timeline_root: Path, out_dir: Path, *, length: int, stride: int, test_drives: Sequence[str],
+def windows_dataset(timeline_root: Path, out_dir: Path, *, length: int, stride: int,
+                    test_drives: Sequence[str],
                     inputs: Sequence[str], targets: Sequence[str], meta: Mapping[str, Any] | None = None,
                     drives: Sequence[str] | None = None) -> dict:
     """A dataset's drives' timelines -> train/test windows split by drive, norm fitted on train only.
@@ -162,7 +164,8 @@ def windows_dataset(timeline_root: Path, out_dir: Path, *, length: int, stride: 
         found = {p.parent.name.removeprefix("drive="): p for p in parts}
         missing = [d for d in drives if d not in found]
         if missing:
-            raise FileNotFoundError(f"{timeline_root}: no timeline for drive(s) {missing} (expected drive=<id>/part.parquet)")
+            raise FileNotFoundError(f"{timeline_root}: no timeline for drive(s) {missing} "
+                                    "(expected drive=<id>/part.parquet)")
         parts = [found[d] for d in sorted(drives)]
     if not parts:
         raise FileNotFoundError(f"no timelines under {timeline_root} (expected drive=<id>/part.parquet)")
@@ -171,8 +174,8 @@ def windows_dataset(timeline_root: Path, out_dir: Path, *, length: int, stride: 
     windows = build_windows(timelines, length=length, stride=stride, inputs=inputs, targets=targets)
     train, test = select_drives(windows, train_ids), select_drives(windows, test_ids)
     if train.height == 0 or test.height == 0:
-        raise ValueError(f"{timeline_root}: {train.height} train / {test.height} test windows of length {length}; "
-                         "drives too short for this window length?")
+        raise ValueError(f"{timeline_root}: {train.height} train / {test.height} test windows of "
+                         f"length {length}; drives too short for this window length?")
     norm = fit_norm(train, inputs=inputs, targets=targets)
     write_windows(train, test, norm, out_dir, meta={"length": length, "stride": stride, **(meta or {})})
     return {"train_drives": train_ids, "test_drives": test_ids, "train_windows": train.height,

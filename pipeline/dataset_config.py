@@ -128,7 +128,7 @@ def drive_key(dataset: str, drive: str) -> str:
 
 
 def derive_foreach(params: Mapping[str, Any]) -> dict[str, dict[str, dict[str, str]]]:
-    """What dvc.yaml's loops run over, derived from `datasets`: datasets with drives, and their drives by kind."""
+    """What dvc.yaml's loops run over, from `datasets`: datasets with drives, and their drives by kind."""
     out: dict[str, dict[str, dict[str, str]]] = {"datasets": {}, "can_drives": {}, "udacity_drives": {}}
     for spec in dataset_specs(params).values():
         if not spec.drives:

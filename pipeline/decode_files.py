@@ -154,7 +154,8 @@ def fit_warnings(counts: FrameCounts | Mapping[tuple[str, int, bool, int], int],
             ids = [(b, fid, ext) for b in buses for fid, ext in keys_by_bus[b]]
             own = {b: MessageLookup([d], j1939=j1939, bus=b) for b in buses}
             if not any(own[b].find(fid, ext or fid > 0x7FF) is not None for b, fid, ext in ids):
-                what = f"matches none of the {len(ids):,} IDs" if len(ids) > 1 else "does not match the one ID"
+                what = (f"matches none of the {len(ids):,} IDs" if len(ids) > 1
+                        else "does not match the one ID")
                 where = f"bus{'es' if len(buses) > 1 else ''} {_bus_names(buses)}"
                 out.append(f"{d.path} {what} in {source} ({where}): wrong DBC for this log?")
 
@@ -215,7 +216,8 @@ class _InputTables:
     sorted table gives. `report` is complete once iteration has ended and equals read_frames' report.
     """
 
-    def __init__(self, path: Path, fmt: str, period_s: float | None, tz: str, chunk_frames: int | None) -> None:
+    def __init__(self, path: Path, fmt: str, period_s: float | None, tz: str,
+                 chunk_frames: int | None) -> None:
         self.path, self.fmt, self.period_s, self.tz, self.chunk_frames = path, fmt, period_s, tz, chunk_frames
         self.report: ParseReport | None = None
 
@@ -229,7 +231,8 @@ class _InputTables:
             return
         from pipeline.frames.candump import CandumpLogChunks
 
-        chunks = CandumpLogChunks(self.path, name=str(self.path), chunk_frames=self.chunk_frames, grouped=True)
+        chunks = CandumpLogChunks(self.path, name=str(self.path), chunk_frames=self.chunk_frames,
+                                  grouped=True)
         yield from chunks
         report = chunks.report
         if chunks.behind:  # the note read_frames' sort_by_time writes for the whole table

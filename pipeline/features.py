@@ -61,7 +61,8 @@ CONTRACT_FEATURES = ("speed_mps", "steer_rad", "throttle", "brake", "torque",
 def column_for(channel: str, vchannels: Mapping[str, Any] | None = None) -> str:
     """Timeline column of a canonical channel (unknown channels keep their name). Given the vehicle map,
     `vehicle_speed` of a map without wheel speeds is `speed_mps`."""
-    if channel == VEHICLE_SPEED_CHANNEL and vchannels is not None and speed_source(vchannels) == "vehicle_speed":
+    if (channel == VEHICLE_SPEED_CHANNEL and vchannels is not None
+            and speed_source(vchannels) == "vehicle_speed"):
         return "speed_mps"
     return CHANNEL_COLUMNS.get(channel, (channel, None))[0]
 
@@ -113,7 +114,8 @@ def channel_features(
             if ends.min() < contract[0] - 1e-9 or ends.max() > contract[1] + 1e-9:
                 mode = getattr(ch, "normalisation", "?")
                 raise ValueError(f"channel {name}: range {list(ch.range)} with normalise {mode!r} gives "
-                                 f"[{ends.min():g}, {ends.max():g}], outside the {col} contract {list(contract)}")
+                                 f"[{ends.min():g}, {ends.max():g}], outside the {col} contract "
+                                 f"{list(contract)}")
             v = np.clip(np.asarray(ch.normalise(v), dtype=np.float64), *contract)
         cols[col] = v
     if speed_source(vchannels) != "vehicle_speed":

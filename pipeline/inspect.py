@@ -49,7 +49,8 @@ def frame_stats(frames: pl.DataFrame, names: Mapping[tuple[str, int], str] | Non
 
 def format_stats(stats: pl.DataFrame) -> str:
     """Render frame statistics as a fixed-width text table (IDs in hex, times in UTC)."""
-    header = f"{'bus':<6} {'id':>10} {'message':<22} {'frames':>9} {'rate_Hz':>9} {'jitter_ms':>9} {'dlc':<8} first -> last (UTC)"
+    header = (f"{'bus':<6} {'id':>10} {'message':<22} {'frames':>9} {'rate_Hz':>9} {'jitter_ms':>9} "
+              f"{'dlc':<8} first -> last (UTC)")
     lines = [header, "-" * len(header)]
     for r in stats.iter_rows(named=True):
         ident = f"{r['id']:08X}x" if r["extended"] else f"{r['id']:03X}"
@@ -59,7 +60,8 @@ def format_stats(stats: pl.DataFrame) -> str:
         first = r["first"].strftime("%Y-%m-%d %H:%M:%S.%f")
         last = r["last"].strftime("%H:%M:%S.%f")
         lines.append(
-            f"{r['bus']:<6} {ident:>10} {r['message'][:22]:<22} {r['frames']:>9} {rate:>9} {jit:>9} {dlcs:<8} {first} -> {last}"
+            f"{r['bus']:<6} {ident:>10} {r['message'][:22]:<22} {r['frames']:>9} {rate:>9} {jit:>9} "
+            f"{dlcs:<8} {first} -> {last}"
         )
     return "\n".join(lines)
 

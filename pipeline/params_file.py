@@ -18,7 +18,8 @@ def _yaml():
     y.preserve_quotes = True
     y.width = 4096  # never re-wrap a line the person wrote on one line
     y.indent(mapping=2, sequence=4, offset=2)
-    y.representer.add_representer(type(None), lambda rep, _: rep.represent_scalar("tag:yaml.org,2002:null", "null"))
+    y.representer.add_representer(type(None),
+                                  lambda rep, _: rep.represent_scalar("tag:yaml.org,2002:null", "null"))
     return y
 
 

@@ -489,7 +489,8 @@ def timeline_units(df: pl.DataFrame, vehicle: Any | None = None) -> dict[str, st
 # ------------------------------------------------------------------------------------- parquet + units
 
 
-def with_units(df: pl.DataFrame, units: Mapping[str, str], metadata: Mapping[str, Any] | None = None) -> pa.Table:
+def with_units(df: pl.DataFrame, units: Mapping[str, str],
+               metadata: Mapping[str, Any] | None = None) -> pa.Table:
     """Arrow table of `df` with each column's unit as field metadata {'unit': ...} and all units (JSON)
     under the schema key 'n2c.units'; `metadata` values (JSON-encoded unless str) are added too."""
     lacking = [c for c in df.columns if c not in units]

@@ -17,9 +17,9 @@ The format (one folder per drive, as the last version of rwightman/udacity-drivi
 column and write gps.csv as seq,timestamp,latitude,longitude; both are accepted (extra columns are
 ignored, `latitude`/`longitude` are read as lat/long).
 
-Import contract (`udacity_timeline`): the vehicle map (dbc/lincoln_mkz/vehicle.yaml) names, per canonical channel,
-`<file stem>.<column>` as its `signal` (e.g. steering.angle); values go through `Channel.to_si` here and
-`build_timeline(values_are_si=True)` there, so resampling, staleness, segmentation, clipping and
+Import contract (`udacity_timeline`): the vehicle map (dbc/lincoln_mkz/vehicle.yaml) names, per canonical
+channel, `<file stem>.<column>` as its `signal` (e.g. steering.angle); values go through `Channel.to_si`
+here and `build_timeline(values_are_si=True)` there, so resampling, staleness, segmentation, clipping and
 normalisation are exactly those of the CAN path. The map has `source: udacity_csv` (no DBC). There are no
 wheel speeds in the export: the speed is the canonical `vehicle_speed` channel (steering.speed), which
 `features.channel_features` puts into `speed_mps` for a map without wheel speeds; the four wheel-speed
@@ -105,7 +105,7 @@ def pandas_datetime_str(t_ns: np.ndarray) -> np.ndarray:
 
 
 def csv_text(header: Sequence[str], columns: Sequence[np.ndarray]) -> str:
-    """A CSV document from a header and columns of already formatted strings ('\\n' line ends, final newline)."""
+    """A CSV document from a header and columns of preformatted strings ('\\n' line ends, final newline)."""
     if not columns or len(columns[0]) == 0:
         return ",".join(header) + "\n"
     df = pl.DataFrame({f"c{i}": np.asarray(c, dtype=str) for i, c in enumerate(columns)})
@@ -219,7 +219,8 @@ def read_udacity_csv(
     missing = [c for c in columns if c not in names]
     if missing:
         raise UdacityFormatError(f"{path}: header {lines[0].rstrip()!r} lacks column(s) {missing}; "
-                                 f"a udacity-driving-reader export has {','.join(UDACITY_COLUMNS.get(path.name, ()))}")
+                                 "a udacity-driving-reader export has "
+                                 f"{','.join(UDACITY_COLUMNS.get(path.name, ()))}")
     report = FileReport(path=str(path), rows=len(lines) - 1, columns=header)
     body = pl.Series("line", lines[1:], dtype=pl.String).str.strip_suffix("\r")
     parts = body.str.split(",")

@@ -18,7 +18,8 @@ UDACITY_COLUMNS: dict[str, tuple[str, ...]] = {
 }
 COLUMN_ALIASES: dict[str, dict[str, str]] = {"gps.csv": {"latitude": "lat", "longitude": "long"}}
 # file -> numeric signal column -> its unit: what a `source: udacity_csv` vehicle map may name as
-# `<file stem>.<column>` (checked by pipeline.vehicles.check_vehicle). camera.csv holds image rows, not signals.
+# `<file stem>.<column>` (checked by pipeline.vehicles.check_vehicle).
+# camera.csv holds image rows, not signals.
 UDACITY_SIGNAL_UNITS: dict[str, dict[str, str]] = {
     "steering.csv": {"angle": "rad", "torque": "N.m", "speed": "m/s"},
     "throttle.csv": {"throttle_input": "1"},
@@ -26,7 +27,8 @@ UDACITY_SIGNAL_UNITS: dict[str, dict[str, str]] = {
     "gear.csv": {"gear_state": "1", "gear_cmd": "1"},
     "imu.csv": {"ax": "m/s^2", "ay": "m/s^2", "az": "m/s^2"},
     "gps.csv": {"status": "1", "service": "1", "lat": "deg", "long": "deg", "alt": "m"},
-    "interpolated.csv": {"angle": "rad", "torque": "N.m", "speed": "m/s", "lat": "deg", "long": "deg", "alt": "m"},
+    "interpolated.csv": {"angle": "rad", "torque": "N.m", "speed": "m/s", "lat": "deg", "long": "deg",
+                         "alt": "m"},
 }
 CAMERA_FRAME_IDS = ("left_camera", "center_camera", "right_camera")
 SOURCE = "udacity_csv"  # the vehicle-map `source` this importer reads

@@ -253,7 +253,8 @@ def _check_shapes(table: pl.DataFrame, n_in: int, n_out: int, split: str) -> int
     xt, yt = table.schema["X"], table.schema["Y"]
     xs = getattr(xt, "shape", None)
     ys = getattr(yt, "shape", None)
-    if not (xs and ys and len(xs) == 2 and len(ys) == 2 and xs[0] == ys[0] and xs[1] == n_in and ys[1] == n_out):
+    if not (xs and ys and len(xs) == 2 and len(ys) == 2 and xs[0] == ys[0]
+            and xs[1] == n_in and ys[1] == n_out):
         raise ValueError(f"{split} windows: X {xt} / Y {yt} do not match {n_in} inputs and {n_out} targets")
     return int(xs[0])
 

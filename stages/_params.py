@@ -44,7 +44,7 @@ def params() -> dict:
 
 
 def dataset(name: str):
-    """The dataset `name` of params.yaml (`pipeline.dataset_config.DatasetSpec`); unknown -> one clear line."""
+    """Dataset `name` of params.yaml (`pipeline.dataset_config.DatasetSpec`); unknown -> one clear line."""
     from pipeline.dataset_config import dataset_spec
 
     return dataset_spec(params(), name)
@@ -56,10 +56,12 @@ def drive(dataset_name: str, drive_name: str):
 
     spec = dataset(dataset_name)
     if drive_name not in spec.drives:
-        raise DatasetError(f"dataset {dataset_name!r} lists no drive {drive_name!r}{suggest(drive_name, spec.drives)}")
+        raise DatasetError(f"dataset {dataset_name!r} lists no drive {drive_name!r}"
+                           f"{suggest(drive_name, spec.drives)}")
     where = Path(spec.drive_dir(drive_name))
     if not where.is_dir():
-        hint = (f"{dataset_name}'s drives are made by the simulate stage (params.yaml: simulate.{dataset_name}); "
+        hint = (f"{dataset_name}'s drives are made by the simulate stage "
+                f"(params.yaml: simulate.{dataset_name}); "
                 "put your own drives in a dataset of your own: n2c dataset add NAME --vehicle dbc/<vehicle>"
                 if spec.simulated else f"add it with: n2c drive add {dataset_name} PATH")
         raise FileNotFoundError(f"{where}/: no such drive directory; {hint}")

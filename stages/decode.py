@@ -10,7 +10,8 @@ from pipeline.vehicles import load_vehicle
 
 dataset, name = sys.argv[1], sys.argv[2]
 spec = drive(dataset, name)
-raw, out, vehicle = ROOT / spec.drive_dir(name), ROOT / "data/decoded" / dataset / f"drive={name}", load_vehicle(ROOT / spec.vehicle)
+raw, out, vehicle = (ROOT / spec.drive_dir(name), ROOT / "data/decoded" / dataset / f"drive={name}",
+                     load_vehicle(ROOT / spec.vehicle))
 rep = decode_drive(raw, vehicle, out, log_name=spec.log_name)
 can_quality_drive(raw, vehicle, out, log_name=spec.log_name)
 for w in dict.fromkeys(rep["dbc_warnings"] + rep["decode"].get("warnings", [])):  # each once, in order

@@ -22,13 +22,15 @@ for spec in dataset_specs(params()).values():
         tl = ROOT / "data/timeline" / spec.name / f"drive={name}/part.parquet"
         can_json = ROOT / "data/decoded" / spec.name / f"drive={name}" / CAN_QUALITY
         can = json.loads(can_json.read_text()) if spec.kind == "can" else None
-        timeline = timeline_quality(json.loads(parquet_metadata(tl)["n2c.timeline_report"]), pl.read_parquet(tl))
+        timeline = timeline_quality(json.loads(parquet_metadata(tl)["n2c.timeline_report"]),
+                                    pl.read_parquet(tl))
         vrep = ROOT / "data/frames" / spec.name / f"drive={name}/video_report.json"
         vdoc = json.loads(vrep.read_text()) if vrep.exists() else {"camera": False}
         video = video_quality(vdoc) if vdoc.get("camera", True) else None
         drives.append(drive_quality(spec.name, name, can=can, timeline=timeline, video=video))
         t = drives[-1]["totals"]
-        line = f"{spec.name}/{name}: coverage {t['timeline_coverage']:.2%}, {t['timeline_segments']} segment(s)"
+        line = (f"{spec.name}/{name}: coverage {t['timeline_coverage']:.2%}, "
+                f"{t['timeline_segments']} segment(s)")
         if can:
             line += (f", CAN {t['can_frames']:,} frames, {t['can_frames_lost']:,} lost, "
                      f"{t['can_unparsable_lines']:,} bad lines, {t['can_unknown_ids']} unknown IDs")

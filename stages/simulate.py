@@ -19,7 +19,8 @@ def main() -> None:
         meta = simulate_and_record(name, DriveSpec.from_dict(name, spec), vehicle, rec,
                                    ROOT / SIM_ROOT / "kia" / name, dataset="kia", dt_s=p["dt_s"])
         print(f"kia/{name}: {meta['duration_s']:.0f} s, {meta['distance_m']:.0f} m, "
-              f"{meta['can']['lines_written']:,} CAN lines, {meta['camera']['frames']} frames", file=sys.stderr)
+              f"{meta['can']['lines_written']:,} CAN lines, {meta['camera']['frames']} frames",
+              file=sys.stderr)
     mkz = yaml.safe_load(vehicle_map_path(ROOT / p["udacity_vehicle"]).read_text())["constants"]
     for name, spec in p.get("udacity", {}).items():
         meta = simulate_udacity(name, DriveSpec.from_dict(name, spec), mkz, p["udacity_export"],

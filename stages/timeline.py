@@ -1,4 +1,6 @@
-"""DVC stage `timeline@<dataset>-<drive>`: decoded messages + camera times + GNSS -> data/timeline/<dataset>/drive=<drive>/."""
+"""DVC stage `timeline@<dataset>-<drive>`: decoded messages + camera times + GNSS -> the drive's timeline.
+
+Written to data/timeline/<dataset>/drive=<drive>/."""
 
 import sys
 
@@ -11,5 +13,6 @@ dataset, name = sys.argv[1], sys.argv[2]
 spec, t = drive(dataset, name), params()["timeline"]
 rep = timeline_drive(ROOT / "data/decoded" / dataset / f"drive={name}", ROOT / spec.drive_dir(name),
                      load_vehicle(ROOT / spec.vehicle), ROOT / "data/timeline" / dataset / f"drive={name}",
-                     drive=name, rate_hz=t["rate_hz"], frame_tol_s=t["frame_tol_s"], pose_stale_s=t["pose_stale_s"])
+                     drive=name, rate_hz=t["rate_hz"], frame_tol_s=t["frame_tol_s"],
+                     pose_stale_s=t["pose_stale_s"])
 print(f"{dataset}/{name}: {rep['rows']:,} rows in {rep['segments']} segment(s)", file=sys.stderr)

@@ -1,4 +1,6 @@
-"""DVC stage `udacity_timeline@<dataset>-<drive>`: a Udacity export (steering.csv, ...) -> data/timeline/<dataset>/drive=<drive>/."""
+"""DVC stage `udacity_timeline@<dataset>-<drive>`: a Udacity export (steering.csv, ...) -> its timeline.
+
+Written to data/timeline/<dataset>/drive=<drive>/."""
 
 import sys
 
@@ -13,7 +15,8 @@ dataset, name = sys.argv[1], sys.argv[2]
 spec, t = drive(dataset, name), params()["timeline"]
 vehicle = load_vehicle(ROOT / spec.vehicle)
 df, rep = udacity_timeline(ROOT / spec.drive_dir(name), vehicle, rate_hz=t["rate_hz"],
-                           frame_tol_ns=int(round(t["frame_tol_s"] * 1e9)), pose_stale_s=t["udacity_pose_stale_s"])
+                           frame_tol_ns=int(round(t["frame_tol_s"] * 1e9)),
+                           pose_stale_s=t["udacity_pose_stale_s"])
 out = ROOT / "data/timeline" / dataset / f"drive={name}"
 write_timeline(df, out / "part.parquet", report=rep, vehicle=vehicle, metadata={"n2c.drive": name})
 write_json({"drive": name, "rows": df.height, **rep.to_dict()}, out / "timeline_report.json")

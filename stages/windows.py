@@ -1,4 +1,6 @@
-"""DVC stage `windows@<dataset>`: the dataset's drives' timelines -> data/windows/<dataset>/{train,test}.parquet + norm.json."""
+"""DVC stage `windows@<dataset>`: the dataset's drives' timelines -> {train,test}.parquet + norm.json.
+
+Written to data/windows/<dataset>/."""
 
 import sys
 
@@ -9,7 +11,8 @@ from pipeline.dataset import windows_dataset
 spec = dataset(sys.argv[1])
 p = params()
 w = p["windows"]
-rep = windows_dataset(ROOT / "data/timeline" / spec.name, ROOT / "data/windows" / spec.name, length=w["length"],
+rep = windows_dataset(ROOT / "data/timeline" / spec.name, ROOT / "data/windows" / spec.name,
+                      length=w["length"],
                       stride=w["stride"], inputs=w["inputs"], targets=w["targets"], drives=spec.drives,
                       test_drives=spec.test_drives, meta={"rate_hz": p["timeline"]["rate_hz"]})
 print(f"{spec.name}: {rep['train_windows']:,} train windows ({', '.join(rep['train_drives'])}), "

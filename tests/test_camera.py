@@ -340,7 +340,8 @@ def test_a_reused_scene_renders_every_frame_of_a_drive_like_a_fresh_scene():
     assert len(frames) == n
     assert all(f.dtype == np.uint8 and f.shape == (c.height, c.width, 3) for f in frames)
     for k in range(0, n, 10):  # the same pose and frame index, from a scene built for this frame alone
-        fresh = render_frame(x, y, h, LANE, px[k], py[k], pyaw[k], Lighting("shadows", seed=1), c, frame_index=k)
+        fresh = render_frame(x, y, h, LANE, px[k], py[k], pyaw[k], Lighting("shadows", seed=1), c,
+                             frame_index=k)
         assert fresh.tobytes() == frames[k].tobytes(), k
     # the car moves 5 m a frame: no frame repeats the one before
     assert all(a.tobytes() != b.tobytes() for a, b in zip(frames, frames[1:], strict=False))

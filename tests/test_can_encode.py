@@ -56,7 +56,7 @@ def _random_values(message, n: int, rng: np.random.Generator) -> dict[str, np.nd
 
 
 def _reference_frame(message, values: dict[str, float], index: int, counter_start: int = 0) -> bytes:
-    """One frame the way openpilot builds it: cantools encode, then checksum over the bytes in plain Python."""
+    """One frame the way openpilot builds it: cantools encode, then checksum of the bytes in plain Python."""
     roles = message_roles(message)
     v = dict(values)
     v.update(roles.constants)
@@ -121,7 +121,7 @@ def test_rounding_ties_follow_cantools(db):
             assert got[i] == _reference_frame(m, {k: float(v[i]) for k, v in base.items()}, i)
 
 
-SYNTHETIC_DBC = """VERSION ""
+SYNTHETIC_DBC = ("""VERSION ""
 NS_ :
 BS_:
 BU_: A
@@ -140,11 +140,14 @@ BO_ 2566914048 FDX: 64 A
 BO_ 513 SHORT: 3 A
  SG_ BE16 : 7|16@0- (1,0) [-32768|32767] "" A
  SG_ LE8 : 16|8@1+ (1,0) [0|255] "" A
-BA_DEF_ BO_ "VFrameFormat" ENUM "StandardCAN","ExtendedCAN","reserved","reserved","reserved","reserved","reserved","reserved","reserved","reserved","reserved","reserved","reserved","reserved","StandardCAN_FD","ExtendedCAN_FD";
-BA_DEF_DEF_ "VFrameFormat" "StandardCAN";
+BA_DEF_ BO_ "VFrameFormat" ENUM """
+                 '"StandardCAN","ExtendedCAN","reserved","reserved","reserved","reserved","reserved",'
+                 '"reserved","reserved","reserved","reserved","reserved","reserved","reserved",'
+                 '"StandardCAN_FD","ExtendedCAN_FD";\n'
+                 """BA_DEF_DEF_ "VFrameFormat" "StandardCAN";
 BA_ "VFrameFormat" BO_ 2566914048 15;
 SIG_VALTYPE_ 2566914048 D64 : 2;
-"""
+""")
 
 
 def test_big_endian_signed_float64_and_fd_match_cantools(tmp_path):
@@ -307,7 +310,8 @@ def _mixed_frames(db, tmp_path) -> pl.DataFrame:
     """OBD + OSCC frames of the KIA DBC plus extended and FD frames, with ns-resolution timestamps."""
     rng = np.random.default_rng(5)
     tables = []
-    for name, period in (("SAS11", 10_000_123), ("WHEEL_SPEEDS", 20_000_077), ("STEERING_COMMAND", 20_000_000)):
+    for name, period in (("SAS11", 10_000_123), ("WHEEL_SPEEDS", 20_000_077),
+                         ("STEERING_COMMAND", 20_000_000)):
         m = db.get_message_by_name(name)
         n = 40
         t = T0 + 999 + np.arange(n, dtype=np.int64) * period
@@ -369,14 +373,16 @@ def test_write_is_sorted_atomic_and_validates(db, tmp_path):
     assert stat.S_IMODE(os.stat(out).st_mode) == 0o644
     before = out.read_bytes()
     bad = frames.filter(~pl.col("extended"))
-    bad = bad.with_columns(pl.when(pl.int_range(pl.len()) == 3).then(0x800).otherwise(pl.col("id")).alias("id"))
+    bad = bad.with_columns(
+        pl.when(pl.int_range(pl.len()) == 3).then(0x800).otherwise(pl.col("id")).alias("id"))
     bad = bad.with_columns(pl.col("id").cast(pl.UInt32))
     with pytest.raises(ValueError, match="frame 3: id 0x800 does not fit a 11-bit identifier"):
         write_candump_log(bad, out)
     assert out.read_bytes() == before  # the old log is intact
     assert [p.name for p in tmp_path.iterdir() if p.name.endswith(".tmp")] == []
     with pytest.raises(ValueError, match="9 data bytes is not a valid CAN payload"):
-        write_candump_log(frames.head(1).with_columns(pl.lit(b"\x00" * 9).alias("data"), pl.lit(False).alias("fd")), out)
+        write_candump_log(frames.head(1).with_columns(pl.lit(b"\x00" * 9).alias("data"),
+                                                      pl.lit(False).alias("fd")), out)
     with pytest.raises(ValueError, match="whitespace"):
         write_candump_log(frames.head(2).with_columns(pl.lit("can 0").alias("bus")), out)
     write_candump_log(frames.head(0), tmp_path / "empty.log")
@@ -394,11 +400,13 @@ def test_writer_is_deterministic_and_chunking_invisible(db, tmp_path, monkeypatc
     monkeypatch.setattr(ce, "_WRITE_CHUNK_ROWS", 7)  # chunks start mid-table: sliced Arrow buffers
     write_candump_log(frames, c)
     assert c.read_bytes() == a.read_bytes()
-    bad = frames.with_columns(pl.when(pl.int_range(pl.len()) == 30).then(-5).otherwise(pl.col("t_ns")).alias("t_ns"))
+    bad = frames.with_columns(
+        pl.when(pl.int_range(pl.len()) == 30).then(-5).otherwise(pl.col("t_ns")).alias("t_ns"))
     with pytest.raises(ValueError, match="frame 0: t_ns -5 is before 1970"):
         write_candump_log(bad, c)  # sorted first, so the negative time is frame 0
     std = frames.filter(~pl.col("extended"))
-    bad = std.with_columns(pl.when(pl.int_range(pl.len()) == 30).then(0x900).otherwise(pl.col("id")).alias("id"))
+    bad = std.with_columns(
+        pl.when(pl.int_range(pl.len()) == 30).then(0x900).otherwise(pl.col("id")).alias("id"))
     with pytest.raises(ValueError, match="frame 30: id 0x900"):
         write_candump_log(bad.with_columns(pl.col("id").cast(pl.UInt32)), c)  # row counted across chunks
 

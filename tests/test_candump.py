@@ -253,7 +253,7 @@ def test_exact_timestamps_where_float_fails():
 
 
 def test_lib_h_documented_frames():
-    """Every example of can-utils lib.h's parse_canframe documentation, plus a CAN XL line (not representable)."""
+    """Every example of can-utils lib.h's parse_canframe docs, plus a CAN XL line (not representable)."""
     cases = [
         ("123#", dict(id=0x123, extended=False, fd=False, data=b"")),
         ("12345678#", dict(id=0x12345678, extended=True, fd=False, data=b"")),

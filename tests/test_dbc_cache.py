@@ -131,7 +131,7 @@ def test_empty_cache_dir_turns_the_cache_off(tmp_path, monkeypatch):
 
 
 def test_decode_with_a_cached_dbc_imports_no_cantools(cache_dir, tmp_path):
-    """`n2c decode` with a known DBC: no cantools import, and the same files byte for byte as the first run."""
+    """`n2c decode` with a known DBC: no cantools import, the same files byte for byte as the first run."""
     log = tmp_path / "k.log"
     log.write_text("".join(f"({1.7e9 + i * 1e-3:.6f}) can0 2B0#{i % 256:02X}{(7 * i) % 256:02X}00000700\n"
                            for i in range(200)))
@@ -155,7 +155,7 @@ print("cantools" in sys.modules)
 
 
 def test_unreadable_sources_turn_the_cache_off(cache_dir, monkeypatch):
-    """An install without the .py sources cannot fingerprint the plan code: nothing is cached, loads still work."""
+    """An install without .py sources cannot fingerprint plan code: nothing is cached, loads still work."""
     monkeypatch.setattr(cache, "_code_fingerprint", None)
     monkeypatch.setattr(cache.Path, "read_bytes", lambda self: (_ for _ in ()).throw(OSError("no source")))
     assert cache.cache_key(b"x", "a.dbc", None) is None

@@ -1,4 +1,4 @@
-"""Decoding frames tables with pipeline.dbc: exactness on hard conversions, counters, buses, J1939, output files."""
+"""Decoding frames tables with pipeline.dbc: exact hard conversions, counters, buses, J1939, output files."""
 
 from __future__ import annotations
 
@@ -58,7 +58,7 @@ CONVERSIONS = [(1, 0), (3, 5), (-2, 0), (1, 2**70), (3, 0.5), (2.0, 0.5), (0.1, 
 
 @pytest.mark.parametrize("byte_order", ["little_endian", "big_endian"])
 def test_wide_signals_and_conversions_match_cantools(byte_order: str) -> None:
-    """53..64-bit fields at unaligned positions (up to 9 bytes), every conversion class, ints beyond 64 bits."""
+    """53..64-bit fields at unaligned positions (up to 9 bytes), every conversion class, ints past 64 bits."""
     msgs = []
     fid = 0x100
     for signed in (False, True):
@@ -87,7 +87,8 @@ def test_wide_signals_and_conversions_match_cantools(byte_order: str) -> None:
 def test_float_signals_single_double_match_cantools() -> None:
     sigs = [
         Signal("F32le", 3, 32, conversion=BaseConversion.factory(is_float=True)),
-        Signal("F64be", 47, 64, byte_order="big_endian", conversion=BaseConversion.factory(0.5, -1, is_float=True)),
+        Signal("F64be", 47, 64, byte_order="big_endian",
+               conversion=BaseConversion.factory(0.5, -1, is_float=True)),
     ]
     msg = Message(0x55, "Floats", 16, sigs, is_fd=True)
     db = _reload([msg])
@@ -126,7 +127,8 @@ def test_nested_extended_multiplexing_and_counters() -> None:
     msg = db.get_message_by_name("Mux")
     rows = []
     payloads = []
-    for i, (sel, sub) in enumerate([(1, 0), (2, 0), (3, 0), (3, 1), (3, 5), (3, 2), (9, 0), (4, 0), (3, 7), (0, 0)]):
+    for i, (sel, sub) in enumerate([(1, 0), (2, 0), (3, 0), (3, 1), (3, 5), (3, 2), (9, 0), (4, 0), (3, 7),
+                                    (0, 0)]):
         p = bytes([sel, sub | 0x30, 0x12, 0x34, 0, 0x44, 0, 0xAB])
         payloads.append(p)
         rows.append((1000 - i, "can0", 100, False, p))
@@ -136,14 +138,17 @@ def test_nested_extended_multiplexing_and_counters() -> None:
     rows.append((8, "can1", 100, False, bytes(8)))  # this DBC applies to every bus
     res = decode_frames(_frames(rows), db)
     c = res.counts["Mux"]
-    # Sel=4, Sel=0 (twice) and Sub=7 select no branch: cantools raises, we keep the row with branch signals null.
-    assert (c.frames, c.decoded, c.short, c.long, c.mux_unknown, c.cantools_undecodable) == (13, 12, 1, 1, 4, 0)
+    # Sel=4, Sel=0 (twice) and Sub=7 select no branch: cantools raises, we keep the row with branch
+    # signals null.
+    assert ((c.frames, c.decoded, c.short, c.long, c.mux_unknown, c.cantools_undecodable)
+            == (13, 12, 1, 1, 4, 0))
     t = res.tables["Mux"]
     assert t["t_ns"].is_sorted() and t.columns == ["t_ns", "bus", *(s.name for s in msg.signals)]
     by_t = {r["t_ns"]: r for r in t.to_dicts()}
     assert by_t[1000]["A"] == 0x1230 * 0.1 and by_t[1000]["B"] is None
     assert by_t[999]["B"] == 0x30 and by_t[999]["A"] is None and by_t[999]["C"] is None
-    c_raw = (int.from_bytes(payloads[2], "big") >> (64 - 23 - 16)) & 0xFFFF  # Motorola 16|16: network bits 23..38
+    # Motorola 16|16: network bits 23..38
+    c_raw = (int.from_bytes(payloads[2], "big") >> (64 - 23 - 16)) & 0xFFFF
     assert by_t[998]["Sub"] == 0 and by_t[998]["C"] == c_raw - 100 and by_t[998]["D"] is None
     assert by_t[995]["D"] == 0x44 * 2 and by_t[995]["C"] is None
     assert by_t[994]["Sel"] == 9 and all(by_t[994][k] is None for k in "ABCD")  # valid choice, no children
@@ -153,7 +158,8 @@ def test_nested_extended_multiplexing_and_counters() -> None:
     assert res.unknown.to_dicts() == [{"bus": "can0", "id": 0x7FF, "extended": False, "frames": 1}]
     assert compare(db, msg, payloads) > 0  # and cantools agrees on every frame it decodes
     s = summary_dict(res)
-    assert (s["frames"], s["decoded"], s["messages"], s["unknown_ids"], s["unknown_frames"]) == (14, 12, 1, 1, 1)
+    assert ((s["frames"], s["decoded"], s["messages"], s["unknown_ids"], s["unknown_frames"])
+            == (14, 12, 1, 1, 1))
     assert (s["short_frames"], s["dlc_mismatch_frames"], s["mux_unknown_frames"]) == (1, 1, 4)
     assert s["by_message"]["Mux"]["mux_unknown"] == 4 and s["unknown"][0]["id"] == "0x7FF"
     json.dumps(s)
@@ -188,7 +194,8 @@ def test_buses_use_their_own_dbc_and_names_stay_distinct() -> None:
 
 def test_j1939_matches_by_pgn() -> None:
     msgs = [
-        Message(0x18FEF100, "CCVS", 8, [Signal("WheelSpeed", 8, 16, conversion=BaseConversion.factory(1 / 256, 0))],
+        Message(0x18FEF100, "CCVS", 8,
+                [Signal("WheelSpeed", 8, 16, conversion=BaseConversion.factory(1 / 256, 0))],
                 is_extended_frame=True),
         Message(0x18EA00FE, "RQST", 3, [Signal("Pgn", 0, 24)], is_extended_frame=True),  # PDU1: PS = dest
     ]
@@ -205,7 +212,8 @@ def test_j1939_matches_by_pgn() -> None:
     assert t["j1939_sa"].to_list() == [0x17, 0x00]
     expected = db.decode_message(0x18FEF100, data, decode_choices=False)["WheelSpeed"]
     assert t["WheelSpeed"].to_list() == [expected, expected] == [0x1900 / 256] * 2
-    assert res.tables["RQST"]["Pgn"].to_list() == [0xFEEC] and res.tables["RQST"]["j1939_sa"].to_list() == [0xF9]
+    assert (res.tables["RQST"]["Pgn"].to_list() == [0xFEEC]
+            and res.tables["RQST"]["j1939_sa"].to_list() == [0xF9])
     assert res.unknown.to_dicts() == [{"bus": "j", "id": 0x18FEF200, "extended": True, "frames": 1}]
 
 
@@ -215,7 +223,8 @@ def test_empty_and_degenerate_tables_do_not_crash() -> None:
     res = decode_frames(empty, db)
     assert res.tables == {} and res.unknown.height == 0
     nulls = _frames([(1, "c", 100, False, bytes(8)), (2, "c", 100, False, bytes(8))])
-    nulls = nulls.with_columns(pl.when(pl.col("t_ns") == 1).then(None).otherwise(pl.col("data")).alias("data"))
+    nulls = nulls.with_columns(
+        pl.when(pl.col("t_ns") == 1).then(None).otherwise(pl.col("data")).alias("data"))
     res = decode_frames(nulls, db)
     assert res.counts["Mux"].short == 1 and res.counts["Mux"].decoded == 1
 
@@ -262,7 +271,8 @@ def test_write_messages_atomic_with_metadata_and_deterministic(tmp_path: Path) -
 
 def _dbc_files() -> list[str]:
     site = Path(cantools.__file__).parent
-    return sorted(glob.glob(str(REPO / "dbc" / "**" / "*.dbc"), recursive=True) + glob.glob(str(site / "**" / "*.dbc"), recursive=True))
+    return sorted(glob.glob(str(REPO / "dbc" / "**" / "*.dbc"), recursive=True)
+                  + glob.glob(str(site / "**" / "*.dbc"), recursive=True))
 
 
 @pytest.mark.parametrize("path", _dbc_files() or [None])

@@ -58,7 +58,8 @@ def _message_facts(m) -> tuple:
             tuple(_signal_facts(s) for s in m.signals))
 
 
-def _payloads(db, rng: np.random.Generator, n: int, *, strict_encode: bool = True) -> list[tuple[int, bool, bytes]]:
+def _payloads(db, rng: np.random.Generator, n: int, *,
+              strict_encode: bool = True) -> list[tuple[int, bool, bytes]]:
     """Random frames of every message: random signal values encoded by cantools from `db`."""
     rows = []
     for msg in db.messages:
@@ -185,7 +186,8 @@ def test_29bit_ids_without_the_extended_flag_and_every_reference(tmp_path: Path)
     assert "CAM_UNKNOWN_6" in w and "506855454 (0x1E36001E)" in w and flagged in w
     assert "lines 12, 25, 26, 27, 29, 30, 31" in w
     # the decoder finds the frames under their 29-bit id, extended
-    res = decode_frames(_frames([(0x1E36001E, True, bytes(8)), (0x36001E & 0x7FF, False, bytes(8))]), load_dbc(p))
+    res = decode_frames(_frames([(0x1E36001E, True, bytes(8)), (0x36001E & 0x7FF, False, bytes(8))]),
+                        load_dbc(p))
     assert res.counts["CAM_UNKNOWN_6"].frames == 1 and res.unknown_frames == 1
 
 
@@ -234,11 +236,13 @@ VAL_ 1191 _1ST_GEAR 0 "N" 1 "first" ;
     assert len(ws) == 3
     assert any("line 12:" in w and "message name 4a7MFC" in w and "renamed _4a7MFC" in w for w in ws)
     assert any("line 16:" in w and "message name 356" in w and "renamed _356" in w for w in ws)
-    assert any("lines 13, 19, 20:" in w and "signal name 1ST_GEAR" in w and "renamed _1ST_GEAR" in w for w in ws)
+    assert any("lines 13, 19, 20:" in w and "signal name 1ST_GEAR" in w and "renamed _1ST_GEAR" in w
+               for w in ws)
 
 
 def test_a_new_name_never_takes_one_the_dbc_uses(tmp_path: Path) -> None:
-    text = HEADER + 'BO_ 5 _9X: 1 ECU\n SG_ A : 0|8@1+ (1,0) [0|255] "" GW\n\nBO_ 6 9X: 1 ECU\n SG_ B : 0|8@1+ (1,0) [0|255] "" GW\n'
+    text = (HEADER + 'BO_ 5 _9X: 1 ECU\n SG_ A : 0|8@1+ (1,0) [0|255] "" GW\n\n'
+                     'BO_ 6 9X: 1 ECU\n SG_ B : 0|8@1+ (1,0) [0|255] "" GW\n')
     assert normalise_dbc(text).renames() == {"9X": "__9X"}
     p = _write(tmp_path, "taken.dbc", text)
     assert [m.name for m in load_dbc(p).db.messages] == ["_9X", "__9X"]
@@ -266,7 +270,7 @@ def test_value_tables_without_their_semicolon(tmp_path: Path) -> None:
 
 
 def test_value_statements_for_missing_signals_are_dropped(tmp_path: Path) -> None:
-    """Only a full scan finds these: the loader's quick test clears the file, cantools rejects it, n2c retries."""
+    """Only a full scan finds these: the quick test clears the file, cantools rejects it, n2c retries."""
     dialect = (HEADER + BODY + 'VAL_ 304 COUNTER 0 "a" 1 "b" ;\nVAL_ 304 CRUISE_STATE 0 "Off" 1 "CC On" ;\n'
                '\nVAL_ 999 GONE 0 "x" ;\nSIG_VALTYPE_ 316 NOPE : 1;\n')
     corrected = HEADER + BODY + 'VAL_ 304 COUNTER 0 "a" 1 "b" ;\n'
@@ -288,9 +292,11 @@ def test_strings_and_line_comments_are_never_rewritten(tmp_path: Path) -> None:
     tricky = ('first line CM_ SG_ 304 \\"x\\";\nBO_ 506855454 FAKE: 8 ECU\n SG_ 3ABC : 0|8@1+ (.5,0)\n'
               'CM_ 12 \\"y\\"\nVAL_ 304 PEDAL 0 \\"a\\"\n  .5 and 4a7MFC')
     dialect = (HEADER + BODY.replace("(0.01,0)", "(.01,0)")
-               + f'CM_ BO_ 304 "{tricky}";\n// .5 CM_ 12 "x" 3ABC VAL_ 304 PEDAL 0 "a"\nCM_ SG_ 316 KPH "a\n.5";\n')
+               + f'CM_ BO_ 304 "{tricky}";\n// .5 CM_ 12 "x" 3ABC VAL_ 304 PEDAL 0 "a"\n'
+                 'CM_ SG_ 316 KPH "a\n.5";\n')
     corrected = (HEADER + BODY
-                 + f'CM_ BO_ 304 "{tricky}";\n// .5 CM_ 12 "x" 3ABC VAL_ 304 PEDAL 0 "a"\nCM_ SG_ 316 KPH "a\n.5";\n')
+                 + f'CM_ BO_ 304 "{tricky}";\n// .5 CM_ 12 "x" 3ABC VAL_ 304 PEDAL 0 "a"\n'
+                   'CM_ SG_ 316 KPH "a\n.5";\n')
     norm = normalise_dbc(dialect)
     assert norm.text == corrected  # exactly one rewrite: the factor of PEDAL
     assert [r.line for r in norm.rewrites] == [13]
@@ -302,8 +308,10 @@ def test_strings_and_line_comments_are_never_rewritten(tmp_path: Path) -> None:
 
 
 def test_crlf_line_endings(tmp_path: Path) -> None:
-    dialect = (HEADER + BODY + 'CM_ SG_ 304 "c";\nVAL_ 316 GEAR 0 "P"\nVAL_ 304 COUNTER 0 "a" ;\n').replace("\n", "\r\n")
-    corrected = (HEADER + BODY + 'CM_ BO_ 304 "c";\nVAL_ 316 GEAR 0 "P";\nVAL_ 304 COUNTER 0 "a" ;\n').replace("\n", "\r\n")
+    dialect = (HEADER + BODY
+               + 'CM_ SG_ 304 "c";\nVAL_ 316 GEAR 0 "P"\nVAL_ 304 COUNTER 0 "a" ;\n').replace("\n", "\r\n")
+    corrected = (HEADER + BODY
+                 + 'CM_ BO_ 304 "c";\nVAL_ 316 GEAR 0 "P";\nVAL_ 304 COUNTER 0 "a" ;\n').replace("\n", "\r\n")
     assert normalise_dbc(dialect).text == corrected
     p = tmp_path / "crlf.dbc"
     p.write_bytes(dialect.encode())

@@ -40,7 +40,7 @@ SCALES = st.one_of(
 
 
 def _bits(pos: int, length: int, big: bool) -> set[int]:
-    """Physical bit ids (byte*8 + bit-in-byte, LSB=0) covered by a signal; pos = LE start or BE network start."""
+    """Physical bit ids (byte*8 + bit-in-byte, LSB=0) a signal covers; pos = LE start or BE network start."""
     if big:
         return {8 * (q // 8) + 7 - q % 8 for q in range(pos, pos + length)}
     return set(range(pos, pos + length))
@@ -66,7 +66,8 @@ def signal_spec(draw, name: str, nbits: int, taken: set[int], *, mux: bool = Fal
     scale, offset = (1, 0) if mux and draw(st.booleans()) else draw(SCALES)
     choices = None
     if draw(st.integers(0, 4)) == 0 and not is_float:
-        choices = {v: f"V{v}" for v in draw(st.sets(st.integers(0, min(2**length - 1, 20)), min_size=1, max_size=4))}
+        choices = {v: f"V{v}"
+                   for v in draw(st.sets(st.integers(0, min(2**length - 1, 20)), min_size=1, max_size=4))}
     start = 8 * (pos // 8) + 7 - pos % 8 if big else pos
     sig = Signal(
         name,
@@ -150,7 +151,7 @@ def signals_mux_root(signals: list[Signal]) -> str | None:
 
 
 def _set_field(payload: bytearray, sig: Signal, value: int) -> None:
-    """Write an unsigned field into a payload with plain Python int arithmetic (independent of the decoder)."""
+    """Write an unsigned field into a payload by plain Python int arithmetic (independent of the decoder)."""
     n = len(payload)
     value &= (1 << sig.length) - 1
     if sig.byte_order == "little_endian":
@@ -170,7 +171,8 @@ def _set_field(payload: bytearray, sig: Signal, value: int) -> None:
 def _payloads(msg: Message, rng: np.random.Generator, count: int) -> list[bytes]:
     L = msg.length
     muxers = [s for s in msg.signals if s.is_multiplexer]
-    valid = {m.name: sorted({k for s in msg.signals if s.multiplexer_signal == m.name for k in (s.multiplexer_ids or [])}
+    valid = {m.name: sorted({k for s in msg.signals if s.multiplexer_signal == m.name
+                             for k in (s.multiplexer_ids or [])}
                             | set((m.choices or {}).keys())) for m in muxers}
     out = [bytes(L), b"\xff" * L]
     for i in range(count):
@@ -240,7 +242,8 @@ def compare(db: Database, msg: Message, payloads: list[bytes], *, allow_truncate
                     f"{msg.name}.{name} payload={data.hex()} cantools={ref[name]!r} n2c={row[col]!r}")
                 compared += 1
             else:
-                assert row[col] is None, f"{msg.name}.{name} payload={data.hex()}: cantools omits it, n2c={row[col]!r}"
+                assert row[col] is None, (f"{msg.name}.{name} payload={data.hex()}: cantools omits it, "
+                                          f"n2c={row[col]!r}")
     if strict:
         assert counts.mux_unknown == mux_errors
         assert counts.cantools_undecodable == 0

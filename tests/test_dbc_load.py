@@ -93,7 +93,8 @@ def test_overlapping_signals_fall_back_to_lenient_and_still_decode(tmp_path: Pat
 def test_signal_past_dlc_decodes_from_longer_frames(tmp_path: Path) -> None:
     d = load_dbc(_write(tmp_path, "past.dbc", PAST_DLC))
     assert not d.strict and "does not fit" in d.warnings[0]
-    payloads = [bytes([i, 1, 2, 3, 4, 5, 100 + i, 7]) for i in range(10)] + [bytes([9, 9, 9, 9])] + [b"\x01\x02"]
+    payloads = ([bytes([i, 1, 2, 3, 4, 5, 100 + i, 7]) for i in range(10)] + [bytes([9, 9, 9, 9])]
+                + [b"\x01\x02"])
     res = decode_frames(_frames(512, payloads), d)
     c = res.counts["Short"]
     assert (c.frames, c.decoded, c.short, c.long, c.cantools_undecodable) == (12, 11, 1, 10, 11)

@@ -88,7 +88,8 @@ def test_scaled_counter_wraps_where_the_quality_check_expects(dbc):
     assert counter_modulus(msg.get_signal_by_name("CNT")) == 16
     assert checksum_assumed(msg.get_signal_by_name("CHK"))
     n = 50
-    frames = encode_frames(msg, {"BE12": np.arange(n) % 4096, "LE13": 7, "BE4": 3}, T0 + np.arange(n) * 10_000_000)
+    frames = encode_frames(msg, {"BE12": np.arange(n) % 4096, "LE13": 7, "BE4": 3},
+                           T0 + np.arange(n) * 10_000_000)
     counters = [msg.decode(d, decode_choices=False)["CNT"] for d in frames["data"].to_list()]
     assert counters == [(i % 16) * 0.5 for i in range(n)]  # raw 0..15, then 0 again
     rep = can_quality(frames, None, load_dbcs([str(path)]))

@@ -32,9 +32,12 @@ JUNK = ["this is not a frame", "(1700000000.000001) can0 12G#00", "(1700000000.0
 
 def _dbc(path: Path) -> Path:
     msgs = [
-        Message(0x100, "SPEED", 8, [Signal("speed", 0, 16, conversion=BaseConversion.factory(0.01, 0), unit="m/s"), Signal("gear", 16, 3)]),
+        Message(0x100, "SPEED", 8,
+                [Signal("speed", 0, 16, conversion=BaseConversion.factory(0.01, 0), unit="m/s"),
+                 Signal("gear", 16, 3)]),
         Message(0x101, "BRAKE", 4, [Signal("pressure", 7, 12, byte_order="big_endian", is_signed=True)]),
-        Message(0x18FEF100, "ENGINE", 8, [Signal("rpm", 0, 16, conversion=BaseConversion.factory(0.125, 0))], is_extended_frame=True),
+        Message(0x18FEF100, "ENGINE", 8, [Signal("rpm", 0, 16, conversion=BaseConversion.factory(0.125, 0))],
+                is_extended_frame=True),
         Message(0x300, "FDMSG", 64, [Signal("a", 0, 32), Signal("b", 480, 32, is_signed=True)], is_fd=True),
         Message(0x200, "MUXED", 8, [
             Signal("sel", 0, 4, is_multiplexer=True),
@@ -61,18 +64,20 @@ def _messages(rng: random.Random, n: int) -> list[can.Message]:
             out.append(can.Message(timestamp=t, channel=ch, arbitration_id=0x100, is_extended_id=False,
                                    is_remote_frame=True, dlc=8))
         elif r < 0.10:
-            out.append(can.Message(timestamp=t, channel=ch, arbitration_id=0x300, is_extended_id=False, is_fd=True,
-                                   data=bytes(rng.randrange(256) for _ in range(64))))
+            out.append(can.Message(timestamp=t, channel=ch, arbitration_id=0x300, is_extended_id=False,
+                                   is_fd=True, data=bytes(rng.randrange(256) for _ in range(64))))
         elif r < 0.18:
             out.append(can.Message(timestamp=t, channel=ch, arbitration_id=0x18FEF100, is_extended_id=True,
                                    data=bytes(rng.randrange(256) for _ in range(8))))
         else:
             fid = rng.choice([0x100, 0x100, 0x101, 0x200, 0x555])
-            n_bytes = {0x101: 4}.get(fid, 8) if rng.random() > 0.03 else rng.randrange(9)  # some DLC mismatches
+            # some DLC mismatches
+            n_bytes = {0x101: 4}.get(fid, 8) if rng.random() > 0.03 else rng.randrange(9)
             data = bytes(rng.randrange(256) for _ in range(n_bytes))
             if fid == 0x200:
                 data = bytes([rng.choice([1, 2, 3])]) + data[1:]
-            out.append(can.Message(timestamp=t, channel=ch, arbitration_id=fid, is_extended_id=False, data=data))
+            out.append(can.Message(timestamp=t, channel=ch, arbitration_id=fid, is_extended_id=False,
+                                   data=data))
     return out
 
 
@@ -95,7 +100,8 @@ def _write_log(path: Path, msgs: list[can.Message], rng: random.Random) -> list[
             out.append("# a comment")
         elif r < 0.012:
             out.append("")
-        if ln.endswith((" R", " T")) and rng.random() < 0.7:  # python-can writes the direction; candump does not
+        # python-can writes the direction; candump does not
+        if ln.endswith((" R", " T")) and rng.random() < 0.7:
             ln = ln[:-2]
         out.append(ln + ("\r" if rng.random() < 0.01 else ""))
     path.write_bytes(("\n".join(out) + "\n").encode())
@@ -217,7 +223,8 @@ def _assert_values_as_cantools(out: Path, expected: dict[str, pl.DataFrame]) -> 
         for col in want.columns[2:]:
             g, w = got[col].to_list(), want[col].to_list()
             bad = [i for i, (x, y) in enumerate(zip(g, w, strict=True)) if x != y or type(x) is not type(y)]
-            assert not bad, f"{name}.{col}: row {bad[0]} n2c={g[bad[0]]!r} cantools={w[bad[0]]!r} ({len(bad)} rows)"
+            assert not bad, (f"{name}.{col}: row {bad[0]} n2c={g[bad[0]]!r} cantools={w[bad[0]]!r} "
+                             f"({len(bad)} rows)")
 
 
 def test_decoded_values_are_cantools_values_frame_by_frame(recording, tmp_path, monkeypatch):
@@ -299,8 +306,9 @@ def test_bad_input_is_a_clear_error_and_writes_nothing(tmp_path, setup):
 
 
 def test_j1939_source_addresses_merge_like_the_table_path(tmp_path, monkeypatch):
-    """One PGN from several source addresses: several keys per message, merged in file order, with j1939_sa."""
-    db = Database([Message(0x18FEF100, "EEC1", 8, [Signal("rpm", 24, 16, conversion=BaseConversion.factory(0.125, 0))],
+    """One PGN, several source addresses: several keys per message, merged in file order, with j1939_sa."""
+    db = Database([Message(0x18FEF100, "EEC1", 8,
+                           [Signal("rpm", 24, 16, conversion=BaseConversion.factory(0.125, 0))],
                            is_extended_frame=True)])
     dbc = tmp_path / "j.dbc"
     dbc.write_text(db.as_dbc_string())
@@ -309,8 +317,8 @@ def test_j1939_source_addresses_merge_like_the_table_path(tmp_path, monkeypatch)
     for _ in range(3000):
         t += rng.uniform(1e-5, 1e-3)
         fid = 0x18FEF100 | rng.choice([0x00, 0x17, 0x3D]) | (rng.choice([3, 6]) << 26)  # priority, SA vary
-        msgs.append(can.Message(timestamp=t, channel="can0", arbitration_id=fid & 0x1FFFFFFF, is_extended_id=True,
-                                data=bytes(rng.randrange(256) for _ in range(8))))
+        msgs.append(can.Message(timestamp=t, channel="can0", arbitration_id=fid & 0x1FFFFFFF,
+                                is_extended_id=True, data=bytes(rng.randrange(256) for _ in range(8))))
     log = tmp_path / "j.log"
     _write_log(log, msgs, rng)
     dbcs = load_dbcs([str(dbc)])
@@ -353,7 +361,8 @@ print("ok")
 
 def test_columns_that_always_hold_a_value_are_required(setup, tmp_path):
     """t_ns, bus and signals outside any multiplexer are declared required (not nullable) in the Parquet
-    schema; multiplexed signals are nullable and do hold nulls; with allow_truncated everything may be null."""
+    schema; multiplexed signals are nullable and do hold nulls; with allow_truncated everything may be
+    null."""
     from pipeline.dbc import decode_frames
 
     d, log, bad, dbcs = setup
@@ -376,7 +385,7 @@ def test_columns_that_always_hold_a_value_are_required(setup, tmp_path):
 
 
 def test_help_imports_no_heavy_library():
-    """`n2c --help` (and argument errors) answer at once: numpy, pyarrow, polars and cantools stay unloaded."""
+    """`n2c --help` (and bad arguments) answer at once: numpy, pyarrow, polars and cantools stay unloaded."""
     import subprocess
     import sys
 
@@ -401,7 +410,8 @@ def test_decode_of_a_candump_log_imports_no_polars(tmp_path):
     import sys
 
     dbc = _dbc(tmp_path / "t.dbc")
-    lines = [f"({T0 + i * 1e-3:.6f}) can{i % 3 % 2} 100#{i % 256:02X}{(3 * i) % 256:02X}000000000000\n" for i in range(300)]
+    lines = [f"({T0 + i * 1e-3:.6f}) can{i % 3 % 2} 100#{i % 256:02X}{(3 * i) % 256:02X}000000000000\n"
+             for i in range(300)]
     log = tmp_path / "clean.log"
     log.write_text("".join(lines))
     code = f"""

@@ -94,11 +94,13 @@ def test_every_stage_declares_the_source_it_ran(repo):
     undeclared, stale = {}, {}
     for script, files in sorted(ran.items()):
         name, deps = by_script[script]
-        missing = sorted(f for f in files if not any(f == d or f.startswith(d.rstrip("/") + "/") for d in deps))
+        missing = sorted(f for f in files
+                         if not any(f == d or f.startswith(d.rstrip("/") + "/") for d in deps))
         if missing:
             undeclared[name] = missing
         code = [d for d in deps if d.startswith(("pipeline/", "stages/"))]
-        unused = sorted(d for d in code if not any(f == d or f.startswith(d.rstrip("/") + "/") for f in files))
+        unused = sorted(d for d in code
+                        if not any(f == d or f.startswith(d.rstrip("/") + "/") for f in files))
         if unused:
             stale[name] = unused
     assert not undeclared, f"stages ran source files dvc.yaml does not list as their deps: {undeclared}"
@@ -131,13 +133,14 @@ def _git_state(repo: Path) -> tuple[str, dict[str, str]]:
 
     status = _run(repo, "git", "status", "--porcelain").stdout
     files = _run(repo, "git", "ls-files", "-z").stdout.split("\0")
-    return status, {f: hashlib.sha256((repo / f).read_bytes()).hexdigest() for f in files if f and (repo / f).is_file()}
+    return status, {f: hashlib.sha256((repo / f).read_bytes()).hexdigest()
+                    for f in files if f and (repo / f).is_file()}
 
 
 @pytest.fixture(scope="module")
 def user_repo(repo, tmp_path_factory) -> dict:
-    """A copy of the built repo where a user adds a vehicle (dbc/mycar/), a dataset and two drives of their own
-    with `n2c dataset add` / `n2c drive add`, commits, and runs `dvc repro`."""
+    """A copy of the built repo where a user adds a vehicle (dbc/mycar/), a dataset and two drives of their
+    own with `n2c dataset add` / `n2c drive add`, commits, and runs `dvc repro`."""
     dst = tmp_path_factory.mktemp("user") / "n2c"
     shutil.copytree(repo, dst, symlinks=True)
     shutil.copytree(dst / "dbc/kia_soul_ev", dst / "dbc/mycar")
@@ -187,7 +190,8 @@ def test_user_dataset_stages_ran_and_queries_keep_datasets_apart(user_repo):
         assert f"Running stage '{stage}'" in out
     heights = {}
     for part in sorted((repo / "data/timeline").glob("*/drive=*/part.parquet")):
-        heights[(part.parents[1].name, part.parent.name.removeprefix("drive="))] = pl.read_parquet(part).height
+        heights[(part.parents[1].name,
+                 part.parent.name.removeprefix("drive="))] = pl.read_parquet(part).height
     assert ("mycar", "test_01") in heights and ("kia", "test_01") in heights
     csv = _run(repo, "n2c", "query", "--format", "csv",
                "SELECT dataset, drive, count(*) AS n FROM timeline GROUP BY ALL ORDER BY ALL").stdout
@@ -226,7 +230,8 @@ def test_a_drive_without_its_log_fails_clearly_and_changes_nothing(user_repo, tm
     shutil.copytree(bad, repo / "data/raw/mycar/no_log")
     p = (repo / "params.yaml").read_text()
     assert p.count("drives: [road_01, test_01]") == 1
-    (repo / "params.yaml").write_text(p.replace("drives: [road_01, test_01]", "drives: [road_01, test_01, no_log]"))
+    (repo / "params.yaml").write_text(p.replace("drives: [road_01, test_01]",
+                                                "drives: [road_01, test_01, no_log]"))
     _run(repo, "n2c", "dataset", "sync")
     _run(repo, "git", "add", "-A")
     _run(repo, "git", "-c", "user.email=e2e@n2c", "-c", "user.name=e2e", "commit", "-qm", "bad drive")
@@ -236,4 +241,5 @@ def test_a_drive_without_its_log_fails_clearly_and_changes_nothing(user_repo, tm
     assert "data/raw/mycar/no_log/can.log: no CAN log in this drive" in proc.stdout + proc.stderr
     assert _git_state(repo) == state
     assert _tree_digest(repo / "data/raw/mycar/road_01") == {
-        k.removeprefix("mycar/road_01/"): v for k, v in user_repo["before"].items() if k.startswith("mycar/road_01/")}
+        k.removeprefix("mycar/road_01/"): v
+        for k, v in user_repo["before"].items() if k.startswith("mycar/road_01/")}

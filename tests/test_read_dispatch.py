@@ -227,7 +227,8 @@ def test_the_frames_package_has_no_import_cycle():
                 targets = [a.name for a in node.names]
             else:
                 continue
-            deps |= {t.rsplit(".", 1)[-1] for t in targets if t.startswith("pipeline.frames.")} & modules.keys()
+            deps |= ({t.rsplit(".", 1)[-1] for t in targets if t.startswith("pipeline.frames.")}
+                     & modules.keys())
         graph[name] = deps - {name}
 
     def reachable(start: str) -> set[str]:

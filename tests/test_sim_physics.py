@@ -1,4 +1,4 @@
-"""The KIA Soul EV model against physics solved independently in the tests (force balances, bicycle geometry)."""
+"""The KIA Soul EV model against physics solved independently here (force balances, bicycle geometry)."""
 
 from __future__ import annotations
 
@@ -21,7 +21,7 @@ def _circle_fit(x: np.ndarray, y: np.ndarray) -> float:
 
 
 def _drive_at(veh: SimVehicle, v_set: float, swa: float, seconds: float) -> tuple[np.ndarray, np.ndarray]:
-    """Hold speed with a P controller on the pedal (test-side, not the driver) at a fixed steering-wheel angle."""
+    """Hold speed with a pedal P controller (test-side, not the driver) at a fixed steering-wheel angle."""
     xs, ys = [], []
     n = int(seconds / DT)
     for k in range(n):
@@ -40,7 +40,8 @@ def _drive_at(veh: SimVehicle, v_set: float, swa: float, seconds: float) -> tupl
 def test_constant_pedal_reaches_the_force_balance_terminal_speed(pedal: float, overrides: dict) -> None:
     p = VehicleParams.from_dict(overrides)
     rho, cd, area = p.air_density_kgpm3, p.drag_coefficient, p.frontal_area_m2
-    m, crr, r_w, g_r, eta = p.total_mass_kg, p.rolling_resistance, p.wheel_radius_m, p.gear_ratio, p.driveline_efficiency
+    m, crr, r_w, g_r, eta = (p.total_mass_kg, p.rolling_resistance, p.wheel_radius_m, p.gear_ratio,
+                             p.driveline_efficiency)
 
     def net_force(v: float) -> float:  # traction (pedal share of min(T_peak, P / omega)) minus resistances
         omega = v * g_r / r_w
@@ -62,7 +63,8 @@ def test_creep_speed_balances_creep_torque_and_resistance() -> None:
     c_aero = 0.5 * p.air_density_kgpm3 * p.drag_coefficient * p.frontal_area_m2
 
     def net(v: float) -> float:
-        return p.creep_torque_nm * (1 - v / p.creep_speed_mps) * k - p.rolling_resistance * p.total_mass_kg * GRAVITY_MPS2 - c_aero * v * v
+        return (p.creep_torque_nm * (1 - v / p.creep_speed_mps) * k
+                - p.rolling_resistance * p.total_mass_kg * GRAVITY_MPS2 - c_aero * v * v)
 
     v_creep = brentq(net, 0.0, p.creep_speed_mps)
     veh = SimVehicle(p)
@@ -184,9 +186,11 @@ def test_column_torque_balances_assist_self_aligning_moment_and_centring() -> No
     assert abs(veh.theta_dot) < 1e-4 and veh.theta > 0  # positive torque steers left and settles
     v = veh.vx
     delta = veh.theta / p.steering_ratio
-    # steady state: front axle carries b/L of the lateral force m*a_y; moment trail*F_yf reaches the wheel / ratio
+    # steady state: front axle carries b/L of the lateral force m*a_y;
+    # moment trail*F_yf reaches the wheel / ratio
     f_yf = p.total_mass_kg * (p.wheelbase_m - p.cg_to_front_axle_m) / p.wheelbase_m * veh.ay / math.cos(delta)
-    assist_gain = p.assist_gain_highway + (p.assist_gain_park - p.assist_gain_highway) / (1 + (v / p.assist_speed_mps) ** 2)
+    assist_gain = (p.assist_gain_highway
+                   + (p.assist_gain_park - p.assist_gain_highway) / (1 + (v / p.assist_speed_mps) ** 2))
     resisting = p.trail_m * f_yf / p.steering_ratio + p.centring_stiffness_nmpr * veh.theta
     assert (1 + assist_gain) * torque == pytest.approx(resisting, rel=1e-2)
 
@@ -205,8 +209,9 @@ def test_parking_steering_is_heavy_and_speed_makes_it_light() -> None:
 
 def test_vehicle_constants_from_dict_and_yaml_spellings() -> None:
     p = VehicleParams.from_dict({
-        "mass_kg": 1600, "motor_peak_power_w": 80000.0, "final_drive_ratio": 8.0, "brake_decel_per_pa": 1.0e-6,
-        "max_brake_decel_mps2": 9.0, "max_steering_wheel_angle_rad": 8.22, "cg_height_m": 0.55,
+        "mass_kg": 1600, "motor_peak_power_w": 80000.0, "final_drive_ratio": 8.0,
+        "brake_decel_per_pa": 1.0e-6, "max_brake_decel_mps2": 9.0, "max_steering_wheel_angle_rad": 8.22,
+        "cg_height_m": 0.55,
     })
     assert p.mass_kg == 1600.0 and p.motor_power_w == 80000.0 and p.gear_ratio == 8.0
     assert p.brake_gain_n_per_pa == pytest.approx(1.0e-6 * (1600.0 + p.rotating_mass_kg))

@@ -71,7 +71,8 @@ def test_files_and_start_time(drive):
         ("E_EMS11", "Accel_Pedal_Pos", "throttle", 254.0),
     ],
 )
-def test_decoded_log_reproduces_truth_within_quantisation(drive, decoded, message, signal, truth_col, to_dbc_unit):
+def test_decoded_log_reproduces_truth_within_quantisation(drive, decoded, message, signal, truth_col,
+                                                          to_dbc_unit):
     truth = pl.read_parquet(drive[0] / "truth.parquet")
     table = decoded[2].tables[message]
     sig = DB.get_message_by_name(message).get_signal_by_name(signal)
@@ -141,7 +142,8 @@ def test_same_seed_gives_identical_files(drive, tmp_path):
     again = tmp_path / "d1"
     simulate_and_record("d1", SPEC, VEHICLE, REC, again, dataset="kia")
     for p in sorted(drive[0].iterdir()):
-        assert hashlib.sha256(p.read_bytes()).hexdigest() == hashlib.sha256((again / p.name).read_bytes()).hexdigest(), p.name
+        assert (hashlib.sha256(p.read_bytes()).hexdigest()
+                == hashlib.sha256((again / p.name).read_bytes()).hexdigest()), p.name
 
 
 def test_timeline_matches_truth_within_quantisation_plus_interpolation(drive, tmp_path):
@@ -184,13 +186,15 @@ def test_quality_report_counts_exactly_the_injected_drops(tmp_path):
     from pipeline.quality import can_quality
 
     rec = RecordingParams(camera={"width": 32, "height": 16}, drop_rate=0.01, corrupt_rate=0.0)
-    spec = DriveSpec(scenario="test", seed=3, duration_s=30.0, start_utc="2021-03-04T05:06:07Z", length_m=600.0)
+    spec = DriveSpec(scenario="test", seed=3, duration_s=30.0, start_utc="2021-03-04T05:06:07Z",
+                     length_m=600.0)
     meta = simulate_and_record("q", spec, VEHICLE, rec, tmp_path / "q", dataset="kia")
     frames, report = read_frames(tmp_path / "q" / "can.log")
     q = can_quality(frames, report, {"*": DB})
     lost = {f"{r['bus']}:{r['id']:03X}": r["counter"]["frames_lost"] for r in q["ids"] if r["counter"]}
     injected = meta["can"]["dropped_per_id"]
-    # every message with a rolling counter (SAS11, ESP12, MDPS12) shows exactly the frames the recorder dropped
+    # every message with a rolling counter (SAS11, ESP12, MDPS12) shows exactly the frames the recorder
+    # dropped
     assert set(lost) == {"can0:2B0", "can0:220", "can0:251"}
     assert all(lost[k] == injected.get(k, 0) for k in lost), (lost, injected)
     assert sum(lost.values()) > 0

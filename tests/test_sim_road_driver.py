@@ -52,7 +52,8 @@ def test_road_geometry_is_a_consistent_curvature_continuous_centre_line(roads, s
     assert np.median(err) < 1e-12 and np.max(err) <= sharpest * ds / 4
     # each chord points along the mean heading over its interval, h_i + ds (k_i / 3 + k_(i+1) / 6)
     k = r.curvature_1pm
-    err = np.abs(np.arctan2(np.diff(r.y_m), np.diff(r.x_m)) - (r.heading_rad[:-1] + ds * (k[:-1] / 3 + k[1:] / 6)))
+    err = np.abs(np.arctan2(np.diff(r.y_m), np.diff(r.x_m))
+                 - (r.heading_rad[:-1] + ds * (k[:-1] / 3 + k[1:] / 6)))
     assert np.median(err) < 1e-9 and np.max(err) < 1e-3
     # curvature is continuous (clothoids, no jumps) and within the configured radii
     assert np.max(np.abs(np.diff(r.curvature_1pm))) / ds <= sharpest + 1e-9

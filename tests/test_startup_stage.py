@@ -38,10 +38,12 @@ def test_stage_process_starts_without_python_can_asammdf_pandas(script, tmp_path
                          cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300, check=False)
     errors = [line for line in run.stderr.splitlines() if not line.startswith("import time:")]
     # it stopped where it first read the parameters, after all its module-level imports
-    assert run.returncode == 1 and any(f"n2c stage {script.stem}" in e and str(absent) in e for e in errors), errors
+    assert run.returncode == 1 and any(f"n2c stage {script.stem}" in e and str(absent) in e
+                                       for e in errors), errors
     imported = _imported(run.stderr)
     assert "pipeline._startup" in imported and "yaml" in imported
-    assert not [m for m in KEPT_OUT if m in imported], f"{script.name} imported {[m for m in KEPT_OUT if m in imported]}"
+    assert not [m for m in KEPT_OUT if m in imported], (
+        f"{script.name} imported {[m for m in KEPT_OUT if m in imported]}")
 
 
 def test_a_stage_process_that_parses_a_dbc_still_loads_no_python_can(tmp_path):

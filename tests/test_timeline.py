@@ -395,7 +395,8 @@ def test_units_travel_into_parquet_metadata(tmp_path):
     df, rep = T.build_timeline(drive_channels(rng, duration_s=2.0), veh, rate_hz=50)
     path = T.write_timeline(df, tmp_path / "drive=a" / "part.parquet", report=rep, vehicle=veh)
     units = T.read_units(path)
-    assert units["speed_mps"] == "m/s" and units["t_ns"].startswith("ns") and units["yaw_rate_radps"] == "rad/s"
+    assert (units["speed_mps"] == "m/s" and units["t_ns"].startswith("ns")
+            and units["yaw_rate_radps"] == "rad/s")
     schema = pq.read_schema(path)
     assert schema.field("steer_rad").metadata[b"unit"].startswith(b"rad")
     assert not list(tmp_path.rglob("*.tmp"))

@@ -42,7 +42,8 @@ def _candump(n: int) -> bytes:
 def _gvret(n: int) -> bytes:
     rows = ["Time Stamp,ID,Extended,Dir,Bus,LEN,D1,D2,D3,D4,D5,D6,D7,D8"]
     rows += [
-        f"{round(m.timestamp * 1e6)},{m.arbitration_id:08X},false,Rx,0,8," + ",".join(f"{b:02X}" for b in m.data)
+        f"{round(m.timestamp * 1e6)},{m.arbitration_id:08X},false,Rx,0,8,"
+        + ",".join(f"{b:02X}" for b in m.data)
         for m in _messages(n)
     ]
     return ("\n".join(rows) + "\n").encode()
@@ -111,7 +112,8 @@ def test_a_corrupt_stream_keeps_what_came_before_the_damage(tmp_path):
     path = _write(tmp_path / "bad.csv.gz", comp + bytes(64) + gzip.compress(data[half:], mtime=0))
     frames, report = read_frames(path)
     corrupt = [n for n in report.notes if n.startswith("gzip stream is corrupt")]
-    assert len(corrupt) == 1 and corrupt[0].startswith(f"gzip stream is corrupt near compressed byte {len(comp)} (")
+    assert len(corrupt) == 1 and corrupt[0].startswith(
+        f"gzip stream is corrupt near compressed byte {len(comp)} (")
     assert corrupt[0].endswith("): everything before that point was read")
     assert frames.equals(first) and 0 < frames.height < whole.height
     both = _write(tmp_path / "two.csv.gz", comp + gzip.compress(data[half:], mtime=0))  # cat a.gz b.gz

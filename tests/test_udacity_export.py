@@ -50,7 +50,8 @@ BAGDUMP_HEADERS = {
 def sim():
     vehicle = load_vehicle(REPO / "dbc" / "lincoln_mkz" / "vehicle.yaml")
     road = generate_road("train", seed=7, length_m=400.0)
-    return simulate_drive(road, VehicleParams.from_dict(vehicle.constants), "normal", duration_s=DURATION_S, seed=3)
+    return simulate_drive(road, VehicleParams.from_dict(vehicle.constants), "normal", duration_s=DURATION_S,
+                          seed=3)
 
 
 @pytest.fixture(scope="module")
@@ -176,7 +177,8 @@ def test_interpolated_equals_independent_numpy_interpolation(export):
     ref = t[0]
 
     def expect(ts, v):
-        e = np.interp((t - ref).astype(float), (ts - ref).astype(float), v)  # holds the last value after the end
+        # holds the last value after the end
+        e = np.interp((t - ref).astype(float), (ts - ref).astype(float), v)
         e[t < ts[0]] = 0.0  # bagdump: fillna(0.0) before the first sample
         return e
 
@@ -201,7 +203,8 @@ def test_steering_values_are_the_truth_at_their_timestamps(sim, export):
         assert err.max() <= step / 2 + 1e-6 * (1 + np.abs(truth).max()), col  # half a count + float32
 
 
-PEDAL_TOL = 1.5 / PEDAL_STEPS + 1e-7  # counts start at the first count >= 0.15: <= 0.75 + 0.5 count off the nominal map
+# counts start at the first count >= 0.15: <= 0.75 + 0.5 count off the nominal map
+PEDAL_TOL = 1.5 / PEDAL_STEPS + 1e-7
 
 
 def test_pedal_mapping(sim, export):
@@ -253,8 +256,10 @@ def test_same_seed_gives_identical_bytes_and_replaces_atomically(sim, export, tm
 
 
 def test_another_seed_changes_the_stamps(sim, tmp_path):
-    a = write_udacity_drive(sim, tmp_path / "a", camera=CameraParams(width=32, height=24), seed=1, camera_hz=2.0)
-    b = write_udacity_drive(sim, tmp_path / "b", camera=CameraParams(width=32, height=24), seed=2, camera_hz=2.0)
+    a = write_udacity_drive(sim, tmp_path / "a", camera=CameraParams(width=32, height=24), seed=1,
+                            camera_hz=2.0)
+    b = write_udacity_drive(sim, tmp_path / "b", camera=CameraParams(width=32, height=24), seed=2,
+                            camera_hz=2.0)
     assert a["steering"]["rows"] > 0 and b["camera"]["rows"] == 40
     assert (tmp_path / "a" / "steering.csv").read_bytes() != (tmp_path / "b" / "steering.csv").read_bytes()
 

@@ -84,8 +84,10 @@ def test_real_steering_csv_onto_the_timeline(real_drive, vehicle):
     assert (g % P_NS == 0).all() and (np.diff(g) == P_NS).all()
     assert 0 <= g[0] - t[0] < P_NS and 0 <= t[-1] - g[-1] < P_NS  # the whole span, no extrapolation
     rel = lambda x: (x - t[0]).astype(np.float64)  # noqa: E731
-    np.testing.assert_allclose(df["steer_rad"].to_numpy(), np.interp(rel(g), rel(t), v[:, 0]), rtol=0, atol=1e-12)
-    np.testing.assert_allclose(df["speed_mps"].to_numpy(), np.interp(rel(g), rel(t), v[:, 2]), rtol=0, atol=1e-11)
+    np.testing.assert_allclose(df["steer_rad"].to_numpy(), np.interp(rel(g), rel(t), v[:, 0]),
+                               rtol=0, atol=1e-12)
+    np.testing.assert_allclose(df["speed_mps"].to_numpy(), np.interp(rel(g), rel(t), v[:, 2]),
+                               rtol=0, atol=1e-11)
     np.testing.assert_allclose(df["torque"].to_numpy(), np.interp(rel(g), rel(t), v[:, 1]) / 8.0, atol=1e-12)
     assert df["segment"].unique().to_list() == [0]
     for c in ("throttle", "brake", "wheel_speed_fl_mps", "wheel_speed_rr_mps", "frame", "x_m", "yaw_rad"):
@@ -108,7 +110,8 @@ def test_corrupt_rows_are_skipped_with_their_line_numbers(real_drive, vehicle):
     _, frep = read_udacity_csv(f, {"timestamp": "int", "angle": "float"})
     assert (frep.rows, frep.rows_used, frep.bad_lines) == (3000, 2997, [100, 200, 300])
     assert df.height > 0
-    with pytest.raises(UdacityFormatError, match=r"steering\.csv:100: cannot parse '1479426203,abc,0.1,25.0'"):
+    with pytest.raises(UdacityFormatError,
+                       match=r"steering\.csv:100: cannot parse '1479426203,abc,0.1,25.0'"):
         udacity_timeline(real_drive, vehicle, rate_hz=RATE_HZ, bad_rows="error")
 
 
@@ -137,7 +140,8 @@ def test_older_exports_with_seq_and_latitude_columns(tmp_path, vehicle):
     lat = 37.4 + np.arange(4) * 1e-4  # due north, ~11.1 m per fix
     with open(tmp_path / "gps.csv", "w") as fh:
         fh.write("seq,timestamp,latitude,longitude\n")
-        fh.writelines(f"{i},{ti},{float(la)!r},-122.1\n" for i, (ti, la) in enumerate(zip(tg, lat, strict=True)))
+        fh.writelines(f"{i},{ti},{float(la)!r},-122.1\n"
+                      for i, (ti, la) in enumerate(zip(tg, lat, strict=True)))
     drive = read_udacity_drive(tmp_path, vehicle)
     assert drive.origin == (37.4, -122.1, 0.0)
     np.testing.assert_allclose(drive.pose[1], 0.0, atol=1e-6)
@@ -163,8 +167,10 @@ def test_geodesy_against_known_points_and_round_trip():
     back = geodetic_to_enu(lat, lon, alt, origin)
     np.testing.assert_allclose(back, np.stack([e, n, u], axis=1), atol=1e-6)
     # one degree of latitude at 37.4 N is 110.99 km of meridian arc; a point on the same parallel lies
-    # x = N cos(lat) dlon east and, the parallel curving poleward in the tangent plane, x^2 tan(lat) / 2N north
-    enu = geodetic_to_enu(np.array([38.3995, 37.3995]), np.array([-122.108, -122.0]), np.array([12.0, 12.0]), origin)
+    # x = N cos(lat) dlon east and, the parallel curving poleward in the tangent plane, x^2 tan(lat) / 2N
+    # north
+    enu = geodetic_to_enu(np.array([38.3995, 37.3995]), np.array([-122.108, -122.0]), np.array([12.0, 12.0]),
+                          origin)
     assert enu[0, 1] == pytest.approx(110_990, rel=1e-4)
     phi = math.radians(origin[0])
     n_rad = WGS84_A_M / math.sqrt(1 - WGS84_F * (2 - WGS84_F) * math.sin(phi) ** 2)
@@ -230,8 +236,8 @@ def test_round_trip_pedals(roundtrip):
     assert np.abs(df["throttle"].to_numpy() - thr).max() <= bound
     brk = np.clip(truth_at(sim, "brake_pressure_pa", g) / BRAKE_FULL_PEDAL_PA, 0, 1)
     span = BRAKE_PEDAL_RANGE[1] - BRAKE_PEDAL_RANGE[0]
-    bound = (1.5 / PEDAL_STEPS + 1e-7) / span + interp_bound(sim, "brake_pressure_pa", max_gap(out, "brake.csv")) \
-        / BRAKE_FULL_PEDAL_PA
+    bound = ((1.5 / PEDAL_STEPS + 1e-7) / span
+             + interp_bound(sim, "brake_pressure_pa", max_gap(out, "brake.csv")) / BRAKE_FULL_PEDAL_PA)
     assert np.abs(df["brake"].to_numpy() - brk).max() <= bound
     assert df["brake"].max() > 0.05 and df["throttle"].max() > 0.1
     assert rep.clipped["throttle"] == 0 and rep.clipped["brake"] == 0  # exported pedals stay inside the range
@@ -262,7 +268,8 @@ def test_round_trip_pose(roundtrip):
     ay = np.diff(sim.truth["y_m"].to_numpy(), 2) / 1e-4
     gap_s = np.diff(tg).max() / 1e9
     bound = np.hypot(ax, ay).max() * gap_s**2 / 8 + 0.05
-    err = np.hypot(x[known] - (truth_at(sim, "x_m", g[known]) - x0), y[known] - (truth_at(sim, "y_m", g[known]) - y0))
+    err = np.hypot(x[known] - (truth_at(sim, "x_m", g[known]) - x0),
+                   y[known] - (truth_at(sim, "y_m", g[known]) - y0))
     assert err.max() <= bound, (err.max(), bound)
     yaw = df["yaw_rad"].to_numpy()
     moving = ~np.isnan(yaw) & (truth_at(sim, "speed_mps", g) > 3.0)
@@ -289,7 +296,8 @@ def test_frames_to_shards_with_a_deleted_and_a_truncated_jpeg(roundtrip, tmp_pat
     index, rep = udacity_frames(drive, tmp_path / "shards", shard_frames=64)
     assert (rep["frames_expected"], rep["frames_decoded"], rep["dropped"]) == (n, n - 2, 2)
     assert rep["dropped_ranges"] == [[gone, gone], [cut, cut]]
-    assert [(d["frame"], d["reason"]) for d in rep["dropped_frames"]] == [(gone, "missing"), (cut, "truncated")]
+    assert ([(d["frame"], d["reason"]) for d in rep["dropped_frames"]]
+            == [(gone, "missing"), (cut, "truncated")])
     vq = video_quality(rep)
     assert vq["dropped"] == 2 and vq["dropped_ranges"] == [[gone, gone], [cut, cut]]
     assert vq["decoded_fraction"] == pytest.approx((n - 2) / n) and vq["size"] == [64, 48]

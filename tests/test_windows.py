@@ -40,7 +40,8 @@ def brute_starts(df: pl.DataFrame, length: int, stride: int) -> list[int]:
     seg = df["segment"].to_list()
     drive = df["drive"].to_list() if "drive" in df.columns else [None] * df.height
     rows = df.select(COLS).rows()
-    valid = [s is not None and all(v is not None and np.isfinite(v) for v in r) for s, r in zip(seg, rows, strict=True)]
+    valid = [s is not None and all(v is not None and np.isfinite(v) for v in r)
+             for s, r in zip(seg, rows, strict=True)]
     n = df.height
     linked = [False] + [valid[i] and valid[i - 1] and seg[i] == seg[i - 1] and t[i] - t[i - 1] == STEP
                         and drive[i] == drive[i - 1] for i in range(1, n)]
@@ -89,8 +90,10 @@ def test_windows_table_holds_exactly_the_source_rows():
     for i in (0, starts.size // 2, starts.size - 1):
         s = int(starts[i])
         src = df.slice(s, 20)
-        np.testing.assert_array_equal(X[i], src.select("speed_mps", "steer_rad").to_numpy().astype(np.float32))
-        np.testing.assert_array_equal(Y[i], src.select("throttle", "brake", "torque").to_numpy().astype(np.float32))
+        np.testing.assert_array_equal(
+            X[i], src.select("speed_mps", "steer_rad").to_numpy().astype(np.float32))
+        np.testing.assert_array_equal(
+            Y[i], src.select("throttle", "brake", "torque").to_numpy().astype(np.float32))
         assert wt["t0_ns"][i] == df["t_ns"][s] and wt["segment"][i] == df["segment"][s]
     empty = W.windows_table(df, np.empty(0, np.int64), drive="d7", length=20)
     assert empty.height == 0 and empty.schema == wt.schema
@@ -134,7 +137,8 @@ def test_files_norm_and_loaders_end_to_end(tmp_path, drive_timelines):
     train, test = W.select_drives(all_w, train_d), W.select_drives(all_w, test_d)
     norm = F.fit_norm(train)
     paths = W.write_windows(train, test, norm, tmp_path / "win", meta={"stride": 3, "rate_hz": 50})
-    assert sorted(p.name for p in (tmp_path / "win").iterdir()) == ["norm.json", "test.parquet", "train.parquet"]
+    assert (sorted(p.name for p in (tmp_path / "win").iterdir())
+            == ["norm.json", "test.parquet", "train.parquet"])
     meta = W.read_windows_meta(paths["train"])
     assert meta["inputs"] == ["speed_mps", "steer_rad"] and meta["timesteps"] == L and meta["stride"] == 3
     assert meta["drives"] == ["d0", "d1"] and W.read_windows_meta(paths["test"])["drives"] == ["d2"]
@@ -154,7 +158,8 @@ def test_files_norm_and_loaders_end_to_end(tmp_path, drive_timelines):
         assert saved["inputs"][name]["mean"] == pytest.approx(col.mean(), rel=1e-12)
         assert saved["inputs"][name]["std"] == pytest.approx(col.std(), rel=1e-12)
     for k, name in enumerate(("throttle", "brake", "torque")):
-        assert saved["targets"][name]["mean"] == pytest.approx(y_raw[..., k].astype(np.float64).mean(), rel=1e-12)
+        assert saved["targets"][name]["mean"] == pytest.approx(y_raw[..., k].astype(np.float64).mean(),
+                                                               rel=1e-12)
     # windows of d1 respect its injected gap: none spans it
     d1 = W.select_drives(train, ["d1"])
     t0 = d1["t0_ns"].to_numpy()

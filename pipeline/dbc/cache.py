@@ -1,4 +1,4 @@
-"""A cache of compiled DBCs, so a decode needs neither cantools' import nor its DBC parser once a DBC is known.
+"""A cache of compiled DBCs: a decode needs neither cantools' import nor its DBC parser once a DBC is known.
 
 Loading a DBC with cantools (the import, then the parse) costs ~0.1 s for the KIA DBC and seconds for
 the large public ones; a short `n2c decode` would spend most of its time there. What the decoder needs of
@@ -78,12 +78,14 @@ def _cantools_release() -> str:
         return "cantools: not installed"
     pkg = Path(spec.origin).resolve().parent
     try:
-        infos = sorted(n for n in os.listdir(pkg.parent) if n.startswith("cantools-") and n.endswith(".dist-info"))
+        infos = sorted(n for n in os.listdir(pkg.parent)
+                       if n.startswith("cantools-") and n.endswith(".dist-info"))
     except OSError:
         infos = []
     if infos:
         return f"{pkg} {infos[-1]}"
-    return f"{pkg} {os.stat(spec.origin).st_mtime_ns}"  # a source checkout: its __init__.py's modification time
+    # a source checkout: its __init__.py's modification time
+    return f"{pkg} {os.stat(spec.origin).st_mtime_ns}"
 
 
 def cache_key(raw: bytes, path: str, encoding: str | None, normalised: str | None = None) -> str | None:
@@ -126,7 +128,7 @@ def load(key: str) -> CachedDbc | None:
 
 
 def store(key: str, entry: CachedDbc) -> bool:
-    """Write an entry atomically; False (nothing written) if the cache is off or its directory is not writable."""
+    """Write an entry atomically; False (nothing written) if the cache is off or its directory unwritable."""
     root = cache_dir()
     if root is None:
         return False

@@ -1,4 +1,4 @@
-"""Decode a frames table into one table per DBC message (Arrow, polars on demand), vectorised, with cantools' exact values.
+"""Decode a frames table into one table per DBC message (Arrow, polars on demand), vectorised, cantools-exact.
 
 Frames are grouped by (bus, id, extended); each message's payloads become a uint8 matrix [n, width] and
 every signal is pulled out with uint64 bit arithmetic over whole columns (a Python loop runs per message
@@ -11,7 +11,8 @@ always counted:
 
 * payload shorter than the DBC length: dropped (cantools raises), or with ``allow_truncated=True`` decoded
   like ``decode_message(..., allow_truncated=True)``: signals not fully inside the payload are null;
-* payload longer than the DBC length (DLC mismatch): decoded from the first ``length`` bytes, as cantools does;
+* payload longer than the DBC length (DLC mismatch): decoded from the first ``length`` bytes, as
+  cantools does;
 * multiplexer value that selects no branch (cantools raises): the row is kept, the branch's signals are null;
 * message cantools cannot unpack (DBC loaded with strict=False, overlapping or oversize signals): each signal
   is read at its declared bit position (bytes past the payload give null).
@@ -131,7 +132,7 @@ def _unknown_table(rows: list[tuple[str, int, bool, int]]) -> pl.DataFrame:
     return pl.DataFrame(rows, schema=schema, orient="row")
 
 
-# ---------------------------------------------------------------------------------------------- bit extraction
+# --------------------------------------------------------------------------------------------- bit extraction
 
 
 class _Windows:
@@ -148,7 +149,8 @@ class _Windows:
         key = (b0, big)
         w = self._cache.get(key)
         if w is None:
-            # 8 bytes per row, read as one (possibly unaligned) big/little-endian word, copied to native uint64.
+            # 8 bytes per row, read as one (possibly unaligned) big/little-endian word,
+            # copied to native uint64.
             w = self.mat[:, b0 : b0 + 8].view(">u8" if big else "<u8")[:, 0].astype(_U64)
             self._cache[key] = w
         return w
@@ -191,7 +193,7 @@ def _wrap_u64(x: int) -> np.uint64:
 
 
 def scale_values(s: SignalPlan, raw: np.ndarray) -> np.ndarray:
-    """Apply cantools' conversion exactly: same operation order and operand types as Python's `raw*scale+offset`.
+    """Apply cantools' conversion exactly: same operation order and types as Python's `raw*scale+offset`.
 
     Returns int64/uint64/float64, or an object array of Python ints/floats where 64-bit numpy cannot be exact.
     """
@@ -253,7 +255,8 @@ def _and(a: np.ndarray | None, b: np.ndarray | None) -> np.ndarray | None:
 class _Presence:
     """Where each signal of a message is decoded, filled in by walking its multiplex tree (_walk)."""
 
-    def __init__(self, n: int, signals: int, values: list[np.ndarray], avail: list[np.ndarray | None]) -> None:
+    def __init__(self, n: int, signals: int, values: list[np.ndarray],
+                 avail: list[np.ndarray | None]) -> None:
         self.values, self.avail = values, avail
         self.everywhere = np.ones(n, dtype=bool)
         self.present: list[np.ndarray | None] = [None] * signals  # rows where the signal is decoded
@@ -290,8 +293,9 @@ def _walk(node: CodecPlan, reach: np.ndarray | None, st: _Presence) -> None:
             _walk(child, sel if mreach is None else (mreach & sel), st)
 
 
-def decode_matrix(plan: MessagePlan, mat: np.ndarray, nbytes: np.ndarray) -> tuple[dict[str, Any], dict[str, int]]:
-    """Decode all rows of a payload matrix [n, plan.width]: column -> values (numpy/arrow, nulls where absent).
+def decode_matrix(plan: MessagePlan, mat: np.ndarray,
+                  nbytes: np.ndarray) -> tuple[dict[str, Any], dict[str, int]]:
+    """Decode all rows of a payload matrix [n, plan.width]: column -> values (numpy/arrow, null where absent).
 
     `nbytes` holds each frame's real payload length; signals whose bits lie past it are null.
     Also returns per-frame counts: 'mux_unknown' and 'cantools_undecodable'.
@@ -330,11 +334,11 @@ def _to_arrow(s: SignalPlan, v: np.ndarray, null_mask: np.ndarray | None) -> pa.
     return arrow_from_numpy(v, valid=None if null_mask is None else ~null_mask)
 
 
-# ---------------------------------------------------------------------------------------------- payload matrix
+# --------------------------------------------------------------------------------------------- payload matrix
 
 
 def payload_buffers(data: pl.Series) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(starts, ends, values) of a binary column: byte offsets into one uint8 buffer; a null payload is empty."""
+    """(starts, ends, values) of a binary column: byte offsets into one uint8 buffer; nulls are empty."""
     arr = data.rechunk().to_arrow(compat_level=pl.CompatLevel.oldest())  # large_binary, converted by polars
     if isinstance(arr, pa.ChunkedArray):
         arr = arr.chunk(0) if arr.num_chunks == 1 else pa.concat_arrays(arr.chunks)
@@ -437,14 +441,16 @@ class _Resolver:
 # ---------------------------------------------------------------------------------------------- decode
 
 
-_REQUIRED = (("t_ns", "Int64"), ("bus", "String"), ("id", "UInt32"), ("extended", "Boolean"), ("data", "Binary"))
+_REQUIRED = (("t_ns", "Int64"), ("bus", "String"), ("id", "UInt32"), ("extended", "Boolean"),
+             ("data", "Binary"))
 
 
 def _prepare(frames: pl.DataFrame) -> pl.DataFrame:
     missing = [c for c, _ in _REQUIRED if c not in frames.columns]
     if missing:
         raise ValueError(f"frames table lacks columns {missing} (see pipeline.frames.schema)")
-    f = frames.select([pl.col(c).cast(getattr(pl, t)) for c, t in _REQUIRED]).with_columns(pl.col("bus").fill_null(""))
+    f = (frames.select([pl.col(c).cast(getattr(pl, t)) for c, t in _REQUIRED])
+         .with_columns(pl.col("bus").fill_null("")))
     nulls = {c: f[c].null_count() for c in ("t_ns", "id", "extended")}
     if any(nulls.values()):
         raise ValueError(f"frames table has null values in {nulls} (the frames contract forbids them)")
@@ -470,7 +476,8 @@ class _TablePayloads:
         if arr is not None and arr.type == pa.binary_view() and arr.null_count == 0 and len(arr):
             self._arr = arr  # keeps the buffer alive
             n = len(arr)
-            self.views = np.frombuffer(arr.buffers()[1], np.uint64, count=2 * n, offset=16 * arr.offset).reshape(n, 2)
+            self.views = np.frombuffer(arr.buffers()[1], np.uint64, count=2 * n,
+                                       offset=16 * arr.offset).reshape(n, 2)
 
     def take(self, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
         """(lengths, inline views or None, zero-padded byte matrix or None) of the frames at `rows`."""
@@ -550,7 +557,8 @@ def _as_matrix(views: np.ndarray | None, mat: np.ndarray | None, width: int) -> 
     """Payload bytes [n, >= width] from inline views ([n, 2] uint64), 8-byte payload words ([n] uint64)
     or a zero-padded matrix; the result may be a strided view (rows apart, bytes of a row contiguous)."""
     if views is not None:
-        inline = views.view(np.uint8).reshape(-1, 8) if views.ndim == 1 else views.view(np.uint8).reshape(-1, 16)[:, 4:16]
+        inline = (views.view(np.uint8).reshape(-1, 8) if views.ndim == 1
+                  else views.view(np.uint8).reshape(-1, 16)[:, 4:16])
         if width <= inline.shape[1]:
             return inline
         mat = inline
@@ -570,7 +578,8 @@ def _message_arrays(groups: list[_Group], width: int):  # noqa: ANN202
         return t, lens, views, mat, None
     # Groups come in order of their first frame; they interleave only when one message has several keys
     # (buses, or J1939 source addresses) within one stretch: only then is a merge sort needed.
-    ordered = all(int(a[0][-1]) < int(b[0][0]) for a, b in itertools.pairwise(loaded))  # groups are never empty
+    ordered = all(int(a[0][-1]) < int(b[0][0])  # groups are never empty
+                  for a, b in itertools.pairwise(loaded))
     order = None if ordered else np.argsort(np.concatenate([x[0] for x in loaded]), kind="stable")
 
     def cat(parts: list[np.ndarray]) -> np.ndarray:
@@ -659,9 +668,11 @@ class FrameDecoder:
         self.workers = workers if workers is not None else min(4, (os.cpu_count() or 1) + 1)
         self._resolver = _Resolver(self.bus_dbcs, j1939)
         self._seen_warnings = 0
-        self.totals = DecodeTotals(j1939=j1939, allow_truncated=allow_truncated, warnings=list(self.bus_dbcs.warnings))
+        self.totals = DecodeTotals(j1939=j1939, allow_truncated=allow_truncated,
+                                   warnings=list(self.bus_dbcs.warnings))
 
-    def decode(self, frames: pl.DataFrame, *, sink: Callable[[MessageTable], None] | None = None) -> DecodeResult:
+    def decode(self, frames: pl.DataFrame, *,
+               sink: Callable[[MessageTable], None] | None = None) -> DecodeResult:
         """Decode one frames table; `sink(table)` is called (from a worker thread) as each message is done."""
         return self._decode(_table_groups(frames), frames.height, sink)
 
@@ -670,7 +681,8 @@ class FrameDecoder:
         """Decode frames grouped by key (GroupedFrames parts of one stretch of a log, in file order)."""
         return self._decode(*_grouped_groups(parts), sink)
 
-    def _decode(self, groups: list[_Group], n: int, sink: Callable[[MessageTable], None] | None) -> DecodeResult:
+    def _decode(self, groups: list[_Group], n: int,
+                sink: Callable[[MessageTable], None] | None) -> DecodeResult:
         per_message: dict[str, list[_Group]] = {}
         targets: dict[str, _Target] = {}
         unknown: dict[tuple[str, int, bool], int] = {}
@@ -693,7 +705,8 @@ class FrameDecoder:
         workers = min(self.workers, len(names))
         if workers > 1 and n >= 50_000:
             # biggest messages first, so no thread is left with a big one at the end
-            cost = {k: sum(g.count for g in per_message[k]) * (len(targets[k].plan.signals) + 2) for k in names}
+            cost = {k: sum(g.count for g in per_message[k]) * (len(targets[k].plan.signals) + 2)
+                    for k in names}
             with ThreadPoolExecutor(max_workers=workers, thread_name_prefix="n2c-decode") as pool:
                 done = dict(zip(sorted(names, key=lambda k: -cost[k]),
                                 pool.map(one, sorted(names, key=lambda k: -cost[k])), strict=True))
@@ -794,7 +807,7 @@ def never_null_columns(plan: MessagePlan, allow_truncated: bool) -> set[str]:
 
 
 def repeated_strings(names: list[str], codes: np.ndarray | None, n: int) -> pa.Array:
-    """A large_string column of `n` rows: names[codes[i]] (codes None: names[0] everywhere), built from numpy."""
+    """A large_string column of `n` rows: names[codes[i]] (codes None: all names[0]), built from numpy."""
     if n == 0 or not names:
         return pa.array([], pa.large_string()) if n == 0 else pa.nulls(n, pa.large_string())
     enc = [b.encode() for b in names]
@@ -810,13 +823,14 @@ def repeated_strings(names: list[str], codes: np.ndarray | None, n: int) -> pa.A
         row_len = lens[codes]
         offsets = np.zeros(n + 1, np.int64)
         np.cumsum(row_len, out=offsets[1:])
-        pos = np.repeat(name_start[codes] - offsets[:-1], row_len) + np.arange(int(offsets[-1]), dtype=np.int64)
+        pos = (np.repeat(name_start[codes] - offsets[:-1], row_len)
+               + np.arange(int(offsets[-1]), dtype=np.int64))
         data = np.frombuffer(b"".join(enc), np.uint8)[pos]
     return pa.Array.from_buffers(pa.large_string(), n, [None, pa.py_buffer(offsets), pa.py_buffer(data)])
 
 
 def summary_dict(result: DecodeResult | DecodeTotals, *, max_unknown: int = 50) -> dict[str, Any]:
-    """A JSON-ready summary of a decode for the CLI: totals, per-message counters, top unknown ids, warnings."""
+    """A JSON-ready decode summary for the CLI: totals, per-message counters, top unknown ids, warnings."""
     counts = [m.counts for m in result.messages.values()]
     return {
         "frames": result.frames,

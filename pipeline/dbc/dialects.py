@@ -76,7 +76,7 @@ KINDS: dict[str, str] = {
 
 @dataclass(frozen=True)
 class Rewrite:
-    """One rewritten construct: its line (1-based, in the file), kind (a key of KINDS) and the warning text."""
+    """One rewritten construct: its line (1-based, in the file), kind (a key of KINDS) and warning text."""
 
     line: int
     kind: str
@@ -179,7 +179,8 @@ def normalise_dbc(text: str, *, force: bool = False) -> Normalised:
         point = m.start() + len(m.group(1))
         if _token_start(masked, point):  # the char before the '.' is a sign, a space, '(', ',', '[' or '|'
             fixed = m.group(1) + "0" + m.group()[len(m.group(1)):]
-            edit(point, point, "0", "leading_zero", "", f"{KINDS['leading_zero']}, e.g. {m.group()} read as {fixed}")
+            edit(point, point, "0", "leading_zero", "",
+                 f"{KINDS['leading_zero']}, e.g. {m.group()} read as {fixed}")
     _value_statements(masked, matches, edit)
     _extended_ids(masked, matches, edit)
     _digit_names(masked, matches, edit)
@@ -201,7 +202,8 @@ def normalise_dbc(text: str, *, force: bool = False) -> Normalised:
 
 def _value_statements(masked: str, matches, edit: Edit) -> None:  # noqa: ANN001 - normalise_dbc's `matches`
     """VAL_ / VAL_TABLE_ statements that reach the next statement (or the end) without ';': add it. VAL_ and
-    SIG_VALTYPE_ statements for a signal its message lacks (cantools refuses the whole file): blank them out."""
+    SIG_VALTYPE_ statements for a signal its message lacks (cantools refuses the whole file): blank them
+    out."""
     signals: dict[str, set[str]] = {}  # message id (as written) -> its signals
     defs = sorted([(m.start(), "BO_", m.group(1)) for m in matches(_MESSAGE_DEF)]
                   + [(m.start(), "SG_", m.group(1)) for m in matches(_SIGNAL_DEF)])
@@ -227,7 +229,8 @@ def _value_statements(masked: str, matches, edit: Edit) -> None:  # noqa: ANN001
             fid, sig = str(int(m.group(2))), m.group(3)
             if sig not in signals.get(fid, ()):
                 blank = "".join(c if c == "\n" else " " for c in masked[start:end])
-                why = f"message {fid} has no signal {sig}" if fid in signals else f"no message has the id {fid}"
+                why = (f"message {fid} has no signal {sig}" if fid in signals
+                       else f"no message has the id {fid}")
                 edit(start, end, blank, "orphan", f"{keyword} {fid} {sig}",
                      f"{keyword} {fid} {sig}: {why}; the statement is ignored")
                 continue
@@ -251,8 +254,8 @@ def _extended_ids(masked: str, matches, edit: Edit) -> None:  # noqa: ANN001 - n
         if fid in names:
             new = fid | EXT_FLAG
             edit(m.start(1), m.end(1), str(new), "extended_id", str(fid),
-                 f"message {names[fid]}: {KINDS['extended_id']}: {fid} (0x{fid:X}) read as the extended id {new} "
-                 f"(0x{fid:X} | 0x80000000), here and where it is referred to")
+                 f"message {names[fid]}: {KINDS['extended_id']}: {fid} (0x{fid:X}) read as the extended id "
+                 f"{new} (0x{fid:X} | 0x80000000), here and where it is referred to")
 
 
 def _digit_names(masked: str, matches, edit: Edit) -> None:  # noqa: ANN001 - normalise_dbc's `matches`

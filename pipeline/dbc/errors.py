@@ -1,4 +1,4 @@
-"""The error of pipeline.dbc (its own module, so the loader and the plan compiler share it without a cycle)."""
+"""The error of pipeline.dbc (its own module, so the loader and plan compiler share it without a cycle)."""
 
 
 class DbcError(ValueError):

@@ -130,7 +130,8 @@ class LoadedDbc:
         p, norm = Path(self.path), _normalised(raw, self.encoding)
         try:
             return _cantools_load(p, self.encoding, norm, self.strict)
-        except Exception:  # as in _parse_dbc: the full scan where the quick test passed a file cantools rejects
+        except Exception:
+            # as in _parse_dbc: the full scan where the quick test passed a file cantools rejects
             forced = _normalised(raw, self.encoding, force=True) if norm is None else None
             if forced is None:
                 raise
@@ -149,9 +150,10 @@ class _Collect(logging.Handler):
 
 
 def load_dbc(path: str | os.PathLike[str]) -> LoadedDbc:
-    """Load one DBC with cantools: strict, else lenient with the strict error as a warning; DbcError if neither.
+    """Load a DBC with cantools: strict, else lenient with the strict error as a warning; DbcError if neither.
 
-    A DBC loaded before comes from the compiled-DBC cache (no cantools parse or import; see pipeline.dbc.cache).
+    A DBC loaded before comes from the compiled-DBC cache (no cantools parse or import; see
+    pipeline.dbc.cache).
     """
     p = Path(path)
     try:
@@ -214,7 +216,8 @@ def _cantools_load(p: Path, encoding: str | None, norm: Normalised | None, stric
     return cantools.database.load_file(str(p), strict=strict, **kw)
 
 
-def _parse_dbc(p: Path, encoding: str | None, norm: Normalised | None = None) -> tuple[Database, bool, list[str]]:
+def _parse_dbc(p: Path, encoding: str | None,
+               norm: Normalised | None = None) -> tuple[Database, bool, list[str]]:
     """cantools' Database of a DBC file, whether it loaded strictly, and the warnings (see load_dbc)."""
     from cantools.database.can import Database
 
@@ -382,7 +385,7 @@ def parse_dbc_spec(spec: str) -> tuple[str, str]:
 
 
 def load_dbcs(specs: Sequence[str]) -> BusDbcs:
-    """Load the DBCs named by CLI specs like `dbc/a.dbc` or `can0=dbc/a.dbc` into a BusDbcs; each file once."""
+    """Load DBCs named by CLI specs like `dbc/a.dbc` or `can0=dbc/a.dbc` into a BusDbcs; each file once."""
     if not specs:
         raise DbcError("no DBC given (expected at least one 'path.dbc' or 'bus=path.dbc')")
     cache: dict[str, LoadedDbc] = {}
@@ -399,7 +402,7 @@ def load_dbcs(specs: Sequence[str]) -> BusDbcs:
 
 
 def as_bus_dbcs(dbcs: BusDbcs | LoadedDbc | Database | Mapping[str, object]) -> BusDbcs:
-    """Accept a BusDbcs, one DBC (LoadedDbc or cantools Database, for every bus) or a mapping bus -> DBC(s)."""
+    """Accept a BusDbcs, one DBC (LoadedDbc or cantools Database, all buses) or a mapping bus -> DBC(s)."""
     if isinstance(dbcs, BusDbcs):
         return dbcs
     if isinstance(dbcs, LoadedDbc) or _is_database(dbcs):
@@ -410,11 +413,12 @@ def as_bus_dbcs(dbcs: BusDbcs | LoadedDbc | Database | Mapping[str, object]) -> 
             items = v if isinstance(v, (list, tuple)) else [v]
             out[str(bus)] = tuple(_as_loaded(x) for x in items)
         return BusDbcs(out)
-    raise TypeError(f"expected BusDbcs, LoadedDbc, cantools Database or a mapping bus -> DBC, got {type(dbcs)}")
+    raise TypeError(f"expected BusDbcs, LoadedDbc, cantools Database or a mapping bus -> DBC, "
+                    f"got {type(dbcs)}")
 
 
 def _is_database(x: object) -> bool:
-    """Whether `x` is a cantools Database (without importing cantools: if it is not imported, x is not one)."""
+    """Whether `x` is a cantools Database (without importing cantools: if not imported, x is not one)."""
     can = sys.modules.get("cantools.database.can")
     return can is not None and isinstance(x, can.Database)
 

@@ -167,7 +167,8 @@ def _scalar_conversion(signal: Signal) -> BaseConversion:
 
     conv = signal.conversion
     if isinstance(conv, NamedSignalConversion):
-        return BaseConversion.factory(scale=conv.scale, offset=conv.offset, choices=None, is_float=conv.is_float)
+        return BaseConversion.factory(scale=conv.scale, offset=conv.offset, choices=None,
+                                      is_float=conv.is_float)
     return conv
 
 
@@ -190,7 +191,8 @@ def _int_dtype(lo: int, hi: int) -> str | None:
     return None
 
 
-def _value_type(signal: Signal, float_bits: int) -> tuple[str, str, int | float, int | float, bool, str | None]:
+def _value_type(signal: Signal,
+                float_bits: int) -> tuple[str, str, int | float, int | float, bool, str | None]:
     """(conversion kind, dtype, scale, offset, exact_numpy, warning) replicating cantools' arithmetic."""
     from cantools.database.conversion import IdentityConversion, LinearIntegerConversion
 
@@ -200,7 +202,8 @@ def _value_type(signal: Signal, float_bits: int) -> tuple[str, str, int | float,
     if isinstance(conv, IdentityConversion):
         if float_bits:
             return "identity", "Float64", 1, 0, True, None
-        return "identity", ("UInt64" if not signal.is_signed and signal.length == 64 else "Int64"), 1, 0, True, None
+        return ("identity", ("UInt64" if not signal.is_signed and signal.length == 64 else "Int64"),
+                1, 0, True, None)
     if isinstance(conv, LinearIntegerConversion):
         vlo, vhi = _affine_range(lo, hi, int(scale), int(offset))
         dt = _int_dtype(vlo, vhi)
@@ -209,8 +212,10 @@ def _value_type(signal: Signal, float_bits: int) -> tuple[str, str, int | float,
         if max(abs(vlo), abs(vhi)) < 10**DECIMAL_DIGITS:
             return "int_linear", "Decimal", int(scale), int(offset), False, None
         return ("int_linear", "Float64", int(scale), int(offset), False,
-                f"signal {signal.name}: integer values up to {vhi} exceed 38 digits; stored as float64 (inexact)")
-    # LinearConversion: cantools evaluates raw * scale + offset in Python; ints only stay exact in the product.
+                f"signal {signal.name}: integer values up to {vhi} exceed 38 digits; "
+                "stored as float64 (inexact)")
+    # LinearConversion: cantools evaluates raw * scale + offset in Python;
+    # ints only stay exact in the product.
     if not float_bits and isinstance(scale, int):
         plo, phi = _affine_range(lo, hi, scale, 0)
         return "float_linear", "Float64", scale, offset, _int_dtype(plo, phi) is not None, None
@@ -227,7 +232,8 @@ def _compile_signal(signal: Signal, column: str, width: int) -> tuple[SignalPlan
     float_bits = 0
     if conv.is_float:
         if length not in (16, 32, 64):
-            return None, f"signal {signal.name}: float of {length} bits is not IEEE 754 half/single/double; skipped"
+            return None, (f"signal {signal.name}: float of {length} bits is not IEEE 754 "
+                          "half/single/double; skipped")
         float_bits = length
     if not 1 <= length <= 64:
         return None, f"signal {signal.name}: length {length} outside 1..64 bits; skipped"
@@ -339,7 +345,8 @@ def compile_message(msg: Message) -> MessagePlan:
         if name in mux_cache:
             return mux_cache[name]
         children = [j for j, s in enumerate(signals) if s.multiplexer_signal == name]
-        child_ids = {j: set(signals[j].multiplexer_ids) for j in children if signals[j].multiplexer_ids is not None}
+        child_ids = {j: set(signals[j].multiplexer_ids) for j in children
+                     if signals[j].multiplexer_ids is not None}
         ids: set[int] = set().union(*child_ids.values()) if child_ids else set()
         if signals[i].conversion.choices:
             ids.update(int(k) for k in signals[i].conversion.choices)
@@ -349,14 +356,16 @@ def compile_message(msg: Message) -> MessagePlan:
         groups: dict[tuple[int, ...], list[int]] = {}
         for k in sorted(ids):
             groups.setdefault(tuple(j for j in children if k in child_ids.get(j, ())), []).append(k)
-        branches = tuple((tuple(k), calls["node"](list(members), (*stack, name))) for members, k in groups.items())
+        branches = tuple((tuple(k), calls["node"](list(members), (*stack, name)))
+                         for members, k in groups.items())
         plan = MuxPlan(signal=index_of[i], branches=branches, valid_ids=tuple(sorted(ids)))
         mux_cache[name] = plan
         return plan
 
     calls.update(node=node, mux=mux)
     root = node([i for i, s in enumerate(signals) if s.multiplexer_signal is None], ())
-    calls.clear()  # the two closures reach each other through `calls`: break that cycle for reference counting
+    # the two closures reach each other through `calls`: break that cycle for reference counting
+    calls.clear()
     if not all_ok[0]:
         warnings.append(
             "cantools cannot decode some frames of this message (overlapping signals or signals past its "

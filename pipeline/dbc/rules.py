@@ -117,12 +117,14 @@ def message_roles(message: Any) -> MessageRoles:
             raise RoleError(f"message {message.name}: checksum signal {checksum} but no {CHECKSUM_ATTRIBUTE}")
         if algorithm not in CHECKSUMS:
             raise RoleError(
-                f"message {message.name}: unknown checksum algorithm {algorithm!r}; known: {', '.join(CHECKSUMS)}"
+                f"message {message.name}: unknown checksum algorithm {algorithm!r}; "
+                f"known: {', '.join(CHECKSUMS)}"
             )
         width = CHECKSUMS[algorithm][1]
         length = message.get_signal_by_name(checksum).length
         if length != width:
-            raise RoleError(f"message {message.name}: {algorithm} needs a {width}-bit field, {checksum} has {length}")
+            raise RoleError(f"message {message.name}: {algorithm} needs a {width}-bit field, "
+                            f"{checksum} has {length}")
     return MessageRoles(counter, checksum, algorithm if checksum is not None else None, constants)
 
 
@@ -144,7 +146,7 @@ def counter_modulus(signal: Any) -> int:
 
 
 def constant_raw(signal: Any, value: float) -> int:
-    """The raw field a constant (magic) signal carries: round((value - offset) / scale), masked to the field."""
+    """The raw field of a constant (magic) signal: round((value - offset) / scale), masked to the field."""
     raw = int(round((value - signal.offset) / signal.scale))
     return raw & ((1 << int(signal.length)) - 1)
 

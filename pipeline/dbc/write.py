@@ -127,7 +127,8 @@ def write_message_file(table: MessageTable, out_dir: str | os.PathLike[str], *,
     _check_names([table.name])
     at = message_arrow_table(table, dbc_sha256=dbc_sha256, source=source)
     options = parquet_options(at.schema, table.plan)
-    return write_atomic(Path(out_dir) / f"{table.name}.parquet", lambda tmp: pq.write_table(at, tmp, **options))
+    return write_atomic(Path(out_dir) / f"{table.name}.parquet",
+                        lambda tmp: pq.write_table(at, tmp, **options))
 
 
 def write_messages(
@@ -228,7 +229,8 @@ class MessageFiles:
             self._chunks[table.name] = self._chunks.get(table.name, 0) + 1
         writer, _, schema, _ = entry
         if not at.schema.equals(schema, check_metadata=False):
-            raise ValueError(f"{table.name}: chunk schema {at.schema} differs from the first chunk's {schema}")
+            raise ValueError(f"{table.name}: chunk schema {at.schema} differs from the first chunk's "
+                             f"{schema}")
         writer.write_table(at)
 
     def commit(self, totals: DecodeTotals,
@@ -240,7 +242,8 @@ class MessageFiles:
                 writer, tmp, schema, options = self._open[name]
                 writer.close()
                 total = totals.messages[name]
-                final = schema.with_metadata(_file_meta(name, total, total.counts, self.dbc_sha256, self.source))
+                final = schema.with_metadata(_file_meta(name, total, total.counts, self.dbc_sha256,
+                                                        self.source))
                 if total.resort:
                     (resort or _resort_by_time)(tmp, tmp, options)
                 if self._chunks[name] > 1 or not final.equals(schema, check_metadata=True):

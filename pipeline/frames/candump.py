@@ -83,7 +83,8 @@ from pipeline.frames.schema import (
 
 pl = lazy_import("polars")  # on first use: decoding a candump log to Parquet needs no polars
 
-__all__ = ["CandumpLogChunks", "GroupedFrames", "iter_candump_log", "read_candump_log", "read_candump_console", "sniff_candump"]
+__all__ = ["CandumpLogChunks", "GroupedFrames", "iter_candump_log", "read_candump_log",
+           "read_candump_console", "sniff_candump"]
 
 
 # ------------------------------------------------------------------------------ log: tolerant path
@@ -187,7 +188,8 @@ def _frames_from_arrays(parts: list[_Parsed], with_line: bool) -> pl.DataFrame:
         views.append(v)
 
     def cat(attr: str) -> np.ndarray:
-        return getattr(parts[0], attr) if len(parts) == 1 else np.concatenate([getattr(p, attr) for p in parts])
+        return (getattr(parts[0], attr) if len(parts) == 1
+                else np.concatenate([getattr(p, attr) for p in parts]))
 
     dlc = cat("dlc")
     n = dlc.shape[0]
@@ -304,7 +306,8 @@ class CandumpLogChunks:
         self._name = name
         self.chunk_frames = chunk_frames
         self.grouped = grouped
-        self.report = ParseReport(source=name or (str(source) if isinstance(source, str | Path) else "<bytes>"))
+        self.report = ParseReport(source=name or (str(source) if isinstance(source, str | Path)
+                                                  else "<bytes>"))
         self.behind = 0
         self._started = False
 

@@ -88,7 +88,7 @@ class _Tally:
         return cls.filter(pl.col("kind") == "frame")
 
     def finish(self, df: pl.DataFrame | None, fmt: str, *, frames: int = 0, behind: int = 0) -> ParseReport:
-        """Fill in totals and notes: from the whole table `df`, or (df None) from counts kept while streaming."""
+        """Fill totals and notes: from the whole table `df`, or (df None) from counts kept while streaming."""
         r = self.report
         if df is not None:
             frames = df.height
@@ -109,12 +109,13 @@ class _Tally:
         if r.records == 0 and r.bad == 0:
             r.notes.append(f"no CAN records in {fmt} input")
         if behind:
-            r.notes.append(f"{behind} frames have a timestamp earlier than the frame before them (file order kept)")
+            r.notes.append(f"{behind} frames have a timestamp earlier than the frame before them "
+                           "(file order kept)")
         return r
 
 
 def _count_behind(t: np.ndarray, before: int | None = None) -> int:
-    """How many timestamps are smaller than the one before them (`before`: the last one of the previous chunk)."""
+    """How many timestamps are smaller than the one before them (`before`: the previous chunk's last one)."""
     n = int(np.count_nonzero(t[1:] < t[:-1])) if t.shape[0] > 1 else 0
     if before is not None and t.shape[0] and int(t[0]) < before:
         n += 1

@@ -247,7 +247,8 @@ def _console_times(
         gap = int(wall["_epoch_s"].null_count())
         if gap:
             raise FrameReadError(
-                f"{report.source}: {gap} wall-clock timestamps do not exist in {tz} (skipped by a DST change); "
+                f"{report.source}: {gap} wall-clock timestamps do not exist in {tz} "
+                "(skipped by a DST change); "
                 "pass the time zone the recording machine used"
             )
         report.notes.append(

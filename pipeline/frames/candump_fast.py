@@ -45,7 +45,8 @@ def _rows(buf: np.ndarray, pos: np.ndarray, width: int) -> np.ndarray:
     if buf.ndim != 1 or not buf.flags.c_contiguous:
         view = as_strided(buf, shape=(buf.shape[0] - width + 1, width), strides=(1, 1), writeable=False)
         return view[pos]
-    records = np.ndarray((buf.shape[0] - width + 1,), dtype=np.dtype((np.void, width)), buffer=buf, strides=(1,))
+    records = np.ndarray((buf.shape[0] - width + 1,), dtype=np.dtype((np.void, width)), buffer=buf,
+                         strides=(1,))
     return records[pos].view(np.uint8).reshape(-1, width)
 
 
@@ -69,7 +70,7 @@ _HIGH_BITS = _U64(0x8080808080808080)
 
 
 def _pair_table() -> np.ndarray:
-    """65536-entry table: two ASCII hex digits (as a little-endian uint16) -> byte value, 0xFFFF if not hex."""
+    """65536-entry table: two ASCII hex digits (a little-endian uint16) -> byte value, 0xFFFF if not hex."""
     val = np.full(256, 0xFFFF, np.uint32)
     for i, c in enumerate(b"0123456789abcdef"):
         val[c] = i
@@ -83,7 +84,8 @@ def _pair_table() -> np.ndarray:
 
 _HEXPAIR = _pair_table()
 # per count 0..8 of hex pairs to keep: the two uint64 masks over 8 uint16 pair values
-_PAIR_KEEP = np.array([[(1 << (16 * min(k, 4))) - 1, (1 << (16 * max(k - 4, 0))) - 1] for k in range(9)], np.uint64)
+_PAIR_KEEP = np.array([[(1 << (16 * min(k, 4))) - 1, (1 << (16 * max(k - 4, 0))) - 1] for k in range(9)],
+                      np.uint64)
 
 
 def _hex_pairs(chars: np.ndarray) -> np.ndarray:
@@ -189,7 +191,7 @@ def _group_keys(keys: np.ndarray, few: int = 32) -> tuple[np.ndarray, np.ndarray
 
 
 def _decimal_pair_table() -> np.ndarray:
-    """65536-entry table: two ASCII decimal digits (as a little-endian uint16) -> 0..99, 0xFFFF if not digits."""
+    """65536-entry table: two ASCII decimal digits (a little-endian uint16) -> 0..99, 0xFFFF if not digits."""
     idx = np.arange(65536)
     d0, d1 = (idx & 0xFF) - 48, (idx >> 8) - 48
     ok = (d0 >= 0) & (d0 <= 9) & (d1 >= 0) & (d1 <= 9)
@@ -333,7 +335,8 @@ def _template_pass(
     hex_len = plen
     if odd.size:  # the len8_dlc suffix "_<dlc>" (never on a simple line)
         d_end = de[odd]
-        len8 = ~is_fd[odd] & ~remote[odd] & (plen[odd] == 18) & (buf[d_end - 2] == 95) & (_HEXVAL[buf[d_end - 1]] < 16)
+        len8 = (~is_fd[odd] & ~remote[odd] & (plen[odd] == 18) & (buf[d_end - 2] == 95)
+                & (_HEXVAL[buf[d_end - 1]] < 16))
         hex_len = plen.copy()
         hex_len[odd] -= 2 * len8
     nbytes = hex_len // 2

@@ -66,9 +66,9 @@ def _views_payloads(views16: np.ndarray, long_data: np.ndarray, lens: np.ndarray
     return mat
 
 
-def _group_frames(line: np.ndarray, t_ns: np.ndarray, bus_code: np.ndarray, names: list[str], can_id: np.ndarray,
-                  extended: np.ndarray, lens: np.ndarray, views: np.ndarray | None, mat: np.ndarray | None
-                  ) -> GroupedFrames:
+def _group_frames(line: np.ndarray, t_ns: np.ndarray, bus_code: np.ndarray, names: list[str],
+                  can_id: np.ndarray, extended: np.ndarray, lens: np.ndarray, views: np.ndarray | None,
+                  mat: np.ndarray | None) -> GroupedFrames:
     """Sort frames by (bus, extended, id) key, stably, so each key's frames are contiguous in file order.
 
     Standard ids get dense codes by table lookup over bus x 2048 and the sort is numpy's radix sort

@@ -61,7 +61,8 @@ class InputState:
         if not self.gzip_problem:
             return None
         if self.total_bytes == 0:
-            raise FrameReadError(f"{self.label}: gzip stream is {self.gzip_problem} before its first byte of data")
+            raise FrameReadError(f"{self.label}: gzip stream is {self.gzip_problem} before its first "
+                                 "byte of data")
         return f"gzip stream is {self.gzip_problem}: everything before that point was read"
 
 
@@ -212,7 +213,7 @@ def wall_clock_to_ns(wall: datetime, tz: ZoneInfo) -> int:
 
 
 def wall_ns_to_utc_ns(wall_ns: int, tz: ZoneInfo) -> int:
-    """UTC epoch ns of a zone-less wall-clock time given as ns since 1970-01-01 00:00 on that clock, in `tz`."""
+    """UTC epoch ns of a zone-less wall-clock time as ns since 1970-01-01 00:00 on that clock, in `tz`."""
     wall = datetime(1970, 1, 1) + timedelta(microseconds=wall_ns // 1000)
     offset = tz.utcoffset(wall) or timedelta(0)
     return wall_ns - (offset.days * 86_400 + offset.seconds) * 1_000_000_000 - offset.microseconds * 1_000

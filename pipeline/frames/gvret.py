@@ -165,7 +165,8 @@ def read_gvret(source: str | Path | bytes, *, name: str | None = None) -> tuple[
     fail_if_nothing_parsed(report, label, "GVRET")
     if frames.height and int(frames["t_ns"].max()) < _EPOCH_US_2000 * 1000:  # type: ignore[arg-type]
         report.notes.append(
-            "GVRET timestamps are below year 2000 as epoch microseconds: t_ns counts from capture start, not UTC"
+            "GVRET timestamps are below year 2000 as epoch microseconds: t_ns counts from capture start, "
+            "not UTC"
         )
     report.notes.append("GVRET timestamps are microseconds: t_ns has 1 us resolution")
     return frames, report

@@ -214,7 +214,7 @@ def _resolve_bus(table: pl.DataFrame, report: ParseReport) -> pl.DataFrame:
 def read_mcap_frames(
     source: str | Path | bytes, *, topics: list[str] | None = None, name: str | None = None
 ) -> tuple[pl.DataFrame, ParseReport]:
-    """Read CAN frames from an MCAP file (ROS 2 can_msgs/msg/Frame or JSON channels), optionally only `topics`."""
+    """Read CAN frames from an MCAP (ROS 2 can_msgs/msg/Frame or JSON channels), optionally only `topics`."""
     raw_bytes, report = load_source(source, name)
     label = report.source
     if not raw_bytes.startswith(MCAP_MAGIC):
@@ -233,7 +233,8 @@ def read_mcap_frames(
         unknown = sorted(forced - known)
         if unknown:
             raise FrameReadError(
-                f"{label}: no topic {', '.join(unknown)} in this MCAP; it has {', '.join(sorted(known)) or 'none'}"
+                f"{label}: no topic {', '.join(unknown)} in this MCAP; "
+                f"it has {', '.join(sorted(known)) or 'none'}"
             )
     kinds: dict[int, str | None] = {}
     skipped: set[str] = set()

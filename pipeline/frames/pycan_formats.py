@@ -264,7 +264,8 @@ def _messages_to_table(
     if t.size:
         res_ns = float(np.spacing(np.abs(t).max())) * 1e9
         report.notes.append(
-            f"timestamps come from python-can as float64 seconds: t_ns exact to about {max(res_ns, 1.0):.0f} ns"
+            "timestamps come from python-can as float64 seconds: "
+            f"t_ns exact to about {max(res_ns, 1.0):.0f} ns"
         )
     columns = {"t_ns": to_ns(t), "bus": bus, "id": ids, "extended": ext, "fd": fd, "dlc": dlc, "data": data}
     return columns_table(columns, pos)
@@ -380,7 +381,7 @@ def read_asc(
 def read_blf(
     source: str | Path | bytes, *, tz: str = "UTC", name: str | None = None
 ) -> tuple[pl.DataFrame, ParseReport]:
-    """Read a Vector BLF log; the header SYSTEMTIME is wall clock in `tz`; bus is the BLF channel (1-based)."""
+    """Read a Vector BLF log; header SYSTEMTIME is wall clock in `tz`; bus is the BLF channel (1-based)."""
     raw_bytes, report = load_source(source, name)
     label = report.source
     zi = zone(tz, label)
@@ -404,8 +405,8 @@ def read_blf(
         report.notes.append("BLF header has no start time: t_ns is relative to measurement start")
     if reader.object_count and reader.object_count > report.records + len(problems):
         report.notes.append(
-            f"BLF header announces {reader.object_count} objects, {report.records} were CAN frames: the rest are "
-            "objects python-can does not read (texts, markers, other buses) or were lost to truncation"
+            f"BLF header announces {reader.object_count} objects, {report.records} were CAN frames: the rest "
+            "are objects python-can does not read (texts, markers, other buses) or were lost to truncation"
         )
     return _finish(table, report, problems, label, "object", "BLF")
 

@@ -94,7 +94,8 @@ def _to_raw(message: Any, sig: Any, phys: np.ndarray) -> np.ndarray:
     if bad.any():
         i = _first_bad(bad)
         raise EncodeError(
-            f"{where}: row {i} value {float(phys[i])!r} needs raw {raw_f[i]:.0f}, outside the {sig.length}-bit field [{rlo}, {rhi}]"
+            f"{where}: row {i} value {float(phys[i])!r} needs raw {raw_f[i]:.0f}, "
+            f"outside the {sig.length}-bit field [{rlo}, {rhi}]"
         )
     if sig.length == 64 and not sig.is_signed:
         return raw_f.astype(np.uint64)
@@ -143,7 +144,8 @@ def encode_payloads(
     names = {s.name for s in message.signals}
     unknown = [k for k in values if k not in names]
     if unknown:
-        hints = [f"{k!r}" + "".join(f" (did you mean {c!r}?)" for c in difflib.get_close_matches(k, names, 1)) for k in unknown]
+        hints = [f"{k!r}" + "".join(f" (did you mean {c!r}?)" for c in difflib.get_close_matches(k, names, 1))
+                 for k in unknown]
         raise EncodeError(f"message {message.name} has no signal(s) {', '.join(hints)}")
     auto = set(roles.constants) | {roles.counter, roles.checksum} - {None}
     missing = [s.name for s in message.signals if s.name not in values and s.name not in auto]
@@ -210,14 +212,16 @@ def encode_frames(
     """
     t = np.asarray(t_ns)
     if t.ndim != 1 or t.dtype.kind not in "iu":
-        raise EncodeError(f"message {message.name}: t_ns must be a 1-D integer array of UTC epoch nanoseconds")
+        raise EncodeError(f"message {message.name}: t_ns must be a 1-D integer array of UTC epoch "
+                          "nanoseconds")
     t = t.astype(np.int64, copy=False)
     if t.size > 1 and (np.diff(t) < 0).any():
         i = _first_bad(np.diff(t) < 0) + 1
         raise EncodeError(f"message {message.name}: t_ns decreases at row {i} ({t[i - 1]} -> {t[i]})")
     bus = bus if bus is not None else message_bus(message)
     if bus is None:
-        raise EncodeError(f"message {message.name}: no bus given and the DBC has no {BUS_ATTRIBUTE} attribute")
+        raise EncodeError(f"message {message.name}: no bus given and the DBC has no {BUS_ATTRIBUTE} "
+                          "attribute")
     payload = encode_payloads(message, values, t.size, counter_start=counter_start)
     n = t.size
     return pl.DataFrame(
@@ -295,7 +299,7 @@ def _strings(chars: np.ndarray, lens: np.ndarray | None = None) -> pl.Series:
 
 
 def _hex_ids(ids: np.ndarray, extended: np.ndarray) -> pl.Series:
-    """Uppercase hex identifiers: 8 digits for extended ids, 3 for standard ones (how readers tell them apart)."""
+    """Uppercase hex identifiers: 8 digits for extended ids, 3 for standard (how readers tell them apart)."""
     if not extended.any():
         return _STD_IDS.gather(ids)
     full = _HEX2[ids.astype(">u4").view(np.uint8).reshape(-1, 4)].reshape(-1, 8)
@@ -317,7 +321,8 @@ def _hex_data(data: pl.Series) -> pl.Series:
     values = np.frombuffer(raw, dtype=np.uint8) if raw is not None else np.zeros(0, dtype=np.uint8)
     values = values[offsets[0] : offsets[-1]]
     hexed = _HEX2_U16[values]
-    out = pa.LargeStringArray.from_buffers(n, pa.py_buffer(2 * (offsets - offsets[0])), pa.py_buffer(hexed.tobytes()))
+    out = pa.LargeStringArray.from_buffers(n, pa.py_buffer(2 * (offsets - offsets[0])),
+                                           pa.py_buffer(hexed.tobytes()))
     return pl.Series(out, dtype=pl.String)
 
 
@@ -336,7 +341,8 @@ def candump_lines(frames: pl.DataFrame, *, first_row: int = 0) -> pl.Series:
     t = frames["t_ns"].cast(pl.Int64).to_numpy()
     if n and (t < 0).any():
         i = _first_bad(t < 0)
-        raise ValueError(f"frame {first_row + i}: t_ns {t[i]} is before 1970; candump -L timestamps are non-negative")
+        raise ValueError(f"frame {first_row + i}: t_ns {t[i]} is before 1970; "
+                         "candump -L timestamps are non-negative")
     usec = (t % 1_000_000_000) // 1000
     ids = frames["id"].cast(pl.UInt32).to_numpy()
     ext = frames["extended"].to_numpy().astype(bool)
@@ -346,11 +352,14 @@ def candump_lines(frames: pl.DataFrame, *, first_row: int = 0) -> pl.Series:
         bad = np.where(ext, ids > 0x1FFFFFFF, ids > 0x7FF)
         if bad.any():
             i = _first_bad(bad)
-            raise ValueError(f"frame {first_row + i}: id 0x{ids[i]:X} does not fit a {'29' if ext[i] else '11'}-bit identifier")
-        bad = np.where(fd, ~np.isin(lens, sorted(_VALID_FD_LENGTHS)), lens > 8) | frames["data"].is_null().to_numpy()
+            raise ValueError(f"frame {first_row + i}: id 0x{ids[i]:X} does not fit a "
+                             f"{'29' if ext[i] else '11'}-bit identifier")
+        bad = (np.where(fd, ~np.isin(lens, sorted(_VALID_FD_LENGTHS)), lens > 8)
+               | frames["data"].is_null().to_numpy())
         if bad.any():
             i = _first_bad(bad)
-            raise ValueError(f"frame {first_row + i}: {lens[i]} data bytes is not a valid {'CAN FD' if fd[i] else 'CAN'} payload")
+            raise ValueError(f"frame {first_row + i}: {lens[i]} data bytes is not a valid "
+                             f"{'CAN FD' if fd[i] else 'CAN'} payload")
         bus = frames["bus"].unique()
         if bus.is_null().any() or bus.str.contains(r"\s").any() or (bus.str.len_bytes() == 0).any():
             raise ValueError("bus names must be non-empty and contain no whitespace in a candump log")
@@ -392,7 +401,7 @@ _WRITE_CHUNK_ROWS = 1 << 20  # bounds the formatted text held in memory (~50 MB 
 
 
 def write_candump_log(frames: pl.DataFrame, path: str | Path) -> int:
-    """Write a frames table as a candump -L log in time order (stable sort), atomically; returns the line count.
+    """Write a frames table as a candump -L log in stable time order, atomically; returns the line count.
 
     The text goes to a temporary file in the target's directory, which then replaces the target, so a
     reader never sees a half-written log.

@@ -39,7 +39,7 @@ BRAKE_NOISE_FULL_PA = 2.0e5  # ... and up to this brake pressure
 
 @dataclass(frozen=True)
 class DriverStyle:
-    """Individual driving style; `DriverStyle.preset(name)` or `.from_aggressiveness(a)` build consistent sets."""
+    """A driver's style; `DriverStyle.preset(name)` or `.from_aggressiveness(a)` build consistent sets."""
 
     name: str = "normal"
     aggressiveness: float = 0.5  # 0 calm ... 1 sporty (the knob the other values were derived from)
@@ -72,7 +72,8 @@ class DriverStyle:
     noise_bandwidth_hz: float = 2.0  # corner frequency of the first-order noise filter
 
     @classmethod
-    def from_aggressiveness(cls, aggressiveness: float, name: str | None = None, **overrides: float) -> DriverStyle:
+    def from_aggressiveness(cls, aggressiveness: float, name: str | None = None,
+                            **overrides: float) -> DriverStyle:
         """A consistent style from one knob in [0, 1]: faster, harder, shorter preview as it grows."""
         a = float(aggressiveness)
         if not 0.0 <= a <= 1.0:
@@ -118,7 +119,8 @@ class DriverStyle:
         if self.preview_time_s < 2.5 * (self.reaction_delay_s + 0.1):
             # pure pursuit with delay and column lag oscillates at highway speed below this (found by sweep)
             raise ValueError(
-                f"preview_time_s={self.preview_time_s} too short for reaction_delay_s={self.reaction_delay_s}: "
+                f"preview_time_s={self.preview_time_s} too short for "
+                f"reaction_delay_s={self.reaction_delay_s}: "
                 "need preview >= 2.5 * (reaction delay + 0.1 s) for a stable lane keeping"
             )
         return self
@@ -135,13 +137,15 @@ def speed_profile(road: Road, style: DriverStyle) -> np.ndarray:
     v_c(s')^2 + 2 a_dec (s' - s), i.e. a reverse cumulative minimum of v_c^2 + 2 a_dec s'.
     """
     kappa = np.maximum(np.abs(road.curvature_1pm), 1e-9)
-    v_c = np.minimum(road.speed_limit_mps * style.speed_limit_factor, np.sqrt(style.lateral_accel_comfort_mps2 / kappa))
+    v_c = np.minimum(road.speed_limit_mps * style.speed_limit_factor,
+                     np.sqrt(style.lateral_accel_comfort_mps2 / kappa))
     q = v_c**2 + 2.0 * style.decel_comfort_mps2 * road.s_m
     q_min = np.minimum.accumulate(q[::-1])[::-1]
     return np.sqrt(np.maximum(q_min - 2.0 * style.decel_comfort_mps2 * road.s_m, 0.0))
 
 
-def gauss_markov_noise(n: int, rms: float, bandwidth_hz: float, dt_s: float, rng: np.random.Generator) -> np.ndarray:
+def gauss_markov_noise(n: int, rms: float, bandwidth_hz: float, dt_s: float,
+                       rng: np.random.Generator) -> np.ndarray:
     """n samples of stationary first-order low-pass Gaussian noise, scaled to an RMS of exactly `rms`.
 
     x_k = phi x_{k-1} + sqrt(1 - phi^2) e_k with phi = exp(-2 pi f_c dt), started in steady state.
@@ -155,8 +159,9 @@ def gauss_markov_noise(n: int, rms: float, bandwidth_hz: float, dt_s: float, rng
     return x * (rms / math.sqrt(float(np.mean(x * x))))
 
 
-def _pedal_follow(value: float, target: float, alpha: float, up: float, down: float, release_below: float) -> float:
-    """One step of the foot on a pedal: first-order lag towards target, rate-limited, fully released near 0."""
+def _pedal_follow(value: float, target: float, alpha: float, up: float, down: float,
+                  release_below: float) -> float:
+    """One step of the foot on a pedal: first-order lag to target, rate-limited, fully released near 0."""
     d = (target - value) * alpha
     d = up if d > up else (-down if d < -down else d)
     value += d
@@ -238,7 +243,8 @@ class Driver:
             + 0.5 * p_comfort / style.brake_rate_paps
         )
 
-    def step(self, k: int, t: float, veh: SimVehicle, s: float, tracker: RoadTracker) -> tuple[float, float, float]:
+    def step(self, k: int, t: float, veh: SimVehicle, s: float,
+             tracker: RoadTracker) -> tuple[float, float, float]:
         """Decide and apply the controls for step k at time t from the vehicle state and road position."""
         st, p, dt = self.st, self.p, self.dt
         v = veh.vx
@@ -282,7 +288,8 @@ class Driver:
                     j += 1
                 self._served_pending = True
         else:
-            while j < len(self.stop_line) - 1 and s + p.cg_to_front_m + p.front_overhang_m > self.stop_line[j] + 2.0:
+            while (j < len(self.stop_line) - 1
+                   and s + p.cg_to_front_m + p.front_overhang_m > self.stop_line[j] + 2.0):
                 j += 1  # passed a line without stopping
                 self.stops_missed += 1
             self.next_stop = j
@@ -340,10 +347,10 @@ class Driver:
         # ---------------- arms: internal-model hold torque + impedance around the target angle
         d_des = th_des / p.steering_ratio
         kappa_ss = d_des / (L + self._kus * v * v)
-        ka = p.assist_gain_highway + (p.assist_gain_park - p.assist_gain_highway) / (1.0 + (v / p.assist_speed_mps) ** 2)
-        t_hold = (p.trail_m * self._mf * v * v * kappa_ss / p.steering_ratio + p.centring_stiffness_nmpr * th_des) / (
-            1.0 + ka
-        )
+        ka = (p.assist_gain_highway
+              + (p.assist_gain_park - p.assist_gain_highway) / (1.0 + (v / p.assist_speed_mps) ** 2))
+        t_hold = (p.trail_m * self._mf * v * v * kappa_ss / p.steering_ratio
+                  + p.centring_stiffness_nmpr * th_des) / (1.0 + ka)
         tq_clean = t_hold + st.arm_stiffness_nmpr * (th_des - veh.theta) - st.arm_damping_nms * veh.theta_dot
         n_tq = self.noise_tq[k]
         # ---------------- pedals: inverse model -> wanted pedal -> one foot -> smoothing and rate limits

@@ -62,7 +62,8 @@ class RecordingParams:
     gnss_hz: float = 10.0  # GNSS/INS pose rate
     gnss_noise_m: float = 0.03  # std of GNSS position noise (RTK-grade)
     gnss_heading_noise_rad: float = 0.002  # std of INS heading noise
-    origin_lat_deg: float = 35.2285  # local plane origin (GIST campus, Gwangju, where the paper's testbed drove)
+    # local plane origin (GIST campus, Gwangju, where the paper's testbed drove)
+    origin_lat_deg: float = 35.2285
     origin_lon_deg: float = 126.8430
     render_workers: int | None = None  # camera render processes (None: one per core for long drives)
 
@@ -240,7 +241,8 @@ def record_camera(result: SimResult, rec: RecordingParams, out_dir: Path, rng: n
     t = result.truth["t_ns"].to_numpy()
     period = int(1e9 / rec.camera_hz)
     nominal = np.arange(int(t[0]), int(t[-1]), period, dtype=np.int64)
-    times = nominal + rng.normal(0, rec.camera_jitter_s * 1e9, len(nominal)).clip(-period / 3, period / 3).astype(np.int64)
+    times = nominal + (rng.normal(0, rec.camera_jitter_s * 1e9, len(nominal))
+                       .clip(-period / 3, period / 3).astype(np.int64))
     times = times[(times >= t[0]) & (times <= t[-1])]
     s = _sample_truth(result.truth, times)
     road = result.road
@@ -304,7 +306,8 @@ def write_drive(result: SimResult, vehicle: Vehicle, out_dir: Path, *, rec: Reco
             "noise_floor_rms_normalised": normalised_noise_floor(result.noise_rms, vehicle),
             "can": {"buses": {"can0": "OBD-II (OSCC gateway)", "can1": "OSCC control"},
                     "messages": [*OBD_MESSAGES, *OSCC_REPORTS],
-                    "background_ids": [f"{i:03X}" for i, _, _ in BACKGROUND_IDS] if rec.background_traffic else [],
+                    "background_ids": ([f"{i:03X}" for i, _, _ in BACKGROUND_IDS]
+                                       if rec.background_traffic else []),
                     "clipped_to_dbc_range": clipped, **faults},
             "camera": camera,
             "gnss": {"hz": rec.gnss_hz, "noise_m": rec.gnss_noise_m,
@@ -376,8 +379,8 @@ def simulate_and_record(name: str, spec: DriveSpec, vehicle: Vehicle, rec: Recor
                        extra_meta={"spec": asdict(spec)})
 
 
-def simulate_udacity(name: str, spec: DriveSpec, constants: Mapping[str, float], export: Mapping, out_dir: Path, *,
-                     dt_s: float = 0.01) -> dict:
+def simulate_udacity(name: str, spec: DriveSpec, constants: Mapping[str, float], export: Mapping,
+                     out_dir: Path, *, dt_s: float = 0.01) -> dict:
     """Drive a Lincoln-MKZ-like car on a generated road and write it in the Udacity export format."""
     from pipeline.sim.road import generate_road
     from pipeline.sim.simulate import simulate_drive
@@ -392,6 +395,6 @@ def simulate_udacity(name: str, spec: DriveSpec, constants: Mapping[str, float],
     cam = CameraParams(**opts.pop("camera", {}))
     if "origin_lat_lon" in opts:
         opts["origin_lat_lon"] = tuple(opts["origin_lat_lon"])
-    summary = write_udacity_drive(result, out_dir, camera=cam, lighting=spec.lighting or "sunny", seed=spec.seed,
-                                  **opts)
+    summary = write_udacity_drive(result, out_dir, camera=cam, lighting=spec.lighting or "sunny",
+                                  seed=spec.seed, **opts)
     return {"drive": name, "duration_s": float(result.meta["duration_s"]), **summary}

@@ -110,7 +110,8 @@ class Road:
             "curvature_1pm": np.interp(s, self.s_m, self.curvature_1pm),
         }
 
-    def lookahead(self, s_m: np.ndarray | float, distance_m: np.ndarray | float) -> tuple[np.ndarray, np.ndarray]:
+    def lookahead(self, s_m: np.ndarray | float,
+                  distance_m: np.ndarray | float) -> tuple[np.ndarray, np.ndarray]:
         """The centre-line point `distance_m` of arc length ahead of s (clamped at the road's end)."""
         p = self.at(np.asarray(s_m, dtype=np.float64) + np.asarray(distance_m, dtype=np.float64))
         return p["x_m"], p["y_m"]

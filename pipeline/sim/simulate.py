@@ -96,7 +96,8 @@ def simulate_drive(
     `vehicle_params` may be a VehicleParams or a dict of overrides (dbc/<vehicle>.yaml `constants:`);
     `driver_style` a DriverStyle or a preset name ('calm', 'normal', 'sporty'). `seed` drives the noise.
     """
-    params = vehicle_params if isinstance(vehicle_params, VehicleParams) else VehicleParams.from_dict(vehicle_params)
+    params = (vehicle_params if isinstance(vehicle_params, VehicleParams)
+              else VehicleParams.from_dict(vehicle_params))
     params = params.validated()
     if driver_style is None:
         style = DriverStyle.preset("normal")
@@ -127,7 +128,8 @@ def simulate_drive(
         gauss_markov_noise(n_max, style.torque_noise_nm, style.noise_bandwidth_hz, dt_s, rngs[2]),
     )
 
-    veh = SimVehicle(params, x_m=float(road.x_m[0]), y_m=float(road.y_m[0]), yaw_rad=float(road.heading_rad[0]))
+    veh = SimVehicle(params, x_m=float(road.x_m[0]), y_m=float(road.y_m[0]),
+                     yaw_rad=float(road.heading_rad[0]))
     tracker = RoadTracker(road)
     driver = Driver(road, style, params, dt_s, noise)
     rows: list[tuple[float, ...]] = []
@@ -230,7 +232,8 @@ def simulate_drive(
                 "brake_pressure_pa": style.brake_noise_pa,
                 "steering_torque_nm": style.torque_noise_nm,
             },
-            "pedal_scaling": "pedal noise x min(1, pedal / full), full = 0.05 throttle, 2e5 Pa brake; clipped",
+            "pedal_scaling": ("pedal noise x min(1, pedal / full), full = 0.05 throttle, "
+                              "2e5 Pa brake; clipped"),
         },
     }
     return SimResult(truth=truth, noise_rms=noise_rms, meta=meta, road=road, wall_time_s=wall)

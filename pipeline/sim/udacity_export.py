@@ -64,7 +64,8 @@ GPS_ALT_STEP_M = 0.25
 IMU_STEP_MPS2 = 0.01
 GEAR_DRIVE, GEAR_NONE = 4, 0  # dbw_mkz_msgs/Gear
 NAVSAT_STATUS_FIX, NAVSAT_SERVICE_GPS = 0, 1
-DEFAULT_ORIGIN_LAT_LON = (37.3995, -122.1080)  # Mountain View, CA, where Udacity recorded its drives (approx.)
+# Mountain View, CA, where Udacity recorded its drives (approx.)
+DEFAULT_ORIGIN_LAT_LON = (37.3995, -122.1080)
 DEFAULT_JITTER_S = 7.0e-5  # std of header-stamp jitter measured on the real steering.csv fixture (50 Hz)
 GPS_NOISE_TAU_S = 30.0  # correlation time of the optional GPS position noise
 
@@ -124,7 +125,7 @@ def pedal_fields(fraction: np.ndarray, pedal_range: tuple[float, float], quantis
 
 
 def brake_fraction(brake_pressure_pa: np.ndarray) -> np.ndarray:
-    """The simulator's brake line pressure as the 0..1 pedal fraction mapped onto brake_input (linear, 100 bar = 1)."""
+    """The simulator's brake pressure as the 0..1 pedal fraction for brake_input (linear, 100 bar = 1)."""
     return np.clip(np.asarray(brake_pressure_pa, np.float64) / BRAKE_FULL_PEDAL_PA, 0.0, 1.0)
 
 
@@ -225,8 +226,10 @@ def write_udacity_drive(
             "seed": int(seed), "jitter_s": jitter_s, "quantise": quantise,
             "start_ns": t0, "end_ns": t1, "duration_s": (t1 - t0) / 1e9,
             "pedal_map": {"throttle_input": f"{THROTTLE_PEDAL_RANGE[0]} + "
-                                            f"{THROTTLE_PEDAL_RANGE[1] - THROTTLE_PEDAL_RANGE[0]:.2f} x throttle",
-                          "brake_input": f"{BRAKE_PEDAL_RANGE[0]} + {BRAKE_PEDAL_RANGE[1] - BRAKE_PEDAL_RANGE[0]:.2f}"
+                                            f"{THROTTLE_PEDAL_RANGE[1] - THROTTLE_PEDAL_RANGE[0]:.2f}"
+                                            " x throttle",
+                          "brake_input": f"{BRAKE_PEDAL_RANGE[0]} + "
+                                         f"{BRAKE_PEDAL_RANGE[1] - BRAKE_PEDAL_RANGE[0]:.2f}"
                                          f" x min(brake_pressure_pa / {BRAKE_FULL_PEDAL_PA:g}, 1)"},
         })
         os.chmod(tmp, 0o755)
@@ -253,7 +256,8 @@ def _write_streams(tmp: Path, truth: pl.DataFrame, t0: int, t1: int, rngs: list[
     s = _sample(truth, t, ("steering_wheel_angle_rad", "steering_torque_nm", "speed_mps"))
     angle, torque, speed = steering_fields(s["steering_wheel_angle_rad"], s["steering_torque_nm"],
                                            s["speed_mps"], quantise)
-    _write(tmp / "steering.csv", csv_text(UDACITY_COLUMNS["steering.csv"], [_ints(t), f(angle), f(torque), f(speed)]))
+    _write(tmp / "steering.csv", csv_text(UDACITY_COLUMNS["steering.csv"],
+                                          [_ints(t), f(angle), f(torque), f(speed)]))
     summary: dict[str, Any] = {"steering": {"rows": int(t.size), "hz": steering_hz},
                                "_steering": (t, angle, torque, speed)}
 
@@ -294,7 +298,8 @@ def _write_streams(tmp: Path, truth: pl.DataFrame, t0: int, t1: int, rngs: list[
     _write(tmp / "gps.csv", csv_text(UDACITY_COLUMNS["gps.csv"], [
         _ints(tp), _ints(np.full(tp.size, NAVSAT_STATUS_FIX)), _ints(np.full(tp.size, NAVSAT_SERVICE_GPS)),
         f(lat), f(lon), f(alt)]))
-    summary["gps"] = {"rows": int(tp.size), "hz": gps_hz, "origin_lat_lon_alt": [*origin_lat_lon, origin_alt_m],
+    summary["gps"] = {"rows": int(tp.size), "hz": gps_hz,
+                      "origin_lat_lon_alt": [*origin_lat_lon, origin_alt_m],
                       "noise_m": gps_noise_m, "position": "CG"}
     summary["_gps"] = (tp, lat, lon, alt)
     return summary

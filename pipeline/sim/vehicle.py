@@ -17,11 +17,11 @@ Steering (column-type EPS, 'C-MDPS' on this car): the driver's torque T_d and th
 the column (steering-wheel angle theta, ISO: positive = left):
     J * theta'' = (1 + K_a(v)) * T_d - T_align - T_centre - B * theta' - T_fric(theta') - T_scrub(v, theta')
 with
-    K_a(v)     = K_hw + (K_park - K_hw) / (1 + (v / v_a)^2)          boost gain (assist clipped at assist_max_nm)
-    T_align    = trail * F_yf / i_s                                    tyre self-aligning moment at the column
-    T_centre   = k_c * theta                                           caster/kingpin jacking (returns to centre)
-    T_fric     = T_f * tanh(theta' / w_f)                              column/rack Coulomb friction, smoothed
-    T_scrub    = T_s * exp(-v / v_s) * tanh(theta' / w_s)              tyre scrub when steering at (near) rest
+    K_a(v)     = K_hw + (K_park - K_hw) / (1 + (v / v_a)^2)      boost gain (assist clipped at assist_max_nm)
+    T_align    = trail * F_yf / i_s                                tyre self-aligning moment at the column
+    T_centre   = k_c * theta                                       caster/kingpin jacking (returns to centre)
+    T_fric     = T_f * tanh(theta' / w_f)                          column/rack Coulomb friction, smoothed
+    T_scrub    = T_s * exp(-v / v_s) * tanh(theta' / w_s)          tyre scrub when steering at (near) rest
 i_s is the steering ratio. Hence the driver's column torque depends on the steering angle (centring,
 and through the front lateral force the self-aligning moment), the steering rate (damping, friction,
 scrub), the speed (assist gain, scrub fade, tyre forces) and the self-aligning moment itself.
@@ -53,7 +53,8 @@ CONSTANT_ALIASES = {
 # yaml constants converted into fields: brake_decel_per_pa [m/s^2 per Pa] -> brake_gain_n_per_pa (x mass incl.
 # rotating mass); max_brake_decel_mps2 -> tyre_road_friction (/ g); max_steering_wheel_angle_rad ->
 # max_road_wheel_angle_rad (/ steering ratio, must agree with it when both are given)
-CONVERTED_CONSTANTS = frozenset({"brake_decel_per_pa", "max_brake_decel_mps2", "max_steering_wheel_angle_rad"})
+CONVERTED_CONSTANTS = frozenset({"brake_decel_per_pa", "max_brake_decel_mps2",
+                                 "max_steering_wheel_angle_rad"})
 # yaml constants that describe the car but that this model does not use (recorded in ignored_constants):
 # no load transfer (cg height), the rolling radius is used (unloaded radius), the EPS column model makes its
 # own steering lag, steering rate is a driver property, and lift-off regen models D mode, not B mode.
@@ -72,7 +73,8 @@ class VehicleParams:
     #   in running order); same value and meaning as dbc/kia_soul_ev/vehicle.yaml `mass_kg`
     payload_kg: float = 0.0  # assumed: extra load (sensors, computer); set it for the instrumented testbed
     wheelbase_m: float = 2.57  # spec: 2,570 mm
-    cg_to_front_axle_m: float = 1.23  # assumed (as dbc/kia_soul_ev/vehicle.yaml): 48 % of the wheelbase, ~52/48 split
+    cg_to_front_axle_m: float = 1.23  # assumed (as dbc/kia_soul_ev/vehicle.yaml): 48 % of the wheelbase,
+    #   ~52/48 split
     track_front_m: float = 1.576  # spec: Soul (PS) front track, 16-inch wheels, 1,576 mm
     track_rear_m: float = 1.588  # spec: Soul (PS) rear track, 1,588 mm
     front_overhang_m: float = 0.84  # derived/assumed: (length 4,140 - wheelbase 2,570) mm split 0.84/0.73 m
@@ -99,9 +101,11 @@ class VehicleParams:
     rolling_resistance: float = 0.010  # assumed: low-rolling-resistance EV tyres (typ. 0.008-0.012)
     # ---- brakes
     brake_gain_n_per_pa: float = 1.05e-6 * 1625.0  # assumed: 0.105 m/s^2 per bar (1 g at ~93 bar, typical
-    #   C-segment brake) for 1,565 kg + 60 kg rotating-equivalent mass; yaml `brake_decel_per_pa` converts to it
+    #   C-segment brake) for 1,565 kg + 60 kg rotating-equivalent mass; yaml `brake_decel_per_pa`
+    #   converts to it
     brake_lag_s: float = 0.12  # assumed: first-order lag of caliper force behind line pressure
-    tyre_road_friction: float = 9.5 / GRAVITY_MPS2  # assumed: dry asphalt with ABS, 9.5 m/s^2 (yaml max_brake_decel_mps2)
+    tyre_road_friction: float = 9.5 / GRAVITY_MPS2  # assumed: dry asphalt with ABS, 9.5 m/s^2
+    #   (yaml max_brake_decel_mps2)
     # ---- tyres (per axle, both wheels together)
     cornering_stiffness_front_npr: float = 80_000.0  # assumed: 2 x 40 kN/rad incl. steering compliance
     cornering_stiffness_rear_npr: float = 110_000.0  # assumed: 2 x 55 kN/rad; with the above K_us ~ 1.9 deg/g
@@ -155,7 +159,8 @@ class VehicleParams:
     def understeer_gradient(self) -> float:
         """K_us [rad / (m/s^2)] of the linear bicycle model."""
         m, a, b = self.total_mass_kg, self.cg_to_front_m, self.cg_to_rear_m
-        return m * (b / self.cornering_stiffness_front_npr - a / self.cornering_stiffness_rear_npr) / self.wheelbase_m
+        return (m * (b / self.cornering_stiffness_front_npr - a / self.cornering_stiffness_rear_npr)
+                / self.wheelbase_m)
 
     @property
     def max_steering_wheel_angle_rad(self) -> float:
@@ -163,7 +168,8 @@ class VehicleParams:
         return self.max_road_wheel_angle_rad * self.steering_ratio
 
     @classmethod
-    def from_dict(cls, overrides: Mapping[str, object] | None, *, ignore_unknown: bool = False) -> VehicleParams:
+    def from_dict(cls, overrides: Mapping[str, object] | None, *,
+                  ignore_unknown: bool = False) -> VehicleParams:
         """Defaults with `overrides` applied; accepts dbc/<vehicle>.yaml `constants:` as they are.
 
         Keys are field names, or the yaml spellings in CONSTANT_ALIASES / CONVERTED_CONSTANTS; keys that
@@ -184,7 +190,8 @@ class VehicleParams:
                 try:
                     lo, hi = (float(x) for x in v)  # type: ignore[union-attr]
                 except (TypeError, ValueError):
-                    raise ValueError(f"vehicle constant {key!r} must be a pair of numbers, got {v!r}") from None
+                    raise ValueError(f"vehicle constant {key!r} must be a pair of numbers, "
+                                     f"got {v!r}") from None
                 vals[name] = (lo, hi)
                 continue
             if name not in known and name not in CONVERTED_CONSTANTS:
@@ -202,16 +209,19 @@ class VehicleParams:
                 vals[name] = num
         if unknown and not ignore_unknown:
             raise ValueError(
-                f"unknown vehicle constant(s) {sorted(unknown)}; known: {sorted(known | set(CONSTANT_ALIASES))}"
+                f"unknown vehicle constant(s) {sorted(unknown)}; "
+                f"known: {sorted(known | set(CONSTANT_ALIASES))}"
             )
         p = replace(base, **vals)
         if "brake_decel_per_pa" in converted:  # deceleration per Pa -> force per Pa for this car's masses
-            vals["brake_gain_n_per_pa"] = converted["brake_decel_per_pa"] * (p.total_mass_kg + p.rotating_mass_kg)
+            vals["brake_gain_n_per_pa"] = (converted["brake_decel_per_pa"]
+                                           * (p.total_mass_kg + p.rotating_mass_kg))
         if "max_brake_decel_mps2" in converted:
             vals["tyre_road_friction"] = converted["max_brake_decel_mps2"] / GRAVITY_MPS2
         if "max_steering_wheel_angle_rad" in converted:
             lock = converted["max_steering_wheel_angle_rad"] / p.steering_ratio
-            if "max_road_wheel_angle_rad" in vals and abs(lock - float(vals["max_road_wheel_angle_rad"])) > 0.01 * lock:
+            if ("max_road_wheel_angle_rad" in vals
+                    and abs(lock - float(vals["max_road_wheel_angle_rad"])) > 0.01 * lock):
                 raise ValueError(
                     f"max_steering_wheel_angle_rad / steering_ratio = {lock:.4f} rad disagrees with "
                     f"max_road_wheel_angle_rad = {vals['max_road_wheel_angle_rad']}"
@@ -239,9 +249,10 @@ class VehicleParams:
         """Self, after checking physical plausibility (raises ValueError naming the constant)."""
         positive = [
             "mass_kg", "wheelbase_m", "wheel_radius_m", "gear_ratio", "motor_power_w", "motor_torque_nm",
-            "top_speed_mps", "drag_coefficient", "frontal_area_m2", "air_density_kgpm3", "brake_gain_n_per_pa",
-            "brake_lag_s", "tyre_road_friction", "cornering_stiffness_front_npr", "cornering_stiffness_rear_npr",
-            "steering_ratio", "max_road_wheel_angle_rad", "column_inertia_kgm2", "track_front_m", "track_rear_m",
+            "top_speed_mps", "drag_coefficient", "frontal_area_m2", "air_density_kgpm3",
+            "brake_gain_n_per_pa", "brake_lag_s", "tyre_road_friction", "cornering_stiffness_front_npr",
+            "cornering_stiffness_rear_npr", "steering_ratio", "max_road_wheel_angle_rad",
+            "column_inertia_kgm2", "track_front_m", "track_rear_m",
             "assist_speed_mps", "creep_speed_mps", "scrub_speed_mps",
         ]
         for k in positive:
@@ -274,7 +285,7 @@ def cg_to_rear_m(result: Any) -> float:
 
 
 def max_motor_torque_nm(p: VehicleParams, speed_mps: float) -> float:
-    """Available motor-shaft torque at a vehicle speed: min(peak torque, power / shaft speed), faded at top speed."""
+    """Available motor-shaft torque at a speed: min(peak torque, power / shaft speed), faded at top speed."""
     omega = max(speed_mps, 0.0) * p.gear_ratio / p.wheel_radius_m
     t = p.motor_torque_nm if omega * p.motor_torque_nm <= p.motor_power_w else p.motor_power_w / omega
     fade = (p.top_speed_mps - speed_mps) / (0.03 * p.top_speed_mps)
@@ -291,12 +302,14 @@ def zero_pedal_torque_nm(p: VehicleParams, speed_mps: float) -> float:
 
 
 def steady_state_column_torque_nm(p: VehicleParams, speed_mps: float, road_wheel_angle_rad: float) -> float:
-    """Driver torque that holds a steady turn at this speed and road-wheel angle (linear model, no friction)."""
+    """Driver torque holding a steady turn at this speed and road-wheel angle (linear model, no friction)."""
     v = max(speed_mps, 0.0)
     kappa = road_wheel_angle_rad / (p.wheelbase_m + p.understeer_gradient * v * v)
     f_yf = p.total_mass_kg * p.cg_to_rear_m / p.wheelbase_m * v * v * kappa
-    ka = p.assist_gain_highway + (p.assist_gain_park - p.assist_gain_highway) / (1.0 + (v / p.assist_speed_mps) ** 2)
-    hold = p.trail_m * f_yf / p.steering_ratio + p.centring_stiffness_nmpr * road_wheel_angle_rad * p.steering_ratio
+    ka = (p.assist_gain_highway
+          + (p.assist_gain_park - p.assist_gain_highway) / (1.0 + (v / p.assist_speed_mps) ** 2))
+    hold = (p.trail_m * f_yf / p.steering_ratio
+            + p.centring_stiffness_nmpr * road_wheel_angle_rad * p.steering_ratio)
     return hold / (1.0 + ka)
 
 
@@ -330,7 +343,8 @@ class SimVehicle:
         self.x, self.y, self.yaw = float(x_m), float(y_m), float(yaw_rad)
         self.vx, self.vy, self.r = max(float(speed_mps), 0.0), 0.0, 0.0
         self.theta, self.theta_dot, self.p_brake = float(steering_wheel_angle_rad), 0.0, 0.0
-        self.ax = self.ay = self.motor_torque = self.f_yf = self.f_yr = self.f_brake = self.assist_torque = 0.0
+        self.ax = self.ay = self.motor_torque = 0.0
+        self.f_yf = self.f_yr = self.f_brake = self.assist_torque = 0.0
         m = p.total_mass_kg
         self._m, self._meff, self._iz = m, m + p.rotating_mass_kg, p.yaw_inertia
         self._a, self._b, self._L = p.cg_to_front_m, p.cg_to_rear_m, p.wheelbase_m
@@ -412,7 +426,8 @@ class SimVehicle:
         self.theta, self.theta_dot = th, td
         self._chassis(throttle, brake_pressure_pa, dt)
 
-    def step_angle(self, throttle: float, brake_pressure_pa: float, steering_wheel_angle_rad: float, dt: float) -> None:
+    def step_angle(self, throttle: float, brake_pressure_pa: float, steering_wheel_angle_rad: float,
+                   dt: float) -> None:
         """Advance dt with the steering-wheel angle imposed (open-loop tests, kinematic steering robot)."""
         th = min(max(steering_wheel_angle_rad, -self._theta_max), self._theta_max)
         self.theta_dot = (th - self.theta) / dt
