@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import fnmatch
 import json
-import os
 import warnings
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -33,8 +32,9 @@ import numpy as np
 import polars as pl
 
 from pipeline import features
+from pipeline.atomic import move_into_place, temp_path
 from pipeline.features import DEFAULT_INPUTS, DEFAULT_TARGETS
-from pipeline.timeline import encode_metadata, parquet_metadata, run_lengths, temp_path
+from pipeline.timeline import encode_metadata, parquet_metadata, run_lengths
 
 WINDOWS_META_KEY = "n2c.windows"
 WINDOW_UNITS = {"drive": "1 (drive id)", "segment": "1 (timeline segment)", "t0_ns": "ns (UTC epoch)",
@@ -241,7 +241,7 @@ def write_windows(
         features.load_norm_json(tmp)  # validates
         out = {}
         for name, t in temps:
-            os.replace(t, out_dir / name)
+            move_into_place(t, out_dir / name)
             out[name.split(".")[0]] = out_dir / name
         return out
     finally:

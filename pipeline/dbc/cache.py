@@ -23,7 +23,6 @@ import importlib.util
 import io
 import os
 import pickle
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -133,15 +132,9 @@ def store(key: str, entry: CachedDbc) -> bool:
     if root is None:
         return False
     try:
-        root.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{key}.", suffix=".tmp", dir=root)
-        try:
-            with os.fdopen(fd, "wb") as fh:
-                pickle.dump(entry, fh, protocol=pickle.HIGHEST_PROTOCOL)
-            os.replace(tmp, root / f"{key}.pickle")
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
+        from pipeline.atomic import write_bytes_atomic
+
+        write_bytes_atomic(pickle.dumps(entry, protocol=pickle.HIGHEST_PROTOCOL), root / f"{key}.pickle")
     except OSError:
         return False
     return True

@@ -31,7 +31,7 @@ from typing import Any
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from pipeline.atomic import temp_path, write_atomic
+from pipeline.atomic import move_into_place, temp_path, write_atomic
 from pipeline.dbc.decode import DecodeResult, DecodeTotals, MessageCounts, MessageTable, MessageTotal
 from pipeline.dbc.plan import MessagePlan
 
@@ -250,9 +250,7 @@ class MessageFiles:
                     _replace_footer(tmp, final, options)  # (one chunk: its metadata is already the total)
                 written[name] = self.out / f"{name}.parquet"
             for name in sorted(self._open):
-                tmp = self._open[name][1]
-                os.chmod(tmp, 0o644)  # as pipeline.atomic does: mkstemp files are private (0600)
-                os.replace(tmp, written[name])
+                move_into_place(self._open[name][1], written[name])
         except BaseException:
             self.abort()
             raise

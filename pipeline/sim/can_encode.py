@@ -18,8 +18,6 @@ timestamps, vectorised with polars string expressions, atomically.
 from __future__ import annotations
 
 import difflib
-import os
-import tempfile
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
@@ -28,6 +26,7 @@ import numpy as np
 import polars as pl
 import pyarrow as pa
 
+from pipeline.atomic import write_atomic
 from pipeline.dbc.rules import (
     BUS_ATTRIBUTE,
     CHECKSUMS,
@@ -408,18 +407,12 @@ def write_candump_log(frames: pl.DataFrame, path: str | Path) -> int:
     """
     if frames.height > 1 and not frames["t_ns"].is_sorted():
         frames = frames.sort("t_ns", maintain_order=True)
-    target = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
+    def write(tmp: Path) -> None:
+        with open(tmp, "wb") as fh:
             for start in range(0, frames.height, _WRITE_CHUNK_ROWS):
                 fh.write(format_candump(frames.slice(start, _WRITE_CHUNK_ROWS), first_row=start))
-        os.chmod(tmp, 0o644)  # mkstemp creates 0600; a log is an ordinary readable file
-        os.replace(tmp, target)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+
+    write_atomic(path, write)
     return frames.height
 
 

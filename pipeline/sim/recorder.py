@@ -12,8 +12,6 @@ from __future__ import annotations
 
 import math
 import os
-import shutil
-import tempfile
 from collections.abc import Callable, Mapping
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -23,7 +21,7 @@ import polars as pl
 import yaml
 
 from pipeline import __version__
-from pipeline.atomic import write_bytes_atomic
+from pipeline.atomic import replace_dir_atomic, write_bytes_atomic
 from pipeline.dbc.rules import message_roles
 from pipeline.sim.camera import CameraParams, Lighting
 from pipeline.sim.can_encode import (
@@ -275,10 +273,7 @@ def normalised_noise_floor(noise_rms: Mapping[str, float], vehicle: Vehicle) -> 
 def write_drive(result: SimResult, vehicle: Vehicle, out_dir: Path, *, rec: RecordingParams, seed: int,
                 dataset: str, drive: str, extra_meta: Mapping | None = None) -> dict:
     """Write every raw file of one drive into `out_dir` (built in a temp dir, then renamed into place)."""
-    out_dir = Path(out_dir)
-    out_dir.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(dir=out_dir.parent, prefix=f".{out_dir.name}."))
-    try:
+    def build(tmp: Path) -> dict:
         rng_can, rng_fault, rng_gnss, rng_cam = (np.random.default_rng(s) for s in
                                                  np.random.SeedSequence([seed, 0xCA7]).spawn(4))
         frames, clipped = encode_can(result, vehicle, rec, rng_can)
@@ -319,14 +314,9 @@ def write_drive(result: SimResult, vehicle: Vehicle, out_dir: Path, *, rec: Reco
         (tmp / "meta.yaml").write_text(yaml.safe_dump(meta, sort_keys=False, width=100))
         for p in tmp.iterdir():
             os.chmod(p, 0o644)
-        os.chmod(tmp, 0o755)
-        if out_dir.exists():
-            shutil.rmtree(out_dir)
-        os.replace(tmp, out_dir)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    return meta
+        return meta
+
+    return replace_dir_atomic(out_dir, build)
 
 
 def parse_utc(text: str) -> int:

@@ -37,8 +37,6 @@ from __future__ import annotations
 
 import math
 import os
-import shutil
-import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -46,6 +44,7 @@ import cv2
 import numpy as np
 import polars as pl
 
+from pipeline.atomic import replace_dir_atomic
 from pipeline.sim.camera import CameraParams, Lighting, RoadScene
 from pipeline.sim.driver import gauss_markov_noise
 from pipeline.sim.simulate import SimResult
@@ -183,10 +182,7 @@ def write_udacity_drive(
     b = cg_to_rear_m(result)
     rngs = [np.random.default_rng(s) for s in np.random.SeedSequence([int(seed), 0x0DA]).spawn(8)]
 
-    out_dir = Path(out_dir)
-    out_dir.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(dir=out_dir.parent, prefix=f".{out_dir.name}."))
-    try:
+    def build(tmp: Path) -> dict:
         summary = _write_streams(tmp, truth, t0, t1, rngs, steering_hz, pedal_hz, imu_hz, gear_hz, gps_hz,
                                  jitter_s, origin_lat_lon, origin_alt_m, gps_noise_m, quantise)
         cam_t = _stream_times(t0, t1, camera_hz, jitter_s, rngs[6])
@@ -232,18 +228,9 @@ def write_udacity_drive(
                                          f"{BRAKE_PEDAL_RANGE[1] - BRAKE_PEDAL_RANGE[0]:.2f}"
                                          f" x min(brake_pressure_pa / {BRAKE_FULL_PEDAL_PA:g}, 1)"},
         })
-        os.chmod(tmp, 0o755)
-        old = None
-        if out_dir.exists():
-            old = Path(tempfile.mkdtemp(dir=out_dir.parent, prefix=f".{out_dir.name}.old."))
-            os.replace(out_dir, old / "d")
-        os.replace(tmp, out_dir)
-        if old is not None:
-            shutil.rmtree(old, ignore_errors=True)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    return summary
+        return summary
+
+    return replace_dir_atomic(out_dir, build)
 
 
 def _write_streams(tmp: Path, truth: pl.DataFrame, t0: int, t1: int, rngs: list[np.random.Generator],
