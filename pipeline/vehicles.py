@@ -61,7 +61,9 @@ CANONICAL_CHANNELS: dict[str, CanonicalChannel] = {
     "accel_lon": CanonicalChannel("m/s^2", False, "longitudinal acceleration, positive = forward"),
     "accel_lat": CanonicalChannel("m/s^2", False, "lateral acceleration, positive = left"),
     "steering_rate": CanonicalChannel("rad/s", False, "steering wheel angular rate, positive = left"),
-    "vehicle_speed": CanonicalChannel("m/s", False, "vehicle speed; replaces the four wheel speeds for speed_mps"),
+    "vehicle_speed": CanonicalChannel(
+        "m/s", False, "vehicle speed; replaces the four wheel speeds for speed_mps"
+    ),
 }
 CORE_CHANNELS: tuple[str, ...] = tuple(n for n, c in CANONICAL_CHANNELS.items() if c.core)
 WHEEL_SPEED_CHANNELS: tuple[str, ...] = WHEEL_CHANNELS  # or VEHICLE_SPEED_CHANNEL in place of all four
@@ -217,8 +219,8 @@ class Channel:
         return max(abs(self.range[0]), abs(self.range[1]))
 
     def normalise(self, values_si: Values) -> Values:
-        """SI -> normalised per `normalisation`: unit [lo,hi]->[0,1], symmetric x/max|range| -> [-1,1], both clipped;
-        `none` returns the values unchanged (as float64)."""
+        """SI -> normalised per `normalisation`: unit [lo,hi]->[0,1], symmetric x/max|range| -> [-1,1],
+        both clipped; `none` returns the values unchanged (as float64)."""
         lo, hi = self.range
         x = _as_float(values_si)
         if self.normalisation == "unit":
@@ -428,7 +430,9 @@ def load_vehicle(path: str | Path) -> Vehicle:
 
     problems: list[str] = []
     if not isinstance(doc, Mapping):
-        raise VehicleMapError(p, [f"expected a mapping with keys {', '.join(_TOP_KEYS)}, got {type(doc).__name__}"])
+        raise VehicleMapError(
+            p, [f"expected a mapping with keys {', '.join(_TOP_KEYS)}, got {type(doc).__name__}"]
+        )
     for key in doc:
         if key not in _TOP_KEYS:
             problems.append(f"unknown top-level key {key!r}{_suggest(str(key), _TOP_KEYS)}")
@@ -539,7 +543,9 @@ def _check_channel_rules(ch: Channel, problems: list[str]) -> None:
         alts = [normalise_unit(u) for u in canon.alt_si_units]
         if si != normalise_unit(canon.si_unit) and si not in alts:
             also = "".join(f" or {u!r}" for u in canon.alt_si_units)
-            problems.append(f"{where} has si_unit {ch.si_unit!r} but the canonical unit is {canon.si_unit!r}{also}")
+            problems.append(
+                f"{where} has si_unit {ch.si_unit!r} but the canonical unit is {canon.si_unit!r}{also}"
+            )
         elif si in alts and canon.alt_normalise is not None and ch.normalisation != canon.alt_normalise:
             problems.append(f"{where}: si_unit {ch.si_unit!r} needs normalise {canon.alt_normalise!r} "
                             f"(got {ch.normalisation!r})")
@@ -550,7 +556,8 @@ def _check_channel_rules(ch: Channel, problems: list[str]) -> None:
         )
     if ch.normalisation not in NORMALISE_MODES:
         problems.append(
-            f"{where}: unknown normalise mode {ch.normalisation!r}{_suggest(ch.normalisation, NORMALISE_MODES)}; "
+            f"{where}: unknown normalise mode {ch.normalisation!r}"
+            f"{_suggest(ch.normalisation, NORMALISE_MODES)}; "
             f"expected one of {', '.join(NORMALISE_MODES)}"
         )
     if not (math.isfinite(ch.stale_s) and ch.stale_s > 0):
@@ -567,7 +574,8 @@ def _check_channel_rules(ch: Channel, problems: list[str]) -> None:
     elif ch.normalisation == "symmetric" and not (lo < 0 < hi):
         problems.append(f"{where}: normalise symmetric needs a range that contains 0, got [{lo:g}, {hi:g}]")
     factor = _UNIT_FACTORS.get((normalise_unit(ch.unit), normalise_unit(ch.si_unit)))
-    if factor is not None and math.isfinite(ch.scale) and not math.isclose(abs(ch.scale), factor, rel_tol=1e-6):
+    if (factor is not None and math.isfinite(ch.scale)
+            and not math.isclose(abs(ch.scale), factor, rel_tol=1e-6)):
         problems.append(
             f"{where}: scale {ch.scale:g} does not convert {ch.unit} to {ch.si_unit}; "
             f"1 {ch.unit} = {factor:.12g} {ch.si_unit} (use a negative scale only to flip a sign convention)"
@@ -579,7 +587,9 @@ def _check_channel_source(
 ) -> None:
     where = f"channel {ch.name!r}"
     if ch.bus is not None and ch.bus not in vehicle.bus_dbcs:
-        problems.append(f"{where}: bus {ch.bus!r} is not declared under buses{_suggest(ch.bus, vehicle.bus_dbcs)}")
+        problems.append(
+            f"{where}: bus {ch.bus!r} is not declared under buses{_suggest(ch.bus, vehicle.bus_dbcs)}"
+        )
         return
     buses = [ch.bus] if ch.bus is not None else list(vehicle.bus_dbcs)
     searched = [dbs[b] for b in buses if b in dbs]
@@ -595,11 +605,15 @@ def _check_channel_source(
     on = f"bus {ch.bus}" if ch.bus is not None else "any bus"
     if message is None:
         names = sorted({m.name for db in searched for m in db.messages})
-        problems.append(f"{where}: message {ch.message!r} is not in the DBC of {on}{_suggest(ch.message, names)}")
+        problems.append(
+            f"{where}: message {ch.message!r} is not in the DBC of {on}{_suggest(ch.message, names)}"
+        )
         return
     sig = next((s for s in message.signals if s.name == ch.signal), None)
     if sig is None:
-        elsewhere = sorted({m.name for db in searched for m in db.messages for s in m.signals if s.name == ch.signal})
+        elsewhere = sorted(
+            {m.name for db in searched for m in db.messages for s in m.signals if s.name == ch.signal}
+        )
         hint = f"; signal {ch.signal!r} is in message(s) {', '.join(elsewhere)}" if elsewhere else ""
         problems.append(
             f"{where}: message {ch.message} has no signal {ch.signal!r}"
@@ -617,7 +631,9 @@ def _check_channel_source(
         )
     dbc_unit = sig.unit or ""
     if dbc_unit and normalise_unit(dbc_unit) != normalise_unit(ch.unit):
-        problems.append(f"{where}: unit {ch.unit!r} does not match the DBC unit {dbc_unit!r} of {ch.dbc_signal}")
+        problems.append(
+            f"{where}: unit {ch.unit!r} does not match the DBC unit {dbc_unit!r} of {ch.dbc_signal}"
+        )
     lo, hi = ch.range
     if math.isfinite(lo) and math.isfinite(hi) and lo < hi and math.isfinite(ch.scale) and ch.scale != 0:
         span_lo, span_hi = _signal_si_span(sig, ch)
@@ -629,7 +645,7 @@ def _check_channel_source(
 
 
 def _check_csv_source(ch: Channel, problems: list[str]) -> None:
-    """A udacity_csv channel: FILE.COLUMN must be a numeric signal column pipeline.udacity reads, in its unit."""
+    """A udacity_csv channel: FILE.COLUMN must be a numeric column pipeline.udacity reads, in its unit."""
     from pipeline.udacity_format import UDACITY_SIGNAL_UNITS
 
     where = f"channel {ch.name!r}"
@@ -646,11 +662,13 @@ def _check_csv_source(ch: Channel, problems: list[str]) -> None:
                         f"its signal columns are {', '.join(cols)}")
         return
     if normalise_unit(unit) != normalise_unit(ch.unit):
-        problems.append(f"{where}: unit {ch.unit!r} does not match the export's unit {unit!r} of {ch.dbc_signal}")
+        problems.append(
+            f"{where}: unit {ch.unit!r} does not match the export's unit {unit!r} of {ch.dbc_signal}"
+        )
 
 
 def _check_speed_channels(vehicle: Vehicle, problems: list[str]) -> None:
-    """Core speed: all four wheel speeds, or `vehicle_speed` in place of them (never a partial set with it)."""
+    """Core speed: all four wheel speeds, or `vehicle_speed` instead (never a partial set with it)."""
     mapped = [w for w in WHEEL_SPEED_CHANNELS if w in vehicle.channels]
     if VEHICLE_SPEED_CHANNEL in vehicle.channels and not mapped:
         return
@@ -659,7 +677,9 @@ def _check_speed_channels(vehicle: Vehicle, problems: list[str]) -> None:
             hint = (f" (with {VEHICLE_SPEED_CHANNEL!r} mapped, map all four wheel speeds or none)"
                     if VEHICLE_SPEED_CHANNEL in vehicle.channels
                     else "" if mapped else f"; nor is {VEHICLE_SPEED_CHANNEL!r}, which may replace all four")
-            problems.append(f"canonical channel {name!r} ({CANONICAL_CHANNELS[name].meaning}) is not mapped{hint}")
+            problems.append(
+                f"canonical channel {name!r} ({CANONICAL_CHANNELS[name].meaning}) is not mapped{hint}"
+            )
 
 
 def check_vehicle(vehicle: Vehicle, warnings: list[str] | None = None) -> list[str]:
@@ -674,9 +694,12 @@ def check_vehicle(vehicle: Vehicle, warnings: list[str] | None = None) -> list[s
         if not dbc_path.is_file():
             problems.append(f"bus {bus!r}: DBC file {dbc_path} does not exist")
             continue
-        if vehicle.path.name == VEHICLE_MAP and not dbc_path.resolve().is_relative_to(vehicle.path.parent.resolve()):
-            problems.append(f"bus {bus!r}: DBC file {dbc_path} lies outside the vehicle folder {vehicle.path.parent}/; "
-                            "copy it in (the stages depend on that folder, so an edit outside it would go unseen)")
+        if (vehicle.path.name == VEHICLE_MAP
+                and not dbc_path.resolve().is_relative_to(vehicle.path.parent.resolve())):
+            problems.append(
+                f"bus {bus!r}: DBC file {dbc_path} lies outside the vehicle folder {vehicle.path.parent}/; "
+                "copy it in (the stages depend on that folder, so an edit outside it would go unseen)"
+            )
         try:
             loaded = _load_dbc(dbc_path)
             dbs[bus] = loaded.db
@@ -729,7 +752,8 @@ def format_check_report(vehicle: Vehicle | None, problems: list[str], path: str 
         for ch in vehicle.channels.values():
             flags = "required" if ch.required else "optional"
             lines.append(
-                f"  {ch.name:<{width}} <- {ch.dbc_signal} [{ch.unit} -> {ch.si_unit}, x{ch.scale:g}{ch.offset:+g}]"
+                f"  {ch.name:<{width}} <- {ch.dbc_signal} "
+                f"[{ch.unit} -> {ch.si_unit}, x{ch.scale:g}{ch.offset:+g}]"
                 f" range [{ch.range[0]:g}, {ch.range[1]:g}] {ch.resample}, stale {ch.stale_s:g} s,"
                 f" normalise {ch.normalisation}, {flags}" + (f", bus {ch.bus}" if ch.bus else "")
             )
@@ -738,6 +762,8 @@ def format_check_report(vehicle: Vehicle | None, problems: list[str], path: str 
         lines.append(f"FAILED: {len(problems)} problem(s):")
         lines.extend(f"  {i}. {p}" for i, p in enumerate(problems, 1))
     else:
-        against = "its DBC(s)" if vehicle is None or vehicle.source == "can" else f"the {vehicle.source} format"
+        against = (
+            "its DBC(s)" if vehicle is None or vehicle.source == "can" else f"the {vehicle.source} format"
+        )
         lines.append(f"OK: the map is consistent with {against}.")
     return "\n".join(lines) + "\n"

@@ -102,7 +102,9 @@ def data_root(tmp_path) -> Path:
     for ds, drive, n in (("a", "000", 4), ("b", "000", 3)):
         d = root / "timeline" / ds / f"drive={drive}"
         d.mkdir(parents=True)
-        pl.DataFrame({"t_ns": list(range(n)), "speed_mps": [float(i) for i in range(n)]}).write_parquet(d / "part.parquet")
+        pl.DataFrame({"t_ns": list(range(n)), "speed_mps": [float(i) for i in range(n)]}).write_parquet(
+            d / "part.parquet"
+        )
     return root
 
 
@@ -135,15 +137,17 @@ def test_profile_list_and_apply(tmp_path, capsys):
     rc, out, _ = _run(capsys, "profile", "apply", "big", "--params", str(params), "--profiles", str(profiles))
     assert rc == 0 and out.startswith(f"{params}: profile big applied over the smoke defaults (was smoke)")
     assert "width: 999  # pixels" in params.read_text()
-    rc, _, err = _run(capsys, "profile", "list", "--params", str(params), "--profiles", str(tmp_path / "none"))
+    rc, _, err = _run(capsys, "profile", "list", "--params", str(params),
+                      "--profiles", str(tmp_path / "none"))
     assert rc == 2 and err == f"n2c profile: error: {tmp_path / 'none'}/: no profiles (<name>.yaml)\n"
 
 
 def test_vehicle_check(tmp_path, capsys):
     rc, out, err = _run(capsys, "vehicle", "check", str(KIA_DIR))
     assert (rc, err) == (0, "")
-    assert out.startswith(f"n2c vehicle check: {KIA_DIR}\n") and out.rstrip().endswith("OK: the map is consistent "
-                                                                                        "with its DBC(s).")
+    assert out.startswith(f"n2c vehicle check: {KIA_DIR}\n") and out.rstrip().endswith(
+        "OK: the map is consistent with its DBC(s)."
+    )
     bad = tmp_path / "vehicle.yaml"
     bad.write_text("- not a mapping\n")
     rc, out, _ = _run(capsys, "vehicle", "check", str(bad))
@@ -163,7 +167,8 @@ def test_drive_add_errors_change_nothing(project, capsys, log):
     before = (project / "params.yaml").read_text()
     rc, out, err = _run(capsys, "drive", "add", "kai", str(log), "--no-dvc")
     assert (rc, out) == (2, "")
-    assert err.startswith("n2c drive: error: unknown dataset 'kai'; did you mean 'kia'") and err.count("\n") == 1
+    assert (err.startswith("n2c drive: error: unknown dataset 'kai'; did you mean 'kia'")
+            and err.count("\n") == 1)
     rc, _, err = _run(capsys, "drive", "add", "kia", str(log), "--no-dvc")
     assert rc == 2 and err.startswith("n2c drive: error: dataset 'kia' is the simulator's")
     assert (project / "params.yaml").read_text() == before and not (project / "data").exists()

@@ -41,7 +41,9 @@ def test_foreach_is_derived_per_kind_and_skips_datasets_without_drives():
                              "u": {"vehicle": "dbc/y", "raw": "data/sim/u"}}
     assert list(f["can_drives"]) == ["a-d1", "a-d2"]
     assert f["can_drives"]["a-d2"]["raw"] == "data/raw/a/d2"
-    assert f["udacity_drives"] == {"u-t": {"dataset": "u", "drive": "t", "vehicle": "dbc/y", "raw": "data/sim/u/t"}}
+    assert f["udacity_drives"] == {
+        "u-t": {"dataset": "u", "drive": "t", "vehicle": "dbc/y", "raw": "data/sim/u/t"}
+    }
 
 
 def test_out_of_step_foreach_is_refused_with_what_differs():

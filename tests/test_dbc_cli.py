@@ -1,5 +1,6 @@
-"""`n2c dbc check|show` through pipeline.cli.main: what each file loads as, its warnings with their lines, the
-exit status, the JSON for scripts, and the message / signal tables (values compared with cantools' own load)."""
+"""`n2c dbc check|show` through pipeline.cli.main: what each file loads as, its warnings with their lines,
+the exit status, the JSON for scripts, and the message / signal tables (values compared with cantools'
+own load)."""
 
 from __future__ import annotations
 
@@ -66,7 +67,9 @@ def test_check_reports_each_file_and_exits_0_when_all_load(tmp_path, capsys) -> 
     assert lines[0] == f"{KIA}: OK: {len(ref.messages)} messages, {n_signals} signals, strict"
     i = lines.index(f"{overlap}: OK: 1 messages, 4 signals, lenient (strict=False)")
     # cantools names one pair; the warning carries the message's line, the overlap lines list every pair
-    assert re.match(r"  warning: line 9: not a strictly valid DBC \(.*overlapping in message Overlap", lines[i + 1])
+    assert re.match(
+        r"  warning: line 9: not a strictly valid DBC \(.*overlapping in message Overlap", lines[i + 1]
+    )
     assert lines[i + 2] == "  overlap: line 9: message Overlap: Far & Near, Inner & Wide"
     j = lines.index(f"{dialect}: OK: 1 messages, 1 signals, strict, dialect normalised")
     assert lines[j + 1].startswith("  warning: lines 9, 12: DBC dialect: message CAM: 29-bit id")
@@ -80,11 +83,14 @@ def test_check_exits_2_with_the_reason_when_a_file_does_not_load(tmp_path, capsy
     missing = tmp_path / "missing.dbc"
     rc, out, err = _run(capsys, "dbc", "check", str(KIA), str(bad), str(missing))
     assert rc == 2
-    assert re.search(rf"^{re.escape(str(bad))}: FAILED: DBC file .* cannot be parsed by cantools: .*Invalid syntax",
-                     out, re.M)
+    assert re.search(
+        rf"^{re.escape(str(bad))}: FAILED: DBC file .* cannot be parsed by cantools: .*Invalid syntax",
+        out, re.M,
+    )
     assert f"{missing}: FAILED: DBC file '{missing}' not found" in out
     assert out.splitlines()[-1] == "3 file(s): 1 loaded (1 strict, 0 lenient), 2 failed"
-    assert err.startswith("n2c dbc: error: 2 of 3 file(s) cannot be loaded: DBC file") and err.count("\n") == 1
+    assert (err.startswith("n2c dbc: error: 2 of 3 file(s) cannot be loaded: DBC file")
+            and err.count("\n") == 1)
 
 
 def test_check_json_is_a_list_of_per_file_objects(tmp_path, capsys) -> None:
@@ -96,7 +102,9 @@ def test_check_json_is_a_list_of_per_file_objects(tmp_path, capsys) -> None:
     o, k, b = reports
     assert (o["ok"], o["strict"], o["messages"], o["signals"]) == (True, False, 1, 4)
     assert o["warnings"][0]["line"] == "line 9" and "overlapping" in o["warnings"][0]["text"]
-    assert o["overlaps"] == [{"message": "Overlap", "line": 9, "signals": [["Far", "Near"], ["Inner", "Wide"]]}]
+    assert o["overlaps"] == [
+        {"message": "Overlap", "line": 9, "signals": [["Far", "Near"], ["Inner", "Wide"]]}
+    ]
     assert (k["ok"], k["strict"], k["warnings"], k["overlaps"], k["error"]) == (True, True, [], [], None)
     assert len(k["sha256"]) == 64
     assert b["ok"] is False and "bad.dbc" in b["error"] and b["messages"] == 0
@@ -132,14 +140,16 @@ def test_show_one_message_by_name_or_id_lists_its_signals(tmp_path, capsys) -> N
     lines = by_name.splitlines()
     assert lines[0] == "ESP12: id 0x220 (standard), 8 bytes, cycle 10 ms, senders ESC, 14 signals"
     hdr = next(i for i, line in enumerate(lines) if line.startswith("SIGNAL"))
-    assert lines[hdr].split() == ["SIGNAL", "START", "LENGTH", "ORDER", "TYPE", "FACTOR", "OFFSET", "MIN", "MAX",
-                                  "UNIT", "CHOICES"]
+    assert lines[hdr].split() == ["SIGNAL", "START", "LENGTH", "ORDER", "TYPE", "FACTOR", "OFFSET", "MIN",
+                                  "MAX", "UNIT", "CHOICES"]
     rows = {line.split()[0]: line.split() for line in lines[hdr + 1:]}
     msg = cantools.database.load_file(KIA).get_message_by_name("ESP12")
     assert len(rows) == len(msg.signals)
     yaw = msg.get_signal_by_name("YAW_RATE")
-    assert rows["YAW_RATE"] == ["YAW_RATE", str(yaw.start), str(yaw.length), "little", "unsigned", repr(yaw.scale),
-                                repr(yaw.offset), repr(yaw.minimum), repr(yaw.maximum), yaw.unit, "-"]
+    assert rows["YAW_RATE"] == [
+        "YAW_RATE", str(yaw.start), str(yaw.length), "little", "unsigned", repr(yaw.scale),
+        repr(yaw.offset), repr(yaw.minimum), repr(yaw.maximum), yaw.unit, "-"
+    ]
 
 
 def test_show_multiplexed_extended_message_with_choices(tmp_path, capsys) -> None:
@@ -148,11 +158,15 @@ def test_show_multiplexed_extended_message_with_choices(tmp_path, capsys) -> Non
     assert rc == 0
     lines = out.splitlines()
     assert lines[0] == "EEC1: id 0x18F00400 (extended), 8 bytes, cycle 100 ms, senders ECU, 3 signals"
-    assert lines[1].split() == ["SIGNAL", "START", "LENGTH", "ORDER", "TYPE", "FACTOR", "OFFSET", "MIN", "MAX", "UNIT",
-                                "MUX", "CHOICES"]
+    assert lines[1].split() == ["SIGNAL", "START", "LENGTH", "ORDER", "TYPE", "FACTOR", "OFFSET", "MIN",
+                                "MAX", "UNIT", "MUX", "CHOICES"]
     rows = {line.split()[0]: line.split() for line in lines[2:]}
-    assert rows["Mux"] == ["Mux", "0", "2", "little", "unsigned", "1", "0", "0", "3", "-", "M", "0=angle", "1=speed"]
-    assert rows["A"] == ["A", "8", "8", "little", "signed", "0.5", "-0.25", "-64.25", "63.25", "deg", "0", "-"]
+    assert rows["Mux"] == [
+        "Mux", "0", "2", "little", "unsigned", "1", "0", "0", "3", "-", "M", "0=angle", "1=speed"
+    ]
+    assert rows["A"] == [
+        "A", "8", "8", "little", "signed", "0.5", "-0.25", "-64.25", "63.25", "deg", "0", "-"
+    ]
     assert rows["B"] == ["B", "8", "16", "big", "unsigned", "0.001", "0", "0", "65.535", "-", "1", "-"]
     rc, out, _ = _run(capsys, "dbc", "show", str(p), "0x18F00400")
     assert rc == 0 and out.splitlines()[0].startswith("EEC1: id 0x18F00400 (extended)")
@@ -179,13 +193,16 @@ def test_dbc_help_imports_nothing_heavy() -> None:
     code = ("import sys\nfrom pipeline.cli import main\n"
             "try:\n    main(['dbc', 'check', '--help'])\nexcept SystemExit:\n    pass\n"
             "print(sorted(m for m in ('numpy', 'pyarrow', 'polars', 'cantools') if m in sys.modules))")
-    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, check=True).stdout
+    out = subprocess.run(
+        [sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, check=True
+    ).stdout
     assert out.strip().splitlines()[-1] == "[]"
 
 
 # name -> (strict, what its warnings say)
 FIXTURES_EXPECTED = {
-    "acura_ilx_2016_can_generated.dbc": (True, ["lines 210, 211: DBC dialect: message comment written CM_ SG_"]),
+    "acura_ilx_2016_can_generated.dbc": (True, [
+        "lines 210, 211: DBC dialect: message comment written CM_ SG_"]),
     "chrysler_pacifica_2017_hybrid_generated.dbc": (True, [
         "lines 20, 21: DBC dialect: number written without its leading zero",
         "line 182: DBC dialect: VAL_ statement without its closing ';'",

@@ -37,14 +37,16 @@ def _kia_layout() -> dict[str, list[tuple[int, int]]]:
     return out
 
 
-def _write_log(path: Path, frames: list[tuple[str, int, int]], *, seed: int = 1, extended: bool = False) -> Path:
+def _write_log(
+    path: Path, frames: list[tuple[str, int, int]], *, seed: int = 1, extended: bool = False
+) -> Path:
     """A candump -L log of (bus, id, payload length) frames, in this order, 1 ms apart."""
     rng = random.Random(seed)
     with can.CanutilsLogWriter(str(path)) as w:
         for k, (bus, fid, n) in enumerate(frames):
             w.on_message_received(can.Message(
-                timestamp=T0 + k * 1e-3, channel=bus, arbitration_id=fid, is_extended_id=extended or fid > 0x7FF,
-                data=bytes(rng.randrange(256) for _ in range(n)),
+                timestamp=T0 + k * 1e-3, channel=bus, arbitration_id=fid,
+                is_extended_id=extended or fid > 0x7FF, data=bytes(rng.randrange(256) for _ in range(n)),
             ))
     return path
 
@@ -70,7 +72,8 @@ def _fitting_frames(repeat: int = 20, *, bus_of=lambda b: b) -> list[tuple[str, 
 
 
 def _other_car_dbc(path: Path) -> Path:
-    msgs = [Message(0x500, "OTHER_A", 8, [Signal("a", 0, 16)]), Message(0x501, "OTHER_B", 4, [Signal("b", 0, 8)])]
+    msgs = [Message(0x500, "OTHER_A", 8, [Signal("a", 0, 16)]),
+            Message(0x501, "OTHER_B", 4, [Signal("b", 0, 8)])]
     path.write_text(Database(msgs).as_dbc_string())
     return path
 
@@ -85,7 +88,7 @@ def _warning_lines(text: str) -> list[str]:
     return [ln[len("warning: "):] for ln in text.splitlines() if ln.startswith("warning: ")]
 
 
-# ---------------------------------------------------------------------------------------------- a log that fits
+# -------------------------------------------------------------------------------------------- a log that fits
 
 
 def test_kia_dbc_on_a_log_it_fits_gives_no_warning(tmp_path, capsys):
@@ -136,7 +139,8 @@ def test_dbc_matching_no_id_of_the_log(tmp_path, capsys):
     assert decode_files([lone], load_dbcs([str(other)]), tmp_path / "out4").warnings == [
         f"{other} does not match the one ID in {lone} (bus can0): wrong DBC for this log?"]
 
-    rc, _, stderr = _cli(capsys, "decode", "--dbc", str(other), str(log), "--out", str(tmp_path / "cli"), "--quiet")
+    rc, _, stderr = _cli(capsys, "decode", "--dbc", str(other), str(log), "--out", str(tmp_path / "cli"),
+                         "--quiet")
     assert rc == 0 and _warning_lines(stderr) == [want]
     rc, stdout, _ = _cli(capsys, "inspect", str(log), "--dbc", str(other))
     assert rc == 0 and _warning_lines(stdout) == [want]
@@ -150,8 +154,8 @@ def test_dbc_for_a_bus_the_log_does_not_have(tmp_path, capsys):
     out = decode_files([log], load_dbcs(specs), tmp_path / "out")
     want = f"can2={KIA}: bus can2 is not in {log} (buses: can0, can1)"
     assert out.warnings == [want] and out.summary["warnings"] == [want]
-    rc, _, stderr = _cli(capsys, "decode", *(f"--dbc={s}" for s in specs), str(log), "--out", str(tmp_path / "c"),
-                         "--quiet")
+    rc, _, stderr = _cli(capsys, "decode", *(f"--dbc={s}" for s in specs), str(log),
+                         "--out", str(tmp_path / "c"), "--quiet")
     assert rc == 0 and _warning_lines(stderr) == [want]
 
     # the log was recorded on vcan0: both per-bus DBCs name buses it lacks, and nothing is decoded
@@ -197,8 +201,9 @@ def test_dlc_threshold_is_a_strict_majority_per_message_and_bus():
     assert fit_warnings({(*esp, 6): 3, ("can1", 0x220, False, 8): 30}, dbcs, source="x.log") == [
         "ESP12 (0x220, can0): DLC 6 in 3 of 3 frames, DBC says 8; shorter frames are not decoded"]
     # longer frames decode (from the first bytes): no note about shorter ones
-    assert fit_warnings({(*esp, 12): 2}, dbcs, source="x.log") == ["ESP12 (0x220, can0): DLC 12 in 2 of 2 frames, "
-                                                                  "DBC says 8"]
+    assert fit_warnings({(*esp, 12): 2}, dbcs, source="x.log") == [
+        "ESP12 (0x220, can0): DLC 12 in 2 of 2 frames, DBC says 8"
+    ]
     assert fit_warnings({}, dbcs, source="x.log") == []  # no frames: nothing to compare
     # an id above 0x7FF is extended, as the decoder reads it, even where a table's flag says otherwise
     other = Database([Message(0x18FEF100, "CCVS", 8, [Signal("speed", 8, 16)], is_extended_frame=True)])
@@ -210,8 +215,10 @@ def test_dlc_threshold_is_a_strict_majority_per_message_and_bus():
 
 def test_j1939_ids_match_by_pgn_only_with_j1939(tmp_path):
     dbc = tmp_path / "j1939.dbc"
-    dbc.write_text(Database([Message(0x18FEF100, "CCVS", 8, [Signal("speed", 8, 16)], is_extended_frame=True)])
-                   .as_dbc_string())
+    dbc.write_text(
+        Database([Message(0x18FEF100, "CCVS", 8, [Signal("speed", 8, 16)], is_extended_frame=True)])
+        .as_dbc_string()
+    )
     log = _write_log(tmp_path / "truck.log", [("can0", 0x18FEF117, 8), ("can0", 0x18FEF121, 4)] * 5)
     dbcs = load_dbcs([str(dbc)])
     plain = decode_files([log], dbcs, tmp_path / "a")

@@ -38,7 +38,9 @@ def test_profile_only_overrides_known_keys_and_is_valid(profile):
     over = yaml.safe_load((ROOT / "profiles" / f"{profile}.yaml").read_text())
     known = set(_paths(BASE))
     for path in _paths(over):
-        assert any(path[: len(k)] == k or k[: len(path)] == path for k in known), f"{profile}: unknown key {path}"
+        assert any(path[: len(k)] == k or k[: len(path)] == path for k in known), (
+            f"{profile}: unknown key {path}"
+        )
     merged = merge_params(BASE, over)
     RecordingParams.from_dict(merged["simulate"]["recording"])
     for table in ("kia", "udacity"):
@@ -57,7 +59,7 @@ def test_apply_profile_writes_merged_params(tmp_path):
         apply_profile(tmp_path / "params.yaml", ROOT / "profiles/nope.yaml")
 
 
-# ---------------------------------------------------------------- apply keeps params.yaml's text, never stacks
+# --------------------------------------------------------------- apply keeps params.yaml's text, never stacks
 
 PROFILES = ROOT / "profiles"
 SMOKE = yaml.safe_load((PROFILES / "smoke.yaml").read_text())
@@ -148,14 +150,20 @@ def test_comments_order_and_other_sections_survive_an_apply(repo):
     applied = _apply(repo, "paper")
     assert _comments(applied) == _comments(original)  # every comment, header included, in the same order
     top = [line.split(":")[0] for line in applied.splitlines() if line and not line.startswith((" ", "#"))]
-    assert top == [line.split(":")[0] for line in original.splitlines() if line and not line.startswith((" ", "#"))]
+    assert top == [
+        line.split(":")[0] for line in original.splitlines() if line and not line.startswith((" ", "#"))
+    ]
     for section in ("timeline:", "windows:"):  # untouched sections: the very same lines
         block = original[original.index(section):].split("\n\n")[0]
         assert block in applied
-    assert "    drives: [train_01, train_02, train_03, train_04, train_05, train_06, train_07, train_08, test_01, " \
-           "test_02, test_03]  # the drives to process" in applied  # flow style kept, comment after the value
-    assert "  width: 400                        # stored frame width (px)\n" in applied  # at the comment column
-    expected = merge_params(BASE, yaml.safe_load((PROFILES / "paper.yaml").read_text())) | {"profile": "paper"}
+    assert (
+        "    drives: [train_01, train_02, train_03, train_04, train_05, train_06, train_07, train_08, "
+        "test_01, test_02, test_03]  # the drives to process" in applied
+    )  # flow style kept, comment after the value
+    # at the comment column
+    assert "  width: 400                        # stored frame width (px)\n" in applied
+    expected = (merge_params(BASE, yaml.safe_load((PROFILES / "paper.yaml").read_text()))
+                | {"profile": "paper"})
     assert yaml.safe_load(applied) == expected | {"dvc_foreach": derive_foreach(expected)}
 
 
@@ -179,8 +187,10 @@ def test_user_edits_and_other_sections_stay_byte_for_byte(repo):
             "  decode: [kia/train_01, kia/test_01]  # flow list\n  frames: {kia: [train_01]}\n"
     params.write_text(text)
     applied = _apply(repo, "tiny")
-    for kept in ("  rate_hz: 100.0", "  mycar:                           # a dataset a person added\n"
-                 "    vehicle: dbc/my_car\n    drives: []  # none yet\n", text[text.index("\nstage_drives:"):]):
+    for kept in ("  rate_hz: 100.0",
+                 "  mycar:                           # a dataset a person added\n"
+                 "    vehicle: dbc/my_car\n    drives: []  # none yet\n",
+                 text[text.index("\nstage_drives:"):]):
         assert kept in applied
     assert yaml.safe_load(applied)["datasets"]["mycar"] == {"vehicle": "dbc/my_car", "drives": []}
     assert _apply(repo, "paper", "smoke") == text
@@ -194,7 +204,9 @@ def test_smoke_yaml_covers_every_key_every_profile_sets():
             if in_base:  # overrides a smoke value: smoke.yaml must hold it
                 assert _has(SMOKE, path), f"profiles/smoke.yaml lacks {dotted} (set by {name})"
             else:  # adds a key (a drive, a spec field): smoke.yaml holds the mapping it goes into, without it
-                assert _has(SMOKE, path[:-1]) and isinstance(_get(SMOKE, path[:-1]), dict), f"{name}: {dotted}"
+                assert _has(SMOKE, path[:-1]) and isinstance(_get(SMOKE, path[:-1]), dict), (
+                    f"{name}: {dotted}"
+                )
                 assert not _has(SMOKE, path), dotted
 
 
@@ -203,14 +215,17 @@ def test_smoke_yaml_equals_params_yaml():
     assert leaves and "profile" not in SMOKE
     for path in leaves:
         assert _has(BASE, path), f"profiles/smoke.yaml has {'.'.join(path)}, params.yaml does not"
-        assert _get(SMOKE, path) == _get(BASE, path), f"profiles/smoke.yaml drifted from params.yaml at {path}"
+        assert _get(SMOKE, path) == _get(BASE, path), (
+            f"profiles/smoke.yaml drifted from params.yaml at {path}"
+        )
     for table in (("simulate", "kia"), ("simulate", "udacity")):  # drive tables are held whole
         assert _get(SMOKE, table) == _get(BASE, table)
     assert merge_params(BASE, SMOKE) == BASE
 
 
 @pytest.mark.parametrize("previous, cut, named", [
-    ("paper", lambda s: s[: s.index("\ncamera_frames:")] + "\n", "camera_frames.width, camera_frames.height"),  # a whole section
+    # a whole section
+    ("paper", lambda s: s[: s.index("\ncamera_frames:")] + "\n", "camera_frames.width, camera_frames.height"),
     ("tiny", lambda s: s.replace("    render_workers: null\n", ""), "simulate.recording.render_workers"),
 ])
 def test_restoring_a_key_smoke_yaml_lacks_is_an_error_naming_it(repo, capsys, previous, cut, named):

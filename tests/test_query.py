@@ -190,7 +190,9 @@ def test_query_command(root, tmp_path, capsys):
     assert main(["query", "SELECT 1", "--root", str(tmp_path / "none")]) == 2
     assert "dvc repro" in capsys.readouterr().err
     assert main(["query", "--root", str(root)]) == 2
-    assert capsys.readouterr().err == 'n2c query: error: no SQL given: n2c query "SELECT ..." (or --schema to list the tables)\n'
+    assert capsys.readouterr().err == (
+        'n2c query: error: no SQL given: n2c query "SELECT ..." (or --schema to list the tables)\n'
+    )
 
 
 # ------------------------------------------------------------------ datasets whose drive ids collide
@@ -367,7 +369,8 @@ def test_views_stay_lazy(collide):
         (
             "timeline",
             "SELECT count(*) FROM train",
-            "no table train in the timeline views (tables: timeline); train is a windows split: add --dataset windows",
+            "no table train in the timeline views (tables: timeline); "
+            "train is a windows split: add --dataset windows",
         ),
         (
             "decoded",
@@ -378,7 +381,8 @@ def test_views_stay_lazy(collide):
         (
             "windows",
             "SELECT * FROM sas11",
-            "no table sas11 in the windows views (tables: test, train); sas11 is a decoded message: use --dataset decoded",
+            "no table sas11 in the windows views (tables: test, train); "
+            "sas11 is a decoded message: use --dataset decoded",
         ),
         ("decoded", "SELECT * FROM nope", "no table nope in the decoded views (tables: ESP12, SAS11)"),
     ],

@@ -1,4 +1,4 @@
-"""Vehicle map (dbc/kia_soul_ev/vehicle.yaml + pipeline/vehicles.py): loading, checking, conversion, normalisation.
+"""Vehicle map (dbc/kia_soul_ev/vehicle.yaml + pipeline/vehicles.py): load, check, convert, normalise.
 
 Truth is independent of the code under test: cantools encodes/decodes the frames, conversions are checked
 against analytic values (36 km/h = 10 m/s, 90 deg = pi/2 rad, 1 bar = 1e5 Pa), and every check_vehicle
@@ -103,7 +103,9 @@ def test_conversions_against_cantools_and_physics(vehicle, db):
     d = _decode(db, "SAS11", {"SAS_Angle": 90.0})  # 90 deg counter-clockwise (left)
     assert vehicle.channels["steering_wheel_angle"].to_si(d["SAS_Angle"]) == pytest.approx(math.pi / 2)
     d = _decode(db, "SAS11", {"SAS_Angle": -45.5})
-    assert vehicle.channels["steering_wheel_angle"].to_si(d["SAS_Angle"]) == pytest.approx(-45.5 * math.pi / 180)
+    assert vehicle.channels["steering_wheel_angle"].to_si(d["SAS_Angle"]) == pytest.approx(
+        -45.5 * math.pi / 180
+    )
 
     d = _decode(db, "ESP12", {"CYL_PRES": 10.0, "YAW_RATE": 10.0, "LAT_ACCEL": 0.0, "LONG_ACCEL": -1.5})
     brake = vehicle.channels["brake"]
@@ -224,7 +226,9 @@ def test_missing_core_channel_and_unknown_channel(tmp_path):
 
     problems = _problems(tmp_path, mutate)
     assert any("canonical channel 'steering_torque'" in p and "is not mapped" in p for p in problems)
-    assert any("'steering_torq' is not a canonical channel" in p and "'steering_torque'" in p for p in problems)
+    assert any(
+        "'steering_torq' is not a canonical channel" in p and "'steering_torque'" in p for p in problems
+    )
 
     def custom(doc):
         doc["channels"]["x_brake_light"] = dict(doc["channels"]["brake"])
@@ -343,7 +347,9 @@ def test_vehicle_speed_may_replace_all_four_wheel_speeds(tmp_path):
     problems = _problems(tmp_path, _drop_wheels(keep=("wheel_speed_fl", "wheel_speed_fr")))
     assert len(problems) == 2 and all("map all four wheel speeds or none" in p for p in problems)
     assert {p.split("'")[1] for p in problems} == {"wheel_speed_rl", "wheel_speed_rr"}
-    both = _problems(tmp_path, lambda doc: doc["channels"].update(vehicle_speed=dict(doc["channels"]["wheel_speed_fl"])))
+    both = _problems(
+        tmp_path, lambda doc: doc["channels"].update(vehicle_speed=dict(doc["channels"]["wheel_speed_fl"]))
+    )
     assert both == []
     problems = _problems(tmp_path, lambda doc: doc["channels"].update(
         vehicle_speed={**doc["channels"]["wheel_speed_fl"], "scale": 1.0}))  # km/h taken as m/s

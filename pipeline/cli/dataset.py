@@ -19,11 +19,14 @@ examples:
   n2c dataset list
   n2c dataset sync     # after editing `datasets` in params.yaml by hand
 """,
-    "drive": """
+    "drive": (
+        """
 examples:
-  n2c drive add mycar ~/drives/2026-05-01_a ~/drives/2026-05-02_b   # directories with can.log (+ video, gnss.csv)
+  n2c drive add mycar ~/drives/2026-05-01_a ~/drives/2026-05-02_b"""
+        """   # directories with can.log (+ video, gnss.csv)
   n2c drive add mycar ~/logs/candump-2026-05-03.log --name test_01    # a single log file
-""",
+"""
+    ),
 }
 
 

@@ -8,13 +8,17 @@ from pathlib import Path
 
 from pipeline.cli.common import EXIT_OK, CliError, examples
 
-EXAMPLES = """
+EXAMPLES = (
+    """
 examples:
-  n2c query "SELECT dataset, drive, count(*) AS rows, avg(speed_mps) AS mean_speed FROM timeline GROUP BY dataset, drive ORDER BY ALL"
-  n2c query --dataset decoded "SELECT dataset, drive, max(CYL_PRES) FROM ESP12 GROUP BY dataset, drive" --format csv
+  n2c query "SELECT dataset, drive, count(*) AS rows, avg(speed_mps) AS mean_speed FROM timeline"""
+    """ GROUP BY dataset, drive ORDER BY ALL"
+  n2c query --dataset decoded "SELECT dataset, drive, max(CYL_PRES) FROM ESP12"""
+    """ GROUP BY dataset, drive" --format csv
   n2c query --dataset windows "SELECT dataset, drive, count(*) FROM train GROUP BY dataset, drive"
   n2c query --schema
 """
+)
 
 
 def add_subparser(sub, add) -> None:
