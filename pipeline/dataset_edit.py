@@ -12,7 +12,6 @@ import os
 import shutil
 import subprocess
 import sys
-import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -143,24 +142,23 @@ def _check_drive_source(path: Path, spec) -> None:
 
 def _copy_in(src: Path, dst: Path, log_name: str | None, link: bool) -> None:
     """Copy (or hard-link) a drive into dst, atomically: a temp directory beside it, then one rename."""
-    dst.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{dst.name}.", suffix=".tmp", dir=dst.parent))
-    copy = shutil.copy2
-    if link:
-        def copy(a, b):  # noqa: E306 - hard links where the file system allows, else a copy
+    from pipeline.atomic import replace_dir_atomic
+
+    def copy(a, b):  # hard links where asked and the file system allows, else a copy
+        if link:
             try:
-                os.link(a, b)
+                return os.link(a, b)
             except OSError:
-                shutil.copy2(a, b)
-    try:
+                pass
+        return shutil.copy2(a, b)
+
+    def build(tmp: Path) -> None:
         if src.is_dir():
             shutil.copytree(src, tmp, dirs_exist_ok=True, copy_function=copy)
         else:
             copy(src, tmp / log_name)
-        os.replace(tmp, dst)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
+
+    replace_dir_atomic(dst, build)
 
 
 def drive_add(params: Path, dataset: str, paths: list[Path], *, name: str | None = None, link: bool = False,
