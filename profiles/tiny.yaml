@@ -1,5 +1,5 @@
-# The `tiny` profile: overrides on top of params.yaml (the smoke profile) for the end-to-end test (tests/test_e2e_repro.py),
-# so a broken dvc.yaml cannot land. Seconds of driving, tiny images.
+# The `tiny` profile: seconds of driving and tiny images, for the end-to-end test (tests/test_e2e_repro.py).
+# Overrides on top of params.yaml (the smoke profile), so a broken dvc.yaml cannot land.
 simulate:
   kia:
     train_01: {scenario: train, seed: 11, duration_s: 25, start_utc: "2020-06-01T09:00:00Z", length_m: 600}
