@@ -185,8 +185,8 @@ def test_user_files_survive_repro_and_a_forced_simulate(user_repo):
 def test_user_dataset_stages_ran_and_queries_keep_datasets_apart(user_repo):
     repo = user_repo["repo"]
     out = user_repo["repro"].stdout
-    for stage in ("decode@mycar-road_01", "timeline@mycar-test_01", "camera_frames@mycar-road_01", "windows@mycar",
-                  "drive_plots@mycar"):
+    for stage in ("decode@mycar-road_01", "timeline@mycar-test_01", "camera_frames@mycar-road_01",
+                  "windows@mycar", "drive_plots@mycar"):
         assert f"Running stage '{stage}'" in out
     heights = {}
     for part in sorted((repo / "data/timeline").glob("*/drive=*/part.parquet")):
