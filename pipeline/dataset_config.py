@@ -12,7 +12,7 @@ from __future__ import annotations
 import difflib
 import re
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 RAW_ROOT = "data/raw"   # where a user's own drives live: data/raw/<dataset>/<drive>/ (tracked with `dvc add`)
@@ -51,7 +51,6 @@ class DatasetSpec:
     drives: tuple[str, ...]
     test_drives: tuple[str, ...]
     plots: bool = True
-    extra: Mapping[str, Any] = field(default_factory=dict)
 
     @property
     def kind(self) -> str:

@@ -25,20 +25,12 @@ from pipeline.dataset_config import (
     derive_foreach,
     suggest,
 )
+from pipeline.params_file import to_plain
 
 FOREACH_COMMENT = (
     "GENERATED from `datasets` by n2c (dataset add / drive add / dataset sync): what dvc.yaml's foreach\n"
     "loops run over. Do not edit; every stage refuses to run when it is out of step with `datasets`."
 )
-
-
-def plain(doc: Any) -> Any:
-    """A ruamel document as plain dicts and lists (what the stages see through yaml.safe_load)."""
-    if isinstance(doc, dict):
-        return {str(k): plain(v) for k, v in doc.items()}
-    if isinstance(doc, list):
-        return [plain(v) for v in doc]
-    return doc
 
 
 def sync_foreach(doc: Any) -> bool:
@@ -48,8 +40,8 @@ def sync_foreach(doc: Any) -> bool:
 
     from pipeline.params_file import flow
 
-    want = derive_foreach(plain(doc))
-    if plain(doc.get("dvc_foreach")) == want:
+    want = derive_foreach(to_plain(doc))
+    if to_plain(doc.get("dvc_foreach")) == want:
         return False
     block = CommentedMap()
     for group, items in want.items():
@@ -108,7 +100,7 @@ def dataset_add(params: Path, name: str, *, vehicle: str, source: str = "candump
     entry = {"vehicle": vehicle.rstrip("/"), "source": source, "drives": flow([]),
              "test_drives": flow(list(test_drives or ["test_*"]))}
     datasets[name] = entry
-    dataset_specs(plain(doc))  # validate before writing
+    dataset_specs(to_plain(doc))  # validate before writing
     sync_foreach(doc)
     save_roundtrip(doc, params)
     return entry
@@ -170,7 +162,7 @@ def drive_add(params: Path, dataset: str, paths: list[Path], *, name: str | None
     from pipeline.params_file import save_roundtrip
 
     doc = load_params(params)
-    spec = dataset_spec(plain(doc), dataset)
+    spec = dataset_spec(to_plain(doc), dataset)
     if spec.simulated:
         raise DatasetError(f"dataset {dataset!r} is the simulator's (its drives are made in {spec.raw}/); "
                            f"make a dataset of your own: n2c dataset add NAME --vehicle {spec.vehicle}")

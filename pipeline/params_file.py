@@ -7,6 +7,7 @@
 from __future__ import annotations
 
 import io
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -55,3 +56,16 @@ def flow(value: Any) -> Any:
         return value
     out.fa.set_flow_style()
     return out
+
+
+def to_plain(node: Any) -> Any:
+    """A ruamel node as plain Python data (dict, list, bool, int, float, str, None): what the stages see
+    through yaml.safe_load, so a round-trip document compares equal to it."""
+    if isinstance(node, Mapping):
+        return {str(k): to_plain(v) for k, v in node.items()}
+    if isinstance(node, (list, tuple)):
+        return [to_plain(v) for v in node]
+    for kind in (bool, int, float, str):
+        if isinstance(node, kind):
+            return kind(node)
+    return node

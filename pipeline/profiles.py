@@ -22,6 +22,8 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
+from pipeline.params_file import to_plain
+
 SMOKE = "smoke"  # the default profile: params.yaml as committed
 
 
@@ -85,18 +87,6 @@ def _profile_path(profiles_dir: Path, name: str) -> Path:
 # ---------------------------------------------------------------- in-place edits of the round-trip document
 
 
-def _plain(node: Any) -> Any:
-    """A ruamel node as plain Python data (dict, list, bool, int, float, str, None)."""
-    if isinstance(node, Mapping):
-        return {k: _plain(v) for k, v in node.items()}
-    if isinstance(node, (list, tuple)):
-        return [_plain(v) for v in node]
-    for kind in (bool, int, float, str):
-        if isinstance(node, kind):
-            return kind(node)
-    return node
-
-
 def _same(a: Any, b: Any) -> bool:
     """Equal as data, with bool, int and float kept apart (True is not 1, 1 is not 1.0)."""
     if isinstance(a, dict) and isinstance(b, dict):
@@ -133,7 +123,7 @@ def _set(doc: Any, key: str, value: Any, after: str | None = None) -> None:
     """doc[key] = value, leaving the text alone where the value is unchanged; a new key goes after `after`."""
     if key in doc:
         old = doc[key]
-        if _same(_plain(old), _plain(value)):
+        if _same(to_plain(old), to_plain(value)):
             return
         same_kind = (isinstance(old, Mapping) == isinstance(value, Mapping)
                      and isinstance(old, list) == isinstance(value, list))
@@ -314,4 +304,4 @@ def apply_profile(params_path: str | Path, profile_path: str | Path) -> dict[str
     else:
         doc.insert(0, "profile", profile_path.stem)
     write_text_atomic(_realign_comments(before, dumps_roundtrip(doc)), params_path)
-    return _plain(doc)
+    return to_plain(doc)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import os
 import sys
 from pathlib import Path
@@ -31,9 +32,10 @@ hide_mf4_until_needed()
 ROOT = Path(".")
 
 
+@functools.cache
 def params() -> dict:
     """The active parameter set (params.yaml, or $N2C_PARAMS), checked: its `dvc_foreach` lists must be
-    what its `datasets` declare, or dvc.yaml would run a stale set of drives."""
+    what its `datasets` declare, or dvc.yaml would run a stale set of drives. Read once per stage process."""
     from pipeline.dataset_config import check_in_step
 
     path = Path(os.environ.get("N2C_PARAMS", "params.yaml"))

@@ -102,15 +102,15 @@ def cmd_dataset_list(args: argparse.Namespace) -> int:
 
 def cmd_dataset_sync(args: argparse.Namespace) -> int:
     from pipeline.dataset_config import derive_foreach
-    from pipeline.dataset_edit import load_params, plain, sync_foreach
-    from pipeline.params_file import save_roundtrip
+    from pipeline.dataset_edit import load_params, sync_foreach
+    from pipeline.params_file import save_roundtrip, to_plain
 
     doc = load_params(Path(args.params))
     changed = sync_foreach(doc)
     if changed:
         save_roundtrip(doc, Path(args.params))
     print(f"{args.params}: dvc_foreach {'updated' if changed else 'already in step'} "
-          f"({sum(len(v) for k, v in derive_foreach(plain(doc)).items() if k != 'datasets')} drive(s))")
+          f"({sum(len(v) for k, v in derive_foreach(to_plain(doc)).items() if k != 'datasets')} drive(s))")
     return EXIT_OK
 
 

@@ -6,10 +6,10 @@ a DBC is small: per message its name, frame id and the compiled MessagePlan (or 
 compiled), plus whether the file loaded strictly and the loader's warnings. That is stored per DBC, keyed
 by everything it depends on: the file's bytes, its path (warnings name it), the text encoding, the text
 cantools parsed where the DBC dialect normaliser rewrote the file (pipeline.dbc.dialects), the n2c code
-that builds plans (the source of plan.py, load.py, dialects.py, ids.py and this module) and the installed
-cantools release. Any change gives a new key, so an entry is never stale; an unreadable entry counts as
-a miss. A DBC that needs no rewrite is keyed as before the normaliser existed (bytes, path, encoding,
-code, cantools).
+that builds plans (the source of plan.py, load.py, dialects.py, ids.py, rules.py and this module) and
+the installed cantools release. Any change gives a new key, so an entry is never stale; an unreadable
+entry counts as a miss. A DBC that needs no rewrite is keyed as before the normaliser existed (bytes,
+path, encoding, code, cantools).
 
 Location: ``$N2C_CACHE_DIR/dbc`` if set (``N2C_CACHE_DIR=`` (empty) turns the cache off), else
 ``$XDG_CACHE_HOME/n2c/dbc``, else ``~/.cache/n2c/dbc``. Entries are pickles read with an unpickler that
@@ -61,7 +61,7 @@ def _fingerprint() -> str | None:
         h = hashlib.sha256(f"format {_FORMAT}\n".encode())
         here = Path(__file__).resolve().parent
         try:
-            for name in ("plan.py", "load.py", "cache.py", "dialects.py", "ids.py"):
+            for name in ("plan.py", "load.py", "cache.py", "dialects.py", "ids.py", "rules.py"):
                 h.update((here / name).read_bytes())
         except OSError:
             return None

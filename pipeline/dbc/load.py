@@ -250,24 +250,17 @@ def _parse_dbc(p: Path, encoding: str | None,
     return db, strict, warnings
 
 
-def _signal_bits(signal: Any) -> range | list[int]:
-    """The payload bits a signal occupies, numbered 8*byte + bit (bit 0 = a byte's least significant)."""
-    n = int(signal.length)
-    if signal.byte_order == "big_endian":
-        first = 8 * (signal.start // 8) + 7 - signal.start % 8  # network order: MSB of byte 0 is 0
-        return [8 * (k // 8) + 7 - k % 8 for k in range(first, first + n)]
-    return range(signal.start, signal.start + n)
-
-
 def overlapping_signals(message: Message) -> dict[str, tuple[str, ...]]:
     """Signal -> the signals it shares payload bits with, where cantools' strict check rejects that (the
     same multiplexer branch; signals of different branches of one multiplexer may share bits). Every pair,
     not only the first one cantools names; empty for a message whose signals do not overlap."""
+    from pipeline.dbc.rules import field_bits
+
     by_name = {s.name: s for s in message.signals}
     found: dict[str, set[str]] = {}
 
     def place(bits: dict[int, str], name: str) -> None:
-        for b in _signal_bits(by_name[name]):
+        for b in (8 * byte + bit for byte, bit in field_bits(by_name[name])):
             other = bits.get(b)
             if other is None:
                 bits[b] = name

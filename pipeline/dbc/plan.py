@@ -24,6 +24,7 @@ from typing import TYPE_CHECKING, Any
 
 from pipeline.dbc.errors import DbcError
 from pipeline.dbc.ids import j1939_pgn
+from pipeline.dbc.rules import network_start
 
 if TYPE_CHECKING:  # cantools is imported where a plan is compiled, not to use one (see pipeline.dbc.cache)
     from cantools.database.can import Message, Signal
@@ -152,13 +153,6 @@ class MessagePlan:
                 for s in self.signals
             ],
         }
-
-
-def network_start(signal: Signal) -> int:
-    """Bit position of a signal's first bit: LE sawtooth start, or BE MSB in network order (cantools)."""
-    if signal.byte_order == "big_endian":
-        return 8 * (signal.start // 8) + (7 - signal.start % 8)
-    return signal.start
 
 
 def _scalar_conversion(signal: Signal) -> BaseConversion:
