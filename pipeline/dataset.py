@@ -14,9 +14,11 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import polars as pl
 
+from pipeline._startup import lazy_import
 from pipeline.vehicles import Vehicle
+
+pl = lazy_import("polars")  # on first use: a stage process imports this module before its work
 
 DECODE_REPORT = "decode_report.json"
 TIMELINE_REPORT = "timeline_report.json"

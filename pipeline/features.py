@@ -32,9 +32,11 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import polars as pl
 
+from pipeline._startup import lazy_import
 from pipeline.vehicles import VEHICLE_SPEED_CHANNEL, WHEEL_CHANNELS
+
+pl = lazy_import("polars")  # on first use: a stage process imports this module before its work
 
 DEFAULT_INPUTS = ("speed_mps", "steer_rad")
 DEFAULT_TARGETS = ("throttle", "brake", "torque")
@@ -188,7 +190,8 @@ def fit_norm(
     }
 
 
-def _mean_std(norm: Mapping[str, Any], part: str) -> tuple[np.ndarray, np.ndarray]:
+def mean_std(norm: Mapping[str, Any], part: str) -> tuple[np.ndarray, np.ndarray]:
+    """(mean, std) float64 arrays of norm[part] in feature order (a std under MIN_STD reads as 1)."""
     if part not in ("inputs", "targets"):
         raise ValueError(f"part must be 'inputs' or 'targets', got {part!r}")
     stats = norm[part]
@@ -205,7 +208,7 @@ def apply_norm(
     Computed in the dtype of `values` (float32 windows stay float32, no float64 temporaries) into one
     new array, or into `values` itself with `inplace=True` (must be a writable float array).
     """
-    mean, std = _mean_std(norm, part)
+    mean, std = mean_std(norm, part)
     if values.shape[-1] != mean.size:
         raise ValueError(f"values have {values.shape[-1]} features, norm[{part!r}] has {mean.size}")
     dtype = values.dtype if np.issubdtype(values.dtype, np.floating) else np.dtype(np.float64)
@@ -217,7 +220,7 @@ def apply_norm(
 
 def invert_norm(values: np.ndarray, norm: Mapping[str, Any], part: str = "targets") -> np.ndarray:
     """Undo `apply_norm`: values * std + mean (e.g. for model outputs trained on standardised targets)."""
-    mean, std = _mean_std(norm, part)
+    mean, std = mean_std(norm, part)
     return (values * std + mean).astype(values.dtype, copy=False)
 
 

@@ -21,11 +21,12 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import polars as pl
-import pyarrow.parquet as pq
 
 from pipeline._startup import lazy_import
 from pipeline.atomic import move_into_place, temp_path, write_atomic
+
+pl = lazy_import("polars")  # on first use: a stage process imports this module before its work
+pq = lazy_import("pyarrow.parquet")
 
 cv2 = lazy_import("cv2")  # on first use (resizing shards): reading a frames CSV needs no OpenCV
 

@@ -5,10 +5,11 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import TYPE_CHECKING
 
-import polars as pl
-
 if TYPE_CHECKING:
     from pipeline.dbc.load import BusDbcs
+from pipeline._startup import lazy_import
+
+pl = lazy_import("polars")  # on first use: a stage process imports this module before its work
 
 
 def frame_stats(frames: pl.DataFrame, names: Mapping[tuple[str, int], str] | None = None) -> pl.DataFrame:

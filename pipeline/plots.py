@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
-import polars as pl
+
+if TYPE_CHECKING:
+    import polars as pl
 
 
 def plot_drive(timeline: pl.DataFrame, path: Path, *, title: str, noise_floor: dict | None = None) -> Path:

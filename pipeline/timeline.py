@@ -33,12 +33,14 @@ from pathlib import Path
 from typing import Any, Literal, NamedTuple
 
 import numpy as np
-import polars as pl
-import pyarrow as pa
-import pyarrow.parquet as pq
 
 from pipeline import features
+from pipeline._startup import lazy_import
 from pipeline.atomic import temp_path, write_table_atomic, write_text_atomic  # noqa: F401 (re-exported)
+
+pl = lazy_import("polars")  # on first use: a stage process imports this module before its work
+pa = lazy_import("pyarrow")
+pq = lazy_import("pyarrow.parquet")
 
 NS_PER_S = 1_000_000_000
 NO_MATCH = -1  # nearest_join: no event within tolerance
@@ -47,26 +49,42 @@ UNITS_KEY = "n2c.units"
 TIMELINE_META_KEY = "n2c.timeline"
 
 # The timeline contract: column -> (polars dtype, unit). Extra optional channels follow the pose columns.
-TIMELINE_COLUMNS: dict[str, tuple[pl.DataType, str]] = {
-    "t_ns": (pl.Int64, "ns (UTC epoch)"),
-    "t_s": (pl.Float64, "s (from drive start t0_ns)"),
-    "segment": (pl.Int32, "1 (contiguous piece id)"),
-    "speed_mps": (pl.Float64, "m/s"),
-    "steer_rad": (pl.Float64, "rad (steering wheel angle, ISO 8855: positive = left)"),
-    "throttle": (pl.Float64, "1 [0,1]"),
-    "brake": (pl.Float64, "1 [0,1]"),
-    "torque": (pl.Float64, "1 [-1,1]"),
-    "wheel_speed_fl_mps": (pl.Float64, "m/s"),
-    "wheel_speed_fr_mps": (pl.Float64, "m/s"),
-    "wheel_speed_rl_mps": (pl.Float64, "m/s"),
-    "wheel_speed_rr_mps": (pl.Float64, "m/s"),
-    "frame": (pl.Int64, "1 (camera frame index)"),
-    "x_m": (pl.Float64, "m"),
-    "y_m": (pl.Float64, "m"),
-    "yaw_rad": (pl.Float64, "rad [-pi,pi)"),
-}
-TIMELINE_SCHEMA: dict[str, pl.DataType] = {k: v[0] for k, v in TIMELINE_COLUMNS.items()}
-TIMELINE_UNITS: dict[str, str] = {k: v[1] for k, v in TIMELINE_COLUMNS.items()}
+# The dtypes are named here and made on first use (TIMELINE_COLUMNS, TIMELINE_SCHEMA: PEP 562), so
+# importing this module imports no polars.
+_TIMELINE_COLUMNS: tuple[tuple[str, str, str], ...] = (
+    ("t_ns", "Int64", "ns (UTC epoch)"),
+    ("t_s", "Float64", "s (from drive start t0_ns)"),
+    ("segment", "Int32", "1 (contiguous piece id)"),
+    ("speed_mps", "Float64", "m/s"),
+    ("steer_rad", "Float64", "rad (steering wheel angle, ISO 8855: positive = left)"),
+    ("throttle", "Float64", "1 [0,1]"),
+    ("brake", "Float64", "1 [0,1]"),
+    ("torque", "Float64", "1 [-1,1]"),
+    ("wheel_speed_fl_mps", "Float64", "m/s"),
+    ("wheel_speed_fr_mps", "Float64", "m/s"),
+    ("wheel_speed_rl_mps", "Float64", "m/s"),
+    ("wheel_speed_rr_mps", "Float64", "m/s"),
+    ("frame", "Int64", "1 (camera frame index)"),
+    ("x_m", "Float64", "m"),
+    ("y_m", "Float64", "m"),
+    ("yaw_rad", "Float64", "rad [-pi,pi)"),
+)
+TIMELINE_UNITS: dict[str, str] = {c: unit for c, _dtype, unit in _TIMELINE_COLUMNS}
+
+
+def timeline_columns() -> dict[str, tuple[pl.DataType, str]]:
+    """The timeline contract, column -> (polars dtype, unit), in column order (`TIMELINE_COLUMNS`)."""
+    return {c: (getattr(pl, dtype), unit) for c, dtype, unit in _TIMELINE_COLUMNS}
+
+
+def __getattr__(name: str):  # noqa: ANN202 - PEP 562: the polars-typed contract is built on first use
+    if name == "TIMELINE_COLUMNS":
+        globals()[name] = value = timeline_columns()
+        return value
+    if name == "TIMELINE_SCHEMA":
+        globals()[name] = value = {c: v[0] for c, v in timeline_columns().items()}
+        return value
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 # --------------------------------------------------------------------------------------------- samples
@@ -442,7 +460,7 @@ def build_timeline(
         "segment": pl.Series("segment", seg[keep], dtype=pl.Int32),
     }
     extra = {"frame": frame, "x_m": x, "y_m": y, "yaw_rad": yaw}
-    for name, (dtype, _unit) in TIMELINE_COLUMNS.items():
+    for name, (dtype, _unit) in timeline_columns().items():
         if name in data:
             continue
         arr = cols[name] if name in cols else extra[name]

@@ -50,15 +50,17 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
-import cv2
 import numpy as np
-import polars as pl
 
+from pipeline._startup import lazy_import
 from pipeline.frame_store import ShardIndex, write_frame_shards
 from pipeline.timeline import TimelineReport, build_timeline
 from pipeline.udacity_format import CAMERA_FRAME_IDS as CAMERA_FRAME_IDS
 from pipeline.udacity_format import COLUMN_ALIASES, SOURCE, UDACITY_COLUMNS
 from pipeline.udacity_format import UDACITY_SIGNAL_UNITS as UDACITY_SIGNAL_UNITS
+
+cv2 = lazy_import("cv2")  # on first use: a stage process imports this module before its work
+pl = lazy_import("polars")
 
 # --------------------------------------------------------------------------------------------- format
 
@@ -182,7 +184,7 @@ class FileReport:
 
 MAX_BAD_LINES_SHOWN = 100
 ColumnKind = Literal["int", "float", "str"]
-_POLARS_KIND = {"int": pl.Int64, "float": pl.Float64}
+_POLARS_KIND = {"int": "Int64", "float": "Float64"}  # polars dtype names
 
 
 def read_udacity_csv(
@@ -231,7 +233,7 @@ def read_udacity_csv(
         if kind == "str":
             vals = raw
         else:
-            vals = raw.cast(_POLARS_KIND[kind], strict=False)
+            vals = raw.cast(getattr(pl, _POLARS_KIND[kind]), strict=False)
             bad |= vals.is_null().to_numpy()
         out[col] = vals
     bad_idx = np.flatnonzero(bad)

@@ -15,6 +15,7 @@ from __future__ import annotations
 import difflib
 import functools
 import math
+import sys
 import textwrap
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -22,11 +23,14 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, TypeVar
 
 import numpy as np
-import polars as pl
 import yaml
+
+from pipeline._startup import lazy_import
 
 if TYPE_CHECKING:  # cantools (with python-can, asammdf, pandas) is loaded only where a DBC is parsed
     import cantools
+
+pl = lazy_import("polars")  # on first use: a stage process imports this module before its work
 
 WHEEL_CHANNELS = ("wheel_speed_fl", "wheel_speed_fr", "wheel_speed_rl", "wheel_speed_rr")
 VEHICLE_SPEED_CHANNEL = "vehicle_speed"  # m/s; feeds speed_mps when the map has no wheel speeds
@@ -155,17 +159,22 @@ def normalise_unit(unit: str) -> str:
 # Channel and Vehicle
 # ----------------------------------------------------------------------------------------------------
 
-Values = TypeVar("Values", np.ndarray, pl.Series, pl.Expr, float)
+Values = TypeVar("Values", np.ndarray, "pl.Series", "pl.Expr", float)  # polars named: no import
+
+
+def _is_polars(values: Any) -> bool:
+    """A polars Series or Expr (never true while polars is not loaded: no import just to ask)."""
+    return "polars" in sys.modules and isinstance(values, (pl.Series, pl.Expr))
 
 
 def _as_float(values: Any) -> Any:
-    if isinstance(values, (pl.Series, pl.Expr)):
+    if _is_polars(values):
         return values.cast(pl.Float64)
     return np.asarray(values, dtype=np.float64)
 
 
 def _clip(values: Any, lo: float, hi: float) -> Any:
-    if isinstance(values, (pl.Series, pl.Expr)):
+    if _is_polars(values):
         return values.clip(lo, hi)
     return np.clip(values, lo, hi)
 

@@ -23,9 +23,9 @@ from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import cv2
 import numpy as np
 
+from pipeline._startup import lazy_import
 from pipeline.atomic import move_into_place, temp_path, write_atomic
 from pipeline.frame_store import (
     FrameShards,
@@ -36,6 +36,8 @@ from pipeline.frame_store import (
     write_frame_index,
     write_frame_shards,
 )
+
+cv2 = lazy_import("cv2")  # on first use: a stage process imports this module before its work
 
 DEFAULT_FOURCC = "mp4v"
 FALLBACK_CODECS = (("mp4v", ".mp4"), ("MJPG", ".avi"))

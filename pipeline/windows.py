@@ -29,12 +29,14 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import polars as pl
 
 from pipeline import features
+from pipeline._startup import lazy_import
 from pipeline.atomic import move_into_place, temp_path
 from pipeline.features import DEFAULT_INPUTS, DEFAULT_TARGETS
 from pipeline.timeline import encode_metadata, parquet_metadata, run_lengths
+
+pl = lazy_import("polars")  # on first use: a stage process imports this module before its work
 
 WINDOWS_META_KEY = "n2c.windows"
 WINDOW_UNITS = {"drive": "1 (drive id)", "segment": "1 (timeline segment)", "t0_ns": "ns (UTC epoch)",
@@ -44,8 +46,10 @@ WINDOW_UNITS = {"drive": "1 (drive id)", "segment": "1 (timeline segment)", "t0_
 # ------------------------------------------------------------------------------------------- windows
 
 
-def _usable_runs(timeline: pl.DataFrame, columns: Sequence[str], step_ns: int | None) -> tuple[np.ndarray,
-                                                                                                np.ndarray]:
+def usable_runs(timeline: pl.DataFrame, columns: Sequence[str],
+                step_ns: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(start row, length) of each maximal run of rows with one segment (and drive), consecutive grid
+    times and finite `columns`: the stretches windows and predictions are taken from."""
     n = timeline.height
     if n == 0:
         return np.empty(0, np.int64), np.empty(0, np.int64)
@@ -89,7 +93,7 @@ def make_windows(
     """
     if length < 1 or stride < 1:
         raise ValueError(f"length and stride must be >= 1, got {length}, {stride}")
-    run_start, run_len = _usable_runs(timeline, (*inputs, *targets), step_ns)
+    run_start, run_len = usable_runs(timeline, (*inputs, *targets), step_ns)
     per_run = np.maximum(0, (run_len - length) // stride + 1)
     total = int(per_run.sum())
     first_of_run = np.repeat(np.cumsum(per_run) - per_run, per_run)

@@ -3,13 +3,15 @@
 
 import sys
 
-import polars as pl
 import yaml
 from _params import ROOT, dataset
 
+from pipeline._startup import lazy_import
 from pipeline.atomic import replace_dir_atomic
 from pipeline.plots import plot_drive, save_frame_png
 from pipeline.video import read_video
+
+pl = lazy_import("polars")  # on first use: after the params are read
 
 spec = dataset(sys.argv[1])
 

@@ -6,15 +6,17 @@ reports/quality/ as a whole only once the new report is complete: a failure leav
 import json
 import sys
 
-import polars as pl
 from _params import ROOT, params
 
+from pipeline._startup import lazy_import
 from pipeline.atomic import replace_dir_atomic
 from pipeline.dataset import CAN_QUALITY
 from pipeline.dataset_config import dataset_specs
 from pipeline.quality import drive_quality, timeline_quality, video_quality
 from pipeline.quality import write_quality_report as write_report
 from pipeline.timeline import parquet_metadata
+
+pl = lazy_import("polars")  # on first use: after the params are read
 
 drives = []
 for spec in dataset_specs(params()).values():

@@ -4,7 +4,8 @@ Every stage script is run as DVC runs it (`python stages/<x>.py ...`) under `-X 
 N2C_PARAMS naming no file, so it stops at its first read of params.yaml with everything it imports at
 module level loaded. With the hook in place first, cantools comes without its tester, so neither
 python-can nor asammdf (nor pandas and sympy, which asammdf pulls in) is imported; called late, or not
-at all, `import cantools` imports all four.
+at all, `import cantools` imports all four. The data stages also start without polars, pyarrow, OpenCV,
+scipy and matplotlib (imported where their work first uses them), so they start in numpy + yaml time.
 """
 
 from __future__ import annotations
@@ -21,6 +22,10 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 STAGES = sorted(p for p in (ROOT / "stages").glob("*.py") if not p.name.startswith("_"))
 KEPT_OUT = ("can", "asammdf", "pandas", "sympy", "cantools.tester")
+# imported on first use (pipeline._startup.lazy_import, function-level imports), never at a data stage's start
+LAZY_LIBS = ("polars", "pyarrow", "cv2", "scipy", "matplotlib")
+DATA_STAGES = ("camera_frames", "decode", "drive_plots", "quality", "simulate", "timeline",
+               "udacity_camera_frames", "udacity_timeline", "windows")
 _IMPORTTIME = re.compile(r"^import time:\s+\d+ \|\s+\d+ \| ( *)(\S+)\s*$")
 
 
@@ -44,6 +49,14 @@ def test_stage_process_starts_without_python_can_asammdf_pandas(script, tmp_path
     assert "pipeline._startup" in imported and "yaml" in imported
     assert not [m for m in KEPT_OUT if m in imported], (
         f"{script.name} imported {[m for m in KEPT_OUT if m in imported]}")
+    if script.stem in DATA_STAGES:
+        assert not [m for m in LAZY_LIBS if m in imported], (
+            f"{script.name} imported {[m for m in LAZY_LIBS if m in imported]} at start")
+
+
+def test_the_data_stages_exist():
+    """DATA_STAGES names real stage scripts (a renamed stage must not drop out of the check above)."""
+    assert set(DATA_STAGES) <= {p.stem for p in STAGES}
 
 
 def test_a_stage_process_that_parses_a_dbc_still_loads_no_python_can(tmp_path):

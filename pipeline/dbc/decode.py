@@ -31,7 +31,6 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import pyarrow as pa
 from numpy.lib.stride_tricks import sliding_window_view
 
 from pipeline._startup import arrow_from_numpy, lazy_import, polars_from_arrow_table
@@ -45,6 +44,8 @@ from pipeline.dbc.plan import (
 
 if TYPE_CHECKING:
     from cantools.database.can import Database
+
+pa = lazy_import("pyarrow")  # on first use: a stage process imports this module before its work
 
 pl = lazy_import("polars")  # on first use: decoding a candump log to Parquet needs no polars
 

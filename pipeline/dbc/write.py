@@ -28,12 +28,13 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
-import pyarrow as pa
-import pyarrow.parquet as pq
-
+from pipeline._startup import lazy_import
 from pipeline.atomic import move_into_place, temp_path, write_atomic
 from pipeline.dbc.decode import DecodeResult, DecodeTotals, MessageCounts, MessageTable, MessageTotal
 from pipeline.dbc.plan import MessagePlan
+
+pa = lazy_import("pyarrow")  # on first use: a stage process imports this module before its work
+pq = lazy_import("pyarrow.parquet")
 
 _SAFE_NAME = re.compile(r"^[A-Za-z0-9_.\-]+$")
 _DICTIONARY_MAX_BITS = 12

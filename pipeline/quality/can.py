@@ -28,11 +28,13 @@ from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
-import polars as pl
 
+from pipeline._startup import lazy_import
 from pipeline.frames.schema import ParseReport
 from pipeline.inspect import frame_stats
 from pipeline.quality.common import MAX_LISTED, jsonable
+
+pl = lazy_import("polars")  # on first use: a stage process imports this module before its work
 
 DEFAULT_STALE_CYCLES = 5  # gap limit when none is given: this many nominal cycle times
 

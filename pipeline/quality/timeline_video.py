@@ -11,9 +11,11 @@ from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
-import polars as pl
 
+from pipeline._startup import lazy_import
 from pipeline.quality.common import MAX_LISTED, jsonable
+
+pl = lazy_import("polars")  # on first use: a stage process imports this module before its work
 
 
 def _merge_intervals(iv: np.ndarray) -> np.ndarray:

@@ -23,9 +23,11 @@ import math
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 
-import cv2
 import numpy as np
-from scipy.spatial import cKDTree
+
+from pipeline._startup import lazy_import
+
+cv2 = lazy_import("cv2")  # on first use (drawing): importing the camera model needs no OpenCV
 
 LIGHTING_KINDS = ("sunny", "overcast", "shadows")
 
@@ -407,6 +409,8 @@ class RoadScene:
         self._build_layout()
         self._build_chunks()
         rng_scn = np.random.default_rng([self.lighting.seed, 1])
+        from scipy.spatial import cKDTree  # here: scipy.spatial is ~0.2 s of imports
+
         self._kd = cKDTree(np.column_stack([x, y]))
         self._build_patches(rng_scn)
         self._build_objects(rng_scn)
@@ -505,6 +509,8 @@ class RoadScene:
 
     def _build_patches(self, rng: np.random.Generator) -> None:
         """Darker and lighter grass patches, non-overlapping within a colour (one fillPoly per colour)."""
+        from scipy.spatial import cKDTree
+
         self._patches: list[tuple[str, _PolySet]] = []
         if not self.style.grass_patches:
             return

@@ -18,14 +18,14 @@ timestamps, vectorised with polars string expressions, atomically.
 from __future__ import annotations
 
 import difflib
+import functools
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-import polars as pl
-import pyarrow as pa
 
+from pipeline._startup import lazy_import
 from pipeline.atomic import write_atomic
 from pipeline.dbc.rules import (
     BUS_ATTRIBUTE,
@@ -40,7 +40,10 @@ from pipeline.dbc.rules import (
     motorola_lsb,
     raw_limits,
 )
-from pipeline.frames.schema import FRAMES_SCHEMA
+from pipeline.frames.schema import FRAMES_COLUMNS, frames_schema
+
+pl = lazy_import("polars")  # on first use: a stage process imports this module before its work
+pa = lazy_import("pyarrow")
 
 _VALID_FD_LENGTHS = frozenset((0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64))
 
@@ -233,7 +236,7 @@ def encode_frames(
             "dlc": pl.Series("dlc", np.full(n, message.length, dtype=np.uint8), dtype=pl.UInt8),
             "data": binary_series(payload),
         },
-        schema=FRAMES_SCHEMA,
+        schema=frames_schema(),
     )
 
 
@@ -281,7 +284,12 @@ def clip_to_signal_ranges(
 _HEX2 = np.frombuffer(b"".join(f"{i:02X}".encode() for i in range(256)), dtype=np.uint8).reshape(256, 2)
 _HEX2_U16 = _HEX2.view(np.uint16).reshape(256)  # the same two characters as one 16-bit gather
 _DEC3 = np.frombuffer(b"".join(f"{i:03d}".encode() for i in range(1000)), dtype=np.uint8).reshape(1000, 3)
-_STD_IDS = pl.Series([f"{i:03X}" for i in range(0x800)], dtype=pl.String)
+
+
+@functools.cache
+def _std_ids() -> pl.Series:
+    """The 0x800 standard ids as 3-digit uppercase hex (a String column; made on first use)."""
+    return pl.Series([f"{i:03X}" for i in range(0x800)], dtype=pl.String)
 
 
 def _strings(chars: np.ndarray, lens: np.ndarray | None = None) -> pl.Series:
@@ -300,7 +308,7 @@ def _strings(chars: np.ndarray, lens: np.ndarray | None = None) -> pl.Series:
 def _hex_ids(ids: np.ndarray, extended: np.ndarray) -> pl.Series:
     """Uppercase hex identifiers: 8 digits for extended ids, 3 for standard (how readers tell them apart)."""
     if not extended.any():
-        return _STD_IDS.gather(ids)
+        return _std_ids().gather(ids)
     full = _HEX2[ids.astype(">u4").view(np.uint8).reshape(-1, 4)].reshape(-1, 8)
     keep = np.where(extended, 8, 3)
     start = 8 - keep
@@ -333,7 +341,7 @@ def candump_lines(frames: pl.DataFrame, *, first_row: int = 0) -> pl.Series:
     (default 0). Rows keep table order. Raises ValueError naming the first frame that cannot be written
     (counted from `first_row`).
     """
-    missing = [c for c in FRAMES_SCHEMA if c not in frames.columns]
+    missing = [c for c in FRAMES_COLUMNS if c not in frames.columns]
     if missing:
         raise ValueError(f"frames table lacks columns {missing}")
     n = frames.height
@@ -420,5 +428,5 @@ def concat_frames(tables: Iterable[pl.DataFrame]) -> pl.DataFrame:
     """Concatenate frames tables and sort them stably by t_ns (ties keep input order)."""
     tables = list(tables)
     if not tables:
-        return pl.DataFrame(schema=FRAMES_SCHEMA)
+        return pl.DataFrame(schema=frames_schema())
     return pl.concat(tables).sort("t_ns", maintain_order=True)

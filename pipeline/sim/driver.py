@@ -22,7 +22,6 @@ import math
 from dataclasses import asdict, dataclass, replace
 
 import numpy as np
-from scipy.signal import lfilter
 
 from pipeline.sim.road import Road, RoadTracker
 from pipeline.sim.vehicle import (
@@ -152,6 +151,8 @@ def gauss_markov_noise(n: int, rms: float, bandwidth_hz: float, dt_s: float,
     """
     if n <= 0 or rms == 0.0:
         return np.zeros(max(n, 0))
+    from scipy.signal import lfilter  # here: scipy.signal is ~0.4 s of imports, only the noise needs it
+
     phi = math.exp(-2.0 * math.pi * bandwidth_hz * dt_s)
     e = rng.standard_normal(n)
     x = lfilter([math.sqrt(1.0 - phi * phi)], [1.0, -phi], e[1:], zi=[phi * e[0]])[0]

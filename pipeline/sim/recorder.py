@@ -5,7 +5,9 @@ project's DBC), optionally `can.mcap`, `front.mp4` + `front.frames.csv`, `gnss.c
 `truth.parquet` (the simulator's own state; for tests and the noise floor only). Sensor values are
 sampled from the truth at each frame's logged time (no transport latency is modelled). Faults are
 injected with a seeded RNG and their exact counts are written to meta.yaml, so the data-quality report
-can be checked against them.
+can be checked against them. A drive may also have CAN logging outages (`DriveSpec.outages`): the logger
+writes no frame, on any bus, in [start, start + duration) (the car, the truth, the camera and the GNSS
+go on); meta.yaml's `can.outages` records each with the frames it lost.
 """
 
 from __future__ import annotations
@@ -17,10 +19,10 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
-import polars as pl
 import yaml
 
 from pipeline import __version__
+from pipeline._startup import lazy_import
 from pipeline.atomic import replace_dir_atomic, write_bytes_atomic
 from pipeline.dbc.rules import message_roles
 from pipeline.sim.camera import CameraParams, Lighting
@@ -36,6 +38,8 @@ from pipeline.sim.simulate import SimResult
 from pipeline.sim.vehicle import cg_to_rear_m
 from pipeline.vehicles import Vehicle
 from pipeline.video import write_frame_index, write_video
+
+pl = lazy_import("polars")  # on first use: a stage process imports this module before its work
 
 # Earth radius for the local tangent-plane -> WGS84 conversion (equirectangular; fine over a few km).
 EARTH_RADIUS_M = 6_378_137.0
@@ -177,6 +181,51 @@ def encode_can(result: SimResult, vehicle: Vehicle, rec: RecordingParams, rng: n
     return concat_frames(tables), clipped
 
 
+@dataclass(frozen=True)
+class CanOutage:
+    """A CAN logging outage: no frame is logged, on any bus, in [start_s, start_s + duration_s) from the
+    drive's start (params.yaml `simulate.kia.<drive>.outages: [{start_s: .., duration_s: ..}]`)."""
+
+    start_s: float
+    duration_s: float
+
+    @classmethod
+    def from_dict(cls, where: str, d: Mapping) -> CanOutage:
+        if not isinstance(d, Mapping):
+            raise ValueError(f"{where}: expected a mapping {{start_s, duration_s}}, got {type(d).__name__}")
+        unknown = set(d) - set(cls.__dataclass_fields__)
+        missing = set(cls.__dataclass_fields__) - set(d)
+        if unknown or missing:
+            raise ValueError(f"{where}: unknown keys {sorted(unknown)}" if unknown
+                             else f"{where}: missing keys {sorted(missing)}")
+        out = cls(start_s=float(d["start_s"]), duration_s=float(d["duration_s"]))
+        if not (math.isfinite(out.start_s) and out.start_s >= 0):
+            raise ValueError(f"{where}: start_s must be >= 0, got {d['start_s']!r}")
+        if not (math.isfinite(out.duration_s) and out.duration_s > 0):
+            raise ValueError(f"{where}: duration_s must be > 0, got {d['duration_s']!r}")
+        return out
+
+
+def apply_outages(frames: pl.DataFrame, outages: tuple[CanOutage, ...], t0_ns: int
+                  ) -> tuple[pl.DataFrame, list[dict]]:
+    """The frames the logger writes around its outages (every bus), and one record per outage for
+    meta.yaml: its span (s from t0_ns, and epoch ns, [start, end)) and the frames it lost. No outages:
+    the frames unchanged."""
+    if not outages:
+        return frames, []
+    t = frames["t_ns"].to_numpy()
+    lost = np.zeros(len(t), dtype=bool)
+    records = []
+    for o in outages:
+        start = t0_ns + int(round(o.start_s * 1e9))
+        end = t0_ns + int(round((o.start_s + o.duration_s) * 1e9))
+        inside = (t >= start) & (t < end)
+        records.append({"start_s": o.start_s, "duration_s": o.duration_s, "start_ns": start, "end_ns": end,
+                        "frames_lost": int(np.count_nonzero(inside & ~lost))})
+        lost |= inside
+    return frames.filter(pl.Series(~lost)), records
+
+
 def inject_faults(frames: pl.DataFrame, rec: RecordingParams, rng: np.random.Generator
                   ) -> tuple[bytes, dict]:
     """Drop frames, format as candump -L and damage some lines; returns the log bytes and exact counts."""
@@ -271,13 +320,20 @@ def normalised_noise_floor(noise_rms: Mapping[str, float], vehicle: Vehicle) -> 
 
 
 def write_drive(result: SimResult, vehicle: Vehicle, out_dir: Path, *, rec: RecordingParams, seed: int,
-                dataset: str, drive: str, extra_meta: Mapping | None = None) -> dict:
-    """Write every raw file of one drive into `out_dir` (built in a temp dir, then renamed into place)."""
+                dataset: str, drive: str, extra_meta: Mapping | None = None,
+                outages: tuple[CanOutage, ...] = ()) -> dict:
+    """Write every raw file of one drive into `out_dir` (built in a temp dir, then renamed into place).
+
+    `outages`: CAN logging outages (no frame in can.log, or can.mcap, inside them; meta `can.outages`)."""
     def build(tmp: Path) -> dict:
         rng_can, rng_fault, rng_gnss, rng_cam = (np.random.default_rng(s) for s in
                                                  np.random.SeedSequence([seed, 0xCA7]).spawn(4))
         frames, clipped = encode_can(result, vehicle, rec, rng_can)
+        frames, outage_records = apply_outages(frames, outages, int(result.truth["t_ns"][0]))
         log, faults = inject_faults(frames, rec, rng_fault)
+        if outage_records:  # only then: a drive without outages keeps its meta.yaml byte for byte
+            faults["outages"] = outage_records
+            faults["frames_generated"] += sum(r["frames_lost"] for r in outage_records)
         write_bytes_atomic(log, tmp / "can.log")
         if rec.mcap:
             from pipeline.frames.mcap_frames import write_mcap_frames
@@ -341,13 +397,41 @@ class DriveSpec:
     length_m: float | None = None  # road length (None: the scenario's default)
     style: str = "normal"  # driver preset: calm | normal | sporty
     lighting: str | None = None  # overrides simulate.recording.lighting for this drive
+    outages: tuple[CanOutage, ...] = ()  # CAN logging outages (kia drives), in time order, not overlapping
 
     @classmethod
     def from_dict(cls, name: str, d: Mapping) -> DriveSpec:
         unknown = set(d) - set(cls.__dataclass_fields__)
         if unknown:
             raise ValueError(f"simulate drive {name}: unknown keys {sorted(unknown)}")
-        return cls(**d)
+        d = dict(d)
+        if "outages" in d:
+            raw = d["outages"] or []
+            if not isinstance(raw, list | tuple):
+                raise ValueError(f"simulate drive {name}: outages must be a list of {{start_s, duration_s}}")
+            d["outages"] = tuple(CanOutage.from_dict(f"simulate drive {name}: outages[{i}]", o)
+                                 for i, o in enumerate(raw))
+        spec = cls(**d)
+        spec.check_outages(name)
+        return spec
+
+    def check_outages(self, name: str) -> None:
+        """Outages in time order, not overlapping, each starting inside the drive."""
+        for i, o in enumerate(self.outages):
+            if o.start_s >= self.duration_s:
+                raise ValueError(f"simulate drive {name}: outages[{i}] starts at {o.start_s} s, "
+                                 f"after the drive's {self.duration_s} s")
+            if i and o.start_s < self.outages[i - 1].start_s + self.outages[i - 1].duration_s:
+                raise ValueError(f"simulate drive {name}: outages[{i}] starts before outages[{i - 1}] ends "
+                                 "(list them in time order, not overlapping)")
+
+    def meta(self) -> dict:
+        """The spec as meta.yaml records it (`outages` only where the drive has some)."""
+        d = asdict(self)
+        outages = d.pop("outages")
+        if outages:
+            d["outages"] = [dict(o) for o in outages]
+        return d
 
 
 def simulate_and_record(name: str, spec: DriveSpec, vehicle: Vehicle, rec: RecordingParams, out_dir: Path, *,
@@ -366,12 +450,14 @@ def simulate_and_record(name: str, spec: DriveSpec, vehicle: Vehicle, rec: Recor
     if spec.lighting:
         rec = replace(rec, lighting=spec.lighting)
     return write_drive(result, vehicle, out_dir, rec=rec, seed=spec.seed, dataset=dataset, drive=name,
-                       extra_meta={"spec": asdict(spec)})
+                       extra_meta={"spec": spec.meta()}, outages=spec.outages)
 
 
 def simulate_udacity(name: str, spec: DriveSpec, constants: Mapping[str, float], export: Mapping,
                      out_dir: Path, *, dt_s: float = 0.01) -> dict:
     """Drive a Lincoln-MKZ-like car on a generated road and write it in the Udacity export format."""
+    if spec.outages:
+        raise ValueError(f"simulate.udacity.{name}: outages are simulated for CAN-logged (kia) drives only")
     from pipeline.sim.road import generate_road
     from pipeline.sim.simulate import simulate_drive
     from pipeline.sim.udacity_export import write_udacity_drive

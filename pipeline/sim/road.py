@@ -17,7 +17,6 @@ import math
 from dataclasses import dataclass, field, replace
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 SAMPLE_SPACING_M = 0.5
 
@@ -125,6 +124,8 @@ class Road:
         x = np.atleast_1d(np.asarray(x_m, dtype=np.float64))
         y = np.atleast_1d(np.asarray(y_m, dtype=np.float64))
         if not self._tree:
+            from scipy.spatial import cKDTree  # here: scipy.spatial is ~0.2 s of imports
+
             self._tree.append(cKDTree(np.column_stack([self.x_m, self.y_m])))
         _, idx = self._tree[0].query(np.column_stack([x, y]))
         n = len(self.s_m)

@@ -29,11 +29,13 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
-import polars as pl
 
+from pipeline._startup import lazy_import
 from pipeline.sim.driver import Driver, DriverStyle, gauss_markov_noise, speed_profile
 from pipeline.sim.road import Road, RoadTracker, wrap_angle
 from pipeline.sim.vehicle import SimVehicle, VehicleParams, wheel_speeds
+
+pl = lazy_import("polars")  # on first use: a stage process imports this module before its work
 
 DEFAULT_START_EPOCH_NS = 1_590_969_600_000_000_000  # 2020-06-01T00:00:00Z
 END_PARK_S = 5.0  # with duration_s=None: keep recording this long after stopping at the road's end

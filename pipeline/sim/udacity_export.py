@@ -40,16 +40,18 @@ import os
 from pathlib import Path
 from typing import Any
 
-import cv2
 import numpy as np
-import polars as pl
 
+from pipeline._startup import lazy_import
 from pipeline.atomic import replace_dir_atomic
 from pipeline.sim.camera import CameraParams, Lighting, RoadScene
 from pipeline.sim.driver import gauss_markov_noise
 from pipeline.sim.simulate import SimResult
 from pipeline.sim.vehicle import GRAVITY_MPS2, cg_to_rear_m
 from pipeline.udacity import UDACITY_COLUMNS, csv_text, enu_to_geodetic, pandas_datetime_str, py2_float_str
+
+cv2 = lazy_import("cv2")  # on first use: a stage process imports this module before its work
+pl = lazy_import("polars")
 
 THROTTLE_PEDAL_RANGE = (0.15, 0.80)  # dbw_mkz_msgs ThrottleReport.msg: "Unitless, range 0.15 to 0.80"
 BRAKE_PEDAL_RANGE = (0.15, 0.50)  # dbw_mkz_msgs BrakeCmd.msg CMD_PEDAL: "Unitless, range 0.15 to 0.50"
