@@ -232,5 +232,160 @@ stages:
             cache: false
             persist: true
 
+  # ---- models: windows and frames are their only inputs; a model is one file (pipeline.models.load)
+  train:
+    matrix:
+      dataset: ${dvc_foreach.dataset_names}
+      net: ${train.controller.nets}
+      loss: ${train.controller.losses}
+    cmd: python stages/train.py ${item.dataset} ${item.net} ${item.loss}
+    deps:
+      - stages/train.py
+      - stages/_params.py
+      - pipeline/__init__.py
+      - pipeline/_startup.py
+      - pipeline/atomic.py
+      - pipeline/dataset_config.py
+      - pipeline/features.py
+      - pipeline/models
+      - pipeline/timeline.py
+      - pipeline/windows.py
+      - pipeline/sequence_batches.py
+      - pipeline/splits.py
+      - pipeline/train.py
+      - pipeline/train_jobs.py
+      - data/windows/${item.dataset}
+    params:
+      - train.seed
+      - train.threads
+      - train.device
+      - train.controller.epochs
+      - train.controller.patience
+      - train.controller.batch_size
+      - train.controller.lr
+      - train.controller.decay
+      - train.controller.adam_eps
+      - train.controller.huber_delta
+      - train.controller.validation
+      - train.controller.augment
+      - train.controller.net.${item.net}
+    outs:
+      - models/${item.dataset}/${item.net}-${item.loss}.pt
+    metrics:
+      - reports/train/${item.dataset}/${item.net}-${item.loss}/metrics.json:
+          cache: false
+    plots:
+      - reports/train/${item.dataset}/${item.net}-${item.loss}/plots/metrics:
+          cache: false
+          x: step
+
+  train_image:
+    matrix:
+      dataset: ${dvc_foreach.vision_datasets}
+      net: ${train.vision.nets}
+    cmd: python stages/train_image.py ${item.dataset} ${item.net}
+    deps:
+      - stages/train_image.py
+      - stages/_params.py
+      - pipeline/__init__.py
+      - pipeline/_startup.py
+      - pipeline/atomic.py
+      - pipeline/dataset_config.py
+      - pipeline/features.py
+      - pipeline/models
+      - pipeline/timeline.py
+      - pipeline/windows.py
+      - pipeline/frame_store.py
+      - pipeline/image_data.py
+      - pipeline/splits.py
+      - pipeline/train.py
+      - pipeline/train_jobs.py
+      - data/timeline/${item.dataset}
+      - data/frames/${item.dataset}
+    params:
+      - train.seed
+      - train.threads
+      - train.device
+      - datasets.${item.dataset}.drives
+      - datasets.${item.dataset}.test_drives
+      - train.vision.targets
+      - train.vision.epochs
+      - train.vision.patience
+      - train.vision.batch_size
+      - train.vision.lr
+      - train.vision.decay
+      - train.vision.adam_eps
+      - train.vision.frame_stride
+      - train.vision.validation
+      - train.vision.augment
+      - train.vision.net.${item.net}
+    outs:
+      - models/${item.dataset}/${item.net}.pt
+    metrics:
+      - reports/train/${item.dataset}/${item.net}/metrics.json:
+          cache: false
+    plots:
+      - reports/train/${item.dataset}/${item.net}/plots/metrics:
+          cache: false
+          x: step
+
+  baselines:
+    foreach: ${dvc_foreach.datasets}
+    do:
+      cmd: python stages/baselines.py ${key}
+      deps:
+        - stages/baselines.py
+        - stages/_params.py
+        - pipeline/__init__.py
+        - pipeline/_startup.py
+        - pipeline/atomic.py
+        - pipeline/dataset_config.py
+        - pipeline/features.py
+        - pipeline/models
+        - pipeline/timeline.py
+        - pipeline/windows.py
+        - pipeline/frame_store.py
+        - pipeline/image_data.py
+        - pipeline/splits.py
+        - pipeline/train.py
+        - pipeline/train_jobs.py
+        - data/windows/${key}
+        - data/timeline/${key}
+        - data/frames/${key}
+      params:
+        - datasets.${key}
+        - train.vision.targets
+      outs:
+        - models/${key}/baselines
+
+  predict:
+    foreach: ${dvc_foreach.datasets}
+    do:
+      cmd: python stages/predict.py ${key}
+      deps:
+        - stages/predict.py
+        - stages/_params.py
+        - pipeline/__init__.py
+        - pipeline/_startup.py
+        - pipeline/atomic.py
+        - pipeline/dataset_config.py
+        - pipeline/features.py
+        - pipeline/models
+        - pipeline/timeline.py
+        - pipeline/windows.py
+        - pipeline/control
+        - pipeline/frame_store.py
+        - pipeline/image_data.py
+        - pipeline/predict.py
+        - models/${key}
+        - data/timeline/${key}
+        - data/frames/${key}
+      params:
+        - datasets.${key}.drives
+        - datasets.${key}.test_drives
+        - train.threads
+      outs:
+        - data/predictions/${key}
+
 metrics:
   - reports/quality/summary.json

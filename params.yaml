@@ -20,9 +20,10 @@ datasets:                           # one entry per dataset; `dvc repro` runs ev
 simulate:
   kia_vehicle: dbc/kia_soul_ev      # vehicle folder (DBC + signal map + constants) the simulated testbed uses
   dt_s: 0.01                        # simulator integration step (s)
-  kia:                              # simulated KIA Soul EV drives (data/sim/kia/<name>/): name -> scenario, seeds, duration
+  kia:                              # simulated KIA Soul EV drives (data/sim/kia/<name>/): name -> scenario, seeds, duration,
+                                    # outages: CAN logger off for [{start_s, duration_s}] (train_02: a 0.8 s gap)
     train_01: {scenario: train, seed: 11, duration_s: 150, start_utc: "2020-06-01T09:00:00Z", style: normal, lighting: sunny}
-    train_02: {scenario: train, seed: 12, duration_s: 120, start_utc: "2020-06-01T10:00:00Z", road_seed: 1101, style: calm, lighting: shadows}
+    train_02: {scenario: train, seed: 12, duration_s: 120, start_utc: "2020-06-01T10:00:00Z", road_seed: 1101, style: calm, lighting: shadows, outages: [{start_s: 60.0, duration_s: 0.8}]}
     test_01: {scenario: test, seed: 21, duration_s: 120, start_utc: "2020-06-02T09:00:00Z", style: normal, lighting: overcast}
   udacity_vehicle: dbc/lincoln_mkz  # vehicle folder whose constants the simulated Udacity car uses
   udacity:                          # simulated Udacity-format drives (steering.csv, camera.csv, center/*.jpg, ...)
@@ -70,6 +71,55 @@ camera_frames:                      # camera frames for the image models (stages
   height: 66                        # stored frame height (px)
   shard_frames: 2048                # frames per .npy shard (a few large files, never one per frame)
 
+train:                              # the models (stages train@, train_image@, baselines@, predict@)
+  seed: 0                           # seeds init, shuffling, augmentation and dropout (same commit -> same weights)
+  threads: 2                        # torch CPU threads (part of what makes CPU training bit-identical)
+  device: auto                      # auto (CUDA when present, else CPU) | cpu | cuda
+  controller:                       # N2C and its kin: windows of (speed, steering angle) -> (throttle, brake, torque)
+    nets: [lstm5, conv_lstm, conv]  # nets to train (pipeline.models registry), each with every loss
+    losses: [mse, huber]            # mse | huber (smooth-L1)
+    huber_delta: 1.0                # Huber's delta (the paper: 1.0)
+    epochs: 8                       # maximum epochs (the paper: 500)
+    patience: 4                     # stop after this many epochs without a better validation loss (null: never)
+    batch_size: 32                  # windows per batch (the paper: 32)
+    lr: 0.008                       # Adam learning rate (the paper: 0.008)
+    decay: 0.0001                   # Keras time-based decay: lr / (1 + decay * iteration) (the paper: 0.0001)
+    adam_eps: 1.0e-7                # Adam epsilon (Keras' default; PyTorch's is 1e-8)
+    validation:                     # carved from the training drives by time blocks, never from test drives
+      block_s: 20.0                 # block length (s) from each drive's start
+      val_every: 5                  # every 5th block is validation (20 %)
+      gap_windows: 1                # training windows within this many window lengths of validation are dropped
+    augment:                        # training only
+      mirror: 0.5                   # probability a window is mirrored (steering angle and torque negated)
+      time_warp: 0.2                # max strength of a smooth monotone time warp (0: off)
+      noise_std: 0.02               # Gaussian noise on the standardised inputs (0: off)
+    net:                            # constructor overrides per net (empty: the defaults in pipeline/models)
+      lstm5: {}                     # LSTM layers of 300, 250, 100, 50, 20 units
+      conv_lstm: {}                 # 2 causal convolutions + 4 LSTM layers
+      conv: {}                      # 5 causal convolutions
+  vision:                           # image -> (speed, steering angle) (stage train_image@)
+    nets: [vision, pilotnet]        # the paper's CNN and NVIDIA's PilotNet
+    targets: [speed_mps, steer_rad] # timeline columns predicted from each frame
+    epochs: 3                       # maximum epochs (the paper: 300)
+    patience: 2                     # early stopping (epochs without a better validation loss)
+    batch_size: 12                  # frames per batch (the paper: 12)
+    lr: 0.001                       # Adam learning rate (the paper: 0.001)
+    decay: 0.0001                   # Keras time-based decay (the paper: 0.0001)
+    adam_eps: 1.0e-7                # Adam epsilon (Keras' default)
+    frame_stride: 4                 # use every 4th camera frame (neighbouring frames are near copies)
+    validation:                     # time blocks of the training drives, as for the controllers
+      block_s: 20.0                 # block length (s)
+      val_every: 5                  # every 5th block is validation
+      gap_s: 1.0                    # training frames within this of a validation frame are dropped (s)
+    augment:                        # training only (the paper's)
+      brightness: 0.2               # brightness factor drawn from [1 - b, 1 + b]
+      rotation_deg: 20.0            # rotation drawn from [-r, r] degrees
+      shear: 0.15                   # shear drawn from [-s, s]
+      hflip: true                   # mirror half the frames, negating the steering angle
+    net:                            # constructor overrides per net
+      vision: {input_hw: [66, 200], base_filters: 8, blocks_per_module: 1}  # smoke: small, fast (defaults 32, 2)
+      pilotnet: {}                  # NVIDIA's layer sizes at 66 x 200
+
 # GENERATED from `datasets` by n2c (dataset add / drive add / dataset sync): what dvc.yaml's foreach
 # loops run over. Do not edit; every stage refuses to run when it is out of step with `datasets`.
 dvc_foreach:
@@ -83,3 +133,5 @@ dvc_foreach:
   udacity_drives:
     udacity-train_01: {dataset: udacity, drive: train_01, vehicle: dbc/lincoln_mkz, raw: data/sim/udacity/train_01}
     udacity-test_01: {dataset: udacity, drive: test_01, vehicle: dbc/lincoln_mkz, raw: data/sim/udacity/test_01}
+  dataset_names: [kia, udacity]
+  vision_datasets: [kia, udacity]

@@ -94,6 +94,10 @@ class _LazyTester(ModuleType):
     """Stands in for cantools.tester (the only cantools module that imports python-can) until first used."""
 
     def __getattr__(self, name: str) -> Any:
+        if name.startswith("__") and name.endswith("__"):
+            # probes such as inspect.getmodule's walk over sys.modules (torch does one at import) ask
+            # for __file__ and the like: they are not a use of the tester and must not import python-can
+            raise AttributeError(name)
         if sys.modules.get(_LAZY_TESTER) is self:
             del sys.modules[_LAZY_TESTER]
         real = importlib.import_module(_LAZY_TESTER)

@@ -51,6 +51,7 @@ class DatasetSpec:
     drives: tuple[str, ...]
     test_drives: tuple[str, ...]
     plots: bool = True
+    vision: bool = True              # train the image models (vision, pilotnet) on its camera frames
 
     @property
     def kind(self) -> str:
@@ -78,7 +79,7 @@ def parse_dataset(name: str, entry: Any) -> DatasetSpec:
     if not isinstance(entry, Mapping):
         raise DatasetError(f"{where}: expected a mapping (vehicle, source, drives, test_drives), "
                            f"got {type(entry).__name__}")
-    known = {"vehicle", "source", "raw", "drives", "test_drives", "plots"}
+    known = {"vehicle", "source", "raw", "drives", "test_drives", "plots", "vision"}
     unknown = sorted(set(entry) - known)
     if unknown:
         raise DatasetError(f"{where}: unknown key {unknown[0]!r}{suggest(unknown[0], known)}")
@@ -102,7 +103,7 @@ def parse_dataset(name: str, entry: Any) -> DatasetSpec:
     raw = str(entry.get("raw", f"{RAW_ROOT}/{name}")).rstrip("/")
     return DatasetSpec(name=str(name), vehicle=str(entry["vehicle"]).rstrip("/"), source=source, raw=raw,
                        drives=tuple(str(d) for d in drives), test_drives=tuple(str(t) for t in test),
-                       plots=bool(entry.get("plots", True)))
+                       plots=bool(entry.get("plots", True)), vision=bool(entry.get("vision", True)))
 
 
 def dataset_specs(params: Mapping[str, Any]) -> dict[str, DatasetSpec]:
@@ -126,13 +127,18 @@ def drive_key(dataset: str, drive: str) -> str:
     return f"{dataset}-{drive}"
 
 
-def derive_foreach(params: Mapping[str, Any]) -> dict[str, dict[str, dict[str, str]]]:
-    """What dvc.yaml's loops run over, from `datasets`: datasets with drives, and their drives by kind."""
-    out: dict[str, dict[str, dict[str, str]]] = {"datasets": {}, "can_drives": {}, "udacity_drives": {}}
+def derive_foreach(params: Mapping[str, Any]) -> dict[str, Any]:
+    """What dvc.yaml's loops run over, from `datasets`: datasets with drives, and their drives by kind;
+    `dataset_names` and `vision_datasets` are lists, for the training stages' `matrix`."""
+    out: dict[str, Any] = {"datasets": {}, "can_drives": {}, "udacity_drives": {}, "dataset_names": [],
+                           "vision_datasets": []}
     for spec in dataset_specs(params).values():
         if not spec.drives:
             continue  # declared, no drive yet (`n2c drive add`): nothing to run
         out["datasets"][spec.name] = {"vehicle": spec.vehicle, "raw": spec.raw}
+        out["dataset_names"].append(spec.name)
+        if spec.vision:
+            out["vision_datasets"].append(spec.name)
         for d in spec.drives:
             item = {"dataset": spec.name, "drive": d, "vehicle": spec.vehicle, "raw": spec.drive_dir(d)}
             out[f"{spec.kind}_drives"][drive_key(spec.name, d)] = item
@@ -151,7 +157,8 @@ def check_in_step(params: Mapping[str, Any]) -> None:
         got = have.get(group) or {}
         diffs += [f"+{group}.{k}" for k in items if k not in got]
         diffs += [f"-{group}.{k}" for k in got if k not in items]
-        diffs += [f"~{group}.{k}" for k in items if k in got and got[k] != items[k]]
+        if isinstance(items, Mapping) and isinstance(got, Mapping):
+            diffs += [f"~{group}.{k}" for k in items if k in got and got[k] != items[k]]
     raise DatasetError("params.yaml: `dvc_foreach` is out of step with `datasets` "
                        f"({', '.join(diffs[:6]) or 'layout'}{' ...' if len(diffs) > 6 else ''}); "
                        "run `n2c dataset sync` (n2c dataset add / drive add keep it in step)")

@@ -45,6 +45,9 @@ def sync_foreach(doc: Any) -> bool:
         return False
     block = CommentedMap()
     for group, items in want.items():
+        if isinstance(items, list):  # dataset_names, vision_datasets: lists for dvc.yaml's matrix
+            block[group] = flow(items)
+            continue
         inner = CommentedMap()
         for key, item in items.items():
             inner[key] = flow(item)
@@ -71,8 +74,10 @@ def _dvc() -> str:
 
 
 def dataset_add(params: Path, name: str, *, vehicle: str, source: str = "candump",
-                test_drives: list[str] | None = None) -> dict:
-    """Declare dataset `name` (its vehicle folder must pass `n2c vehicle check`); returns the new entry."""
+                test_drives: list[str] | None = None, vision: bool = False) -> dict:
+    """Declare dataset `name` (its vehicle folder must pass `n2c vehicle check`); returns the new entry.
+
+    `vision`: also train the image models on its camera frames (its drives need a front camera)."""
     from pipeline.params_file import flow, save_roundtrip
     from pipeline.vehicles import VehicleMapError, check_vehicle, load_vehicle
 
@@ -98,7 +103,7 @@ def dataset_add(params: Path, name: str, *, vehicle: str, source: str = "candump
     if (source == "udacity") != (veh.source == "udacity_csv"):
         raise DatasetError(f"--source {source} does not fit {vehicle}, whose map reads {veh.source} data")
     entry = {"vehicle": vehicle.rstrip("/"), "source": source, "drives": flow([]),
-             "test_drives": flow(list(test_drives or ["test_*"]))}
+             "test_drives": flow(list(test_drives or ["test_*"])), "vision": bool(vision)}
     datasets[name] = entry
     dataset_specs(to_plain(doc))  # validate before writing
     sync_foreach(doc)

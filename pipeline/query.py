@@ -6,6 +6,7 @@ Layouts under `root` (default `data/`) and the views each one gets:
   timeline  <root>/timeline/<dataset>/drive=<d>/part.parquet        view `timeline`
   decoded   <root>/decoded/<dataset>/drive=<d>/<MESSAGE>.parquet    one view per message (`SAS11`, ...)
   windows   <root>/windows/<dataset>/{train,test}.parquet           views `train` and `test`
+  predictions <root>/predictions/<dataset>/<model>/drive=<d>/part.parquet  view `predictions` (+ `model`)
 
 Every view starts with a `dataset` column: the directory name under the layout, written into the view as
 a literal (one `read_parquet` per dataset directory, combined with UNION ALL BY NAME), so drives whose ids
@@ -32,8 +33,8 @@ from pipeline.atomic import write_atomic
 
 pl = lazy_import("polars")  # on first use: decoding a candump log to Parquet needs no polars
 
-Layout = Literal["timeline", "decoded", "windows"]
-LAYOUTS: tuple[str, ...] = ("timeline", "decoded", "windows")
+Layout = Literal["timeline", "decoded", "windows", "predictions"]
+LAYOUTS: tuple[str, ...] = ("timeline", "decoded", "windows", "predictions")
 FORMATS: tuple[str, ...] = ("table", "csv", "parquet")
 WINDOW_SPLITS: tuple[str, ...] = ("train", "test")
 MAX_COLUMNS_IN_ERROR = 24
@@ -69,17 +70,22 @@ def _files_arg(directory: Path, tail: str) -> str:
 
 
 def _part_sql(con: Any, name: str, directory: Path, tail: str, *, hive: bool) -> str:
-    """SELECT of one dataset directory: `dataset` first, then `drive` (hive), then the files' own columns."""
+    """SELECT of one dataset directory: `dataset` first, then `drive` (hive), then the files' own columns.
+
+    A `name` of the form "<dataset>/<model>" (the predictions layout) also gives a `model` column."""
     source = (
         f"read_parquet({_files_arg(directory, tail)}, hive_partitioning={'true' if hive else 'false'}, "
         f"{'hive_types_autocast=false, ' if hive else ''}union_by_name=true)"
     )
     cols = [r[0] for r in con.execute(f"DESCRIBE SELECT * FROM {source}").fetchall()]
+    name, _, model = name.partition("/")
     literal = _sql_str(name)
     if "dataset" in cols:  # the file's own column wins where set; never a second `dataset`
         head = [f"coalesce(CAST(dataset AS VARCHAR), {literal}) AS dataset"]
     else:
         head = [f"{literal} AS dataset"]
+    if model:
+        head.append(f"{_sql_str(model)} AS model")
     lead = ["drive"] if "drive" in cols else []
     skip = [c for c in ("dataset", "drive") if c in cols]
     if len(skip) < len(cols):  # the files' own columns, in their order
@@ -116,6 +122,11 @@ def _sources(root: Path, layout: str) -> dict[str, Source]:
                 (n, d, f"drive=*/{msg}.parquet") for n, (d, names) in per_dataset.items() if msg in names
             ]
             views[msg] = (parts, True)
+    elif layout == "predictions":
+        parts = [(f"{d.name}/{m.name}", m, "drive=*/part.parquet") for d in dirs
+                 for m in sorted(p for p in d.iterdir() if p.is_dir()) if any(m.glob("drive=*/part.parquet"))]
+        if parts:
+            views["predictions"] = (parts, True)
     else:
         for split in WINDOW_SPLITS:
             parts = [(d.name, d, f"{split}.parquet") for d in dirs if (d / f"{split}.parquet").is_file()]
@@ -129,6 +140,7 @@ def _layout_shape(layout: str) -> str:
         "timeline": "<dataset>/drive=<d>/part.parquet",
         "decoded": "<dataset>/drive=<d>/<MESSAGE>.parquet",
         "windows": "<dataset>/{train,test}.parquet",
+        "predictions": "<dataset>/<model>/drive=<d>/part.parquet",
     }[layout]
 
 
@@ -221,6 +233,7 @@ _WHAT_LAYOUT_HOLDS = {
     "timeline": "the timeline view",
     "decoded": "a decoded message",
     "windows": "a windows split",
+    "predictions": "the predictions view",
 }
 
 

@@ -22,3 +22,13 @@ simulate:
 camera_frames:
   width: 400
   height: 400
+train:
+  controller:
+    epochs: 500                     # the paper's epochs (batch 32, lr 0.008, decay 1e-4 as in smoke)
+    patience: null                  # the paper trains all epochs; the best validation epoch is kept
+  vision:
+    epochs: 300                     # the paper's epochs (batch 12, lr 0.001, decay 1e-4 as in smoke)
+    patience: null
+    frame_stride: 1                 # every frame
+    net:
+      vision: {input_hw: [400, 400], base_filters: 32, blocks_per_module: 2}  # the paper's 400 x 400 input

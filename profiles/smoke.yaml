@@ -8,7 +8,7 @@ datasets:
 simulate:
   kia:
     train_01: {scenario: train, seed: 11, duration_s: 150, start_utc: "2020-06-01T09:00:00Z", style: normal, lighting: sunny}
-    train_02: {scenario: train, seed: 12, duration_s: 120, start_utc: "2020-06-01T10:00:00Z", road_seed: 1101, style: calm, lighting: shadows}
+    train_02: {scenario: train, seed: 12, duration_s: 120, start_utc: "2020-06-01T10:00:00Z", road_seed: 1101, style: calm, lighting: shadows, outages: [{start_s: 60.0, duration_s: 0.8}]}
     test_01: {scenario: test, seed: 21, duration_s: 120, start_utc: "2020-06-02T09:00:00Z", style: normal, lighting: overcast}
   udacity:
     train_01: {scenario: train, seed: 31, duration_s: 120, start_utc: "2016-11-18T19:00:00Z", road_seed: 1801, style: sporty, lighting: sunny}
@@ -21,3 +21,15 @@ simulate:
 camera_frames:
   width: 200
   height: 66
+train:
+  controller:
+    epochs: 8
+    patience: 4
+    validation: {block_s: 20.0, val_every: 5, gap_windows: 1}
+  vision:
+    epochs: 3
+    patience: 2
+    frame_stride: 4
+    validation: {block_s: 20.0, val_every: 5, gap_s: 1.0}
+    net:
+      vision: {input_hw: [66, 200], base_filters: 8, blocks_per_module: 1}

@@ -3,7 +3,7 @@
 simulate:
   kia:
     train_01: {scenario: train, seed: 11, duration_s: 25, start_utc: "2020-06-01T09:00:00Z", length_m: 600}
-    train_02: {scenario: train, seed: 12, duration_s: 20, start_utc: "2020-06-01T10:00:00Z", road_seed: 1101, length_m: 600}
+    train_02: {scenario: train, seed: 12, duration_s: 20, start_utc: "2020-06-01T10:00:00Z", road_seed: 1101, length_m: 600, outages: [{start_s: 10.0, duration_s: 0.8}]}
     test_01: {scenario: test, seed: 21, duration_s: 20, start_utc: "2020-06-02T09:00:00Z", length_m: 600}
   udacity:
     train_01: {scenario: train, seed: 31, duration_s: 20, start_utc: "2016-11-18T19:00:00Z", length_m: 600}
@@ -16,3 +16,11 @@ simulate:
 camera_frames:
   width: 32
   height: 16
+train:
+  controller:
+    epochs: 1                       # one epoch of every controller: the stages run, not the learning
+    validation: {block_s: 4.0, val_every: 3, gap_windows: 1}
+  vision:
+    epochs: 1
+    frame_stride: 2
+    validation: {block_s: 4.0, val_every: 3, gap_s: 0.5}

@@ -21,8 +21,8 @@ from pipeline.cli import EXIT_OK, EXIT_USAGE, CliError, build_parser, main
 
 ROOT = Path(__file__).resolve().parents[1]
 KIA_DIR = ROOT / "dbc" / "kia_soul_ev"
-COMMANDS = ["decode", "inspect", "query", "profile", "vehicle", "dataset", "drive", "dbc"]
-MODULES = ["common", "decode", "inspect", "query", "profile", "vehicle", "dataset", "dbc"]
+COMMANDS = ["decode", "inspect", "query", "profile", "vehicle", "dataset", "drive", "dbc", "models"]
+MODULES = ["common", "decode", "inspect", "query", "profile", "vehicle", "dataset", "dbc", "models"]
 T0 = 1_700_000_000.0
 N = 50
 
@@ -228,7 +228,7 @@ def test_the_tree_has_the_commands_and_their_actions():
     top = [p for p in TREE if " " not in p]
     assert top == COMMANDS
     assert {"profile apply", "profile list", "vehicle check", "dataset add", "dataset list", "dataset sync",
-            "drive add", "dbc check", "dbc show"} == {p for p in TREE if " " in p}
+            "drive add", "dbc check", "dbc show", "models list", "models show"} == {p for p in TREE if " " in p}
 
 
 @pytest.mark.parametrize("command", TREE)

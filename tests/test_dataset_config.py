@@ -83,7 +83,7 @@ def test_dataset_add_keeps_comments_and_syncs_foreach(project, capsys):
     assert after.startswith(before.split("\ndvc_foreach:")[0].split("\nsimulate:")[0])  # untouched above
     p = yaml.safe_load(after)
     assert p["datasets"]["mine"] == {"vehicle": "dbc/kia_soul_ev", "source": "candump", "drives": [],
-                                     "test_drives": ["eval_*"]}
+                                     "test_drives": ["eval_*"], "vision": False}
     check_in_step(p)
     assert "# simulator integration step (s)" in after
     assert main(["dataset", "add", "mine", "--vehicle", "dbc/kia_soul_ev"]) == 2

@@ -246,7 +246,7 @@ def test_unknown_profile_is_a_one_line_error_listing_the_available(repo, capsys)
     before = params.read_text()
     assert _cli("profile", "apply", "nope", "--params", str(params), "--profiles", str(profiles)) == 2
     err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1 and "nope" in err and "available: paper, smoke, tiny" in err, err
+    assert len(err.splitlines()) == 1 and "nope" in err and "available: paper, smoke, study, tiny" in err, err
     assert params.read_text() == before
     params.write_text(before.replace("profile: smoke", "profile: custom"))  # a profile that is not there
     assert _cli("profile", "apply", "paper", "--params", str(params), "--profiles", str(profiles)) == 2
@@ -267,7 +267,7 @@ def test_profile_list_marks_the_current_profile(tmp_path, capsys):
 def test_profile_list_of_the_repository(capsys):
     assert _cli("profile", "list", "--params", str(ROOT / "params.yaml"), "--profiles", str(PROFILES)) == 0
     lines = capsys.readouterr().out.splitlines()
-    assert [line[:2] + line[2:].split()[0] for line in lines] == ["  paper", "* smoke", "  tiny"]
+    assert [line[:2] + line[2:].split()[0] for line in lines] == ["  paper", "* smoke", "  study", "  tiny"]
     assert "The `paper` profile:" in lines[0]
 
 

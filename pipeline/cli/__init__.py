@@ -3,12 +3,14 @@
 
   decode    pipeline/cli/decode.py    CAN logs + DBCs -> one Parquet file per message
   inspect   pipeline/cli/inspect.py   per bus and ID: frames, rate, jitter, DLCs, message name
-  query     pipeline/cli/query.py     SQL (DuckDB) over the Parquet datasets: timeline, decoded, windows
+  query     pipeline/cli/query.py     SQL (DuckDB) over the Parquet datasets: timeline, decoded, windows,
+                                      predictions
   profile   pipeline/cli/profile.py   parameter profiles: apply, list
   vehicle   pipeline/cli/vehicle.py   vehicle folders: check a signal map against its DBC(s)
   dataset   pipeline/cli/dataset.py   datasets in params.yaml: add, list, sync
   drive     pipeline/cli/dataset.py   drives of a dataset: add
   dbc       pipeline/cli/dbc.py       DBC files as n2c loads them: check, show
+  models    pipeline/cli/models.py    trained model files: list (the models table), show
 
 What they share (exit codes, CliError, input options, the progress bar) is pipeline/cli/common.py. A user
 error is one line `n2c <command>: error: <message>` on stderr and exit 2, printed here by main(). No
@@ -21,7 +23,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from pipeline.cli import dataset, dbc, decode, inspect, profile, query, vehicle
+from pipeline.cli import dataset, dbc, decode, inspect, models, profile, query, vehicle
 from pipeline.cli.common import EXIT_OK, EXIT_USAGE, HELP_FORMAT, CliError
 
 __all__ = ["EXIT_OK", "EXIT_USAGE", "CliError", "build_parser", "main", "n2c_version"]
@@ -73,6 +75,7 @@ def build_parser() -> argparse.ArgumentParser:
     vehicle.add_subparser(sub, add)
     dataset.add_subparsers(sub, add)  # `dataset` and `drive`
     dbc.add_subparser(sub, add)
+    models.add_subparser(sub, add)
     return parser
 
 

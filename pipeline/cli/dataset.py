@@ -47,6 +47,8 @@ def add_subparsers(sub, add) -> None:
                    help="what each drive holds (default candump)")
     c.add_argument("--test-drives", nargs="+", default=None, metavar="PATTERN",
                    help="drive ids or patterns held out for testing (default test_*)")
+    c.add_argument("--vision", action="store_true",
+                   help="also train the image models (its drives have a front camera, front.mp4)")
     c.set_defaults(func=cmd_dataset_add)
     c = dsub.add_parser("list", help="the datasets, their vehicle, source and drive count", epilog=epilog,
                         formatter_class=HELP_FORMAT)
@@ -79,8 +81,9 @@ def cmd_dataset_add(args: argparse.Namespace) -> int:
     from pipeline.dataset_edit import dataset_add
 
     dataset_add(Path(args.params), args.name, vehicle=args.vehicle, source=args.source,
-                test_drives=args.test_drives)
-    print(f"{args.params}: dataset {args.name} added (vehicle {args.vehicle}, source {args.source}); "
+                test_drives=args.test_drives, vision=args.vision)
+    print(f"{args.params}: dataset {args.name} added (vehicle {args.vehicle}, source {args.source}"
+          f"{', with the image models' if args.vision else ''}); "
           f"next: n2c drive add {args.name} PATH...")
     return EXIT_OK
 

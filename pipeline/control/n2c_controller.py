@@ -1,0 +1,157 @@
+"""The N2C controller at run time: physical-unit inputs (speed, steering angle) in, throttle, brake and
+torque out, clipped to their ranges.
+
+`run_sequence` runs a whole sequence (or a batch of them) from the zero state: batch prediction.
+`N2CController.step` runs one time step at a time, carrying the net's recurrent/convolution state between
+calls; its outputs equal run_sequence's over the same inputs. Both standardise inputs with the model's
+norm statistics (pipeline.features.apply_norm) in the input order of `meta["inputs"]`.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from pipeline.models import LoadedModel, load
+
+TARGET_RANGES: dict[str, tuple[float, float]] = {"throttle": (0.0, 1.0), "brake": (0.0, 1.0),
+                                                 "torque": (-1.0, 1.0)}
+
+
+def _input_names(model: LoadedModel) -> list[str]:
+    names = model.meta.get("inputs")
+    if not isinstance(names, list) or not names or not all(isinstance(n, str) for n in names):
+        raise ValueError(f"{model.path}: meta['inputs'] must be a list of input names, got {names!r}")
+    return names
+
+
+def _input_norm(model: LoadedModel) -> dict[str, Any]:
+    """The model's norm statistics of its inputs, in meta["inputs"] order (apply_norm's order)."""
+    norm = model.meta.get("norm")
+    names = _input_names(model)
+    if not isinstance(norm, Mapping) or not isinstance(norm.get("inputs"), Mapping):
+        raise ValueError(f"{model.path}: meta['norm'] with input statistics is missing")
+    missing = [n for n in names if n not in norm["inputs"]]
+    if missing:
+        raise ValueError(f"{model.path}: meta['norm'] has no statistics for inputs {missing}")
+    return {"inputs": {n: norm["inputs"][n] for n in names}}
+
+
+def _target_bounds(model: LoadedModel, n_out: int) -> tuple[np.ndarray, np.ndarray]:
+    """Per-output clip bounds from TARGET_RANGES by meta["targets"] name (unbounded for other names)."""
+    names = model.meta.get("targets")
+    if not isinstance(names, list) or len(names) != n_out:
+        raise ValueError(f"{model.path}: meta['targets'] must name the {n_out} outputs, got {names!r}")
+    lo = np.array([TARGET_RANGES.get(n, (-math.inf, math.inf))[0] for n in names], dtype=np.float32)
+    hi = np.array([TARGET_RANGES.get(n, (-math.inf, math.inf))[1] for n in names], dtype=np.float32)
+    return lo, hi
+
+
+def _check_sequence_net(model: LoadedModel) -> torch.nn.Module:
+    module = model.module
+    if getattr(module, "kind", None) != "sequence":
+        raise ValueError(f"{model.path}: net {model.name!r} is not a sequence (controller) net")
+    return module
+
+
+def run_sequence(model: LoadedModel, X: np.ndarray, *, batch_size: int = 1024) -> np.ndarray:
+    """Predict every time step of X ([T, n_in] or [B, T, n_in], physical units, meta["inputs"] order).
+
+    Each sequence starts from the zero state; outputs ([T, n_out] / [B, T, n_out], float32) are clipped
+    to TARGET_RANGES by meta["targets"] name. Sequences are run `batch_size` at a time.
+    """
+    from pipeline.features import apply_norm  # polars comes with it: import only when used
+
+    module = _check_sequence_net(model)
+    norm = _input_norm(model)
+    lo, hi = _target_bounds(model, module.n_out)
+    X = np.asarray(X)
+    single = X.ndim == 2
+    if single:
+        X = X[None]
+    if X.ndim != 3 or X.shape[-1] != len(norm["inputs"]):
+        raise ValueError(f"X must be [T, {len(norm['inputs'])}] or [B, T, {len(norm['inputs'])}], "
+                         f"got {list(X.shape)}")
+    device = next((t.device for t in (*module.parameters(), *module.buffers())), torch.device("cpu"))
+    out = np.empty((*X.shape[:2], module.n_out), dtype=np.float32)
+    with torch.no_grad():
+        for i in range(0, X.shape[0], max(1, int(batch_size))):
+            x = apply_norm(X[i:i + batch_size].astype(np.float64), norm, "inputs").astype(np.float32)
+            y, _ = module(torch.from_numpy(x).to(device))
+            out[i:i + batch_size] = y.cpu().numpy()
+    np.clip(out, lo, hi, out=out)
+    return out[0] if single else out
+
+
+class N2CController:
+    """Streaming controller: step(speed_mps, steer_rad) -> (throttle, brake, torque), one call per time step.
+
+    Generic in the inputs: step(*inputs) takes one physical value per name of meta["inputs"] (by default
+    speed_mps, steer_rad), positionally or by name; it returns one float per meta["targets"] name. The
+    net's state is carried between calls; reset() starts a new drive (the zero state). Runs on CPU unless
+    `device` names another (e.g. "cuda"; a LoadedModel given is moved there). Per step it only fills
+    preallocated buffers. A step is a chain
+    of tiny tensor ops: run it with one intra-op thread (torch.set_num_threads(1)); more threads only add
+    synchronisation (several ms per step on a busy machine).
+    """
+
+    def __init__(self, model: LoadedModel | str | Path, device: str | None = None):
+        from pipeline.features import apply_norm
+
+        if not isinstance(model, LoadedModel):
+            model = load(model, map_location="cpu")
+        self.model = model
+        self.device = torch.device(device or "cpu")
+        if self.device.type == "cuda" and not torch.cuda.is_available():
+            raise ValueError(f"device {device!r} asked for, but CUDA is not available")
+        self.module = _check_sequence_net(model).to(self.device).eval()
+        self.inputs: list[str] = _input_names(model)
+        self.targets: list[str] = list(model.meta.get("targets") or [])
+        self._norm = _input_norm(model)
+        lo, hi = _target_bounds(model, self.module.n_out)
+        self._bounds = list(zip(lo.tolist(), hi.tolist(), strict=True))
+        self._apply_norm = apply_norm
+        n = len(self.inputs)
+        self._raw = np.zeros((1, 1, n), dtype=np.float64)  # physical inputs, normalised in place
+        self._x_cpu = torch.zeros((1, 1, n), dtype=torch.float32)
+        self._x_np = self._x_cpu.numpy()  # shares memory with _x_cpu
+        self._x = self._x_cpu if self.device.type == "cpu" else torch.zeros((1, 1, n), device=self.device)
+        self._state: tuple[torch.Tensor, ...] | None = None
+
+    def reset(self) -> None:
+        """Forget the carried state: the next step is the first of a new drive."""
+        self._state = None
+
+    def step(self, *inputs: float, **named: float) -> tuple[float, ...]:
+        """One time step: inputs in meta["inputs"] order (speed_mps, steer_rad by default), physical units.
+
+        Returns the clipped outputs in meta["targets"] order (throttle, brake, torque by default).
+        """
+        raw = self._raw[0, 0]
+        if named:
+            if inputs:
+                raise TypeError("step() takes its inputs either by position or by name, not both")
+            try:
+                values: Sequence[float] = [named[n] for n in self.inputs]
+            except KeyError as exc:
+                raise TypeError(f"step() needs inputs {self.inputs}, got {sorted(named)}") from exc
+            if len(named) != len(self.inputs):
+                raise TypeError(f"step() needs inputs {self.inputs}, got {sorted(named)}")
+        else:
+            values = inputs
+        if len(values) != raw.shape[0]:
+            raise TypeError(f"step() needs {raw.shape[0]} inputs {self.inputs}, got {len(values)}")
+        raw[:] = values
+        self._apply_norm(self._raw, self._norm, "inputs", inplace=True)
+        self._x_np[...] = self._raw
+        with torch.inference_mode():
+            if self._x is not self._x_cpu:
+                self._x.copy_(self._x_cpu, non_blocking=False)
+            y, self._state = self.module(self._x, self._state)
+            out = y.reshape(-1).tolist()
+        return tuple(min(max(v, lo), hi) for v, (lo, hi) in zip(out, self._bounds, strict=True))

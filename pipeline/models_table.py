@@ -1,0 +1,63 @@
+"""The models table: one row per trained model file under models/ (what `n2c models list` prints and the
+README shows): dataset, model, kind, parameters, epochs, best validation loss, training time, device."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+COLUMNS = ("dataset", "model", "kind", "parameters", "epochs", "best_epoch", "val_loss", "train_time_s",
+           "train_windows_or_frames", "device")
+
+
+def model_rows(root: str | Path = "models") -> list[dict[str, Any]]:
+    """Rows of every `<root>/<dataset>/*.pt` and `<root>/<dataset>/baselines/*.pt`, sorted."""
+    from pipeline.models import load
+
+    root = Path(root)
+    paths = sorted(root.glob("*/*.pt")) + sorted(root.glob("*/baselines/*.pt"))
+    if not paths:
+        raise FileNotFoundError(f"{root}/: no model files (<dataset>/<model>.pt); run `dvc repro` first")
+    rows = []
+    for p in paths:
+        m = load(p)
+        meta = m.meta
+        rows.append({
+            "dataset": meta.get("dataset", p.parent.name), "model": p.stem,
+            "kind": meta.get("kind", "?") + (" baseline" if p.parent.name == "baselines" else ""),
+            "parameters": int(meta.get("n_parameters", 0)), "epochs": len(meta.get("history", [])),
+            "best_epoch": meta.get("best_epoch"), "val_loss": meta.get("best_val_loss"),
+            "train_time_s": meta.get("train_time_s"),
+            "train_windows_or_frames": meta.get("train_windows", meta.get("train_frames")),
+            "device": meta.get("device", "-"),
+        })
+    return rows
+
+
+def _cell(v: Any) -> str:
+    if v is None:
+        return "-"
+    if isinstance(v, float):
+        return f"{v:.4g}" if abs(v) < 1000 else f"{v:,.0f}"
+    if isinstance(v, int):
+        return f"{v:,}"
+    return str(v)
+
+
+def format_rows(rows: list[dict[str, Any]], fmt: str = "table") -> str:
+    """A terminal table, a Markdown table or JSON lines of the rows."""
+    if fmt == "json":
+        import json
+
+        return "\n".join(json.dumps(r) for r in rows)
+    cells = [[_cell(r[c]) for c in COLUMNS] for r in rows]
+    if fmt == "markdown":
+        head = "| " + " | ".join(COLUMNS) + " |"
+        numeric = {"parameters", "epochs", "best_epoch", "val_loss", "train_time_s",
+                   "train_windows_or_frames"}
+        rule = "|" + "|".join("---:" if c in numeric else "---" for c in COLUMNS) + "|"
+        return "\n".join([head, rule, *("| " + " | ".join(c) + " |" for c in cells)])
+    widths = [max(len(c), *(len(row[i]) for row in cells)) for i, c in enumerate(COLUMNS)]
+    line = lambda vals: "  ".join(v.rjust(w) if v[:1].isdigit() else v.ljust(w)  # noqa: E731
+                                  for v, w in zip(vals, widths, strict=True)).rstrip()
+    return "\n".join([line(list(COLUMNS)), *(line(c) for c in cells)])

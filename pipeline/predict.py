@@ -1,0 +1,150 @@
+"""Predictions as data: every model of a dataset run on its test drives' timelines, one Parquet file per
+model and drive (`data/predictions/<dataset>/<model>/drive=<d>/part.parquet`), the evaluation's input.
+
+Warm-up convention (controllers): each run of usable timeline rows (one segment, consecutive grid
+steps, finite inputs) is fed to the net as one causal sequence from the zero state, exactly as
+`N2CController` drives it live; every row is predicted once. `t_run_s` (seconds since the run's first
+row) lets an evaluation leave out the first window's worth of warm-up if it wants to.
+Image models predict every timeline row that carries a camera frame, from that frame alone.
+
+Columns: t_ns (int64 UTC ns), segment, t_run_s (controllers) or frame (image models), each target as
+recorded and `<target>_pred`, in the timeline's units (throttle, brake [0, 1], torque [-1, 1]; speed_mps
+m/s, steer_rad rad). The schema metadata 'n2c.predictions' names the model, its file's sha256 and the
+timeline it read.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import polars as pl
+
+PREDICTIONS_META_KEY = "n2c.predictions"
+
+
+def _timeline_columns(timeline: pl.DataFrame, names, where: str) -> None:
+    missing = [c for c in names if c not in timeline.columns]
+    if missing:
+        raise ValueError(f"{where}: timeline lacks {missing}, which the model needs")
+
+
+def predict_controller(model, timeline: pl.DataFrame, *, where: str = "timeline") -> pl.DataFrame:
+    """One causal run per usable stretch of `timeline` -> t_ns, segment, t_run_s, targets, *_pred."""
+    from pipeline.control.n2c_controller import run_sequence
+    from pipeline.windows import usable_runs
+
+    inputs, targets = list(model.meta["inputs"]), list(model.meta["targets"])
+    _timeline_columns(timeline, inputs, where)
+    starts, lengths = usable_runs(timeline, inputs)
+    X = timeline.select(pl.col(c).cast(pl.Float32) for c in inputs).to_numpy()
+    rows = np.concatenate([np.arange(s, s + n) for s, n in zip(starts, lengths, strict=True)]
+                          or [np.empty(0, np.int64)])
+    pred = np.empty((len(rows), len(targets)), np.float32)
+    pos = 0
+    for s, n in zip(starts.tolist(), lengths.tolist(), strict=True):  # a handful of runs per drive
+        pred[pos:pos + n] = run_sequence(model, X[s:s + n])
+        pos += n
+    t = timeline["t_ns"].to_numpy()
+    t_run = np.concatenate([(t[s:s + n] - t[s]) / 1e9 for s, n in zip(starts, lengths, strict=True)]
+                           or [np.empty(0)])
+    out = {"t_ns": pl.Series("t_ns", t[rows], pl.Int64),
+           "segment": pl.Series("segment", timeline["segment"].to_numpy()[rows], pl.Int32),
+           "t_run_s": pl.Series("t_run_s", t_run, pl.Float64)}
+    for j, name in enumerate(targets):
+        recorded = timeline[name].cast(pl.Float64).to_numpy()[rows] if name in timeline.columns else None
+        out[name] = pl.Series(name, recorded if recorded is not None else np.full(len(rows), np.nan))
+        out[f"{name}_pred"] = pl.Series(f"{name}_pred", pred[:, j].astype(np.float64))
+    return pl.DataFrame(out)
+
+
+def predict_image(model, timeline: pl.DataFrame, shards, *, batch: int = 256,
+                  where: str = "timeline") -> pl.DataFrame:
+    """Every timeline row with a stored camera frame -> t_ns, segment, frame, targets, *_pred."""
+    import torch
+
+    from pipeline.features import invert_norm
+    from pipeline.image_data import frames_input
+
+    targets = list(model.meta["targets"])
+    _timeline_columns(timeline, ["frame", *targets], where)
+    have = timeline.filter(pl.col("frame").is_not_null() & pl.col("frame").is_in(shards.frames.tolist()))
+    frames = have["frame"].to_numpy()
+    pred = np.empty((len(frames), len(targets)), np.float32)
+    module = model.module
+    with torch.no_grad():
+        for s in range(0, len(frames), batch):
+            x = frames_input(shards, frames[s:s + batch])
+            pred[s:s + batch] = module(x).numpy()
+    pred = invert_norm(pred, model.meta["norm"], "targets")
+    out = {"t_ns": have["t_ns"].cast(pl.Int64), "segment": have["segment"].cast(pl.Int32),
+           "frame": have["frame"].cast(pl.Int64)}
+    for j, name in enumerate(targets):
+        out[name] = have[name].cast(pl.Float64)
+        out[f"{name}_pred"] = pl.Series(f"{name}_pred", pred[:, j].astype(np.float64))
+    return pl.DataFrame(out)
+
+
+def file_sha256(path: str | Path) -> str:
+    """sha256 of a file (recorded with each prediction, so a metric names the exact weights)."""
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for chunk in iter(lambda: fh.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def write_predictions(df: pl.DataFrame, path: str | Path, meta: Mapping[str, Any]) -> Path:
+    """Write one predictions file atomically, with its provenance in the schema metadata."""
+    from pipeline.atomic import write_table_atomic
+
+    table = df.to_arrow()
+    table = table.replace_schema_metadata({PREDICTIONS_META_KEY: json.dumps(dict(meta), sort_keys=True)})
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    return write_table_atomic(table, path)
+
+
+def predict_dataset(models_dir: str | Path, timeline_root: str | Path, frames_root: str | Path,
+                    out_root: str | Path, *, test_drives: list[str],
+                    threads: int | None = None) -> list[dict[str, Any]]:
+    """Every model file of models_dir (`<model>.pt` and `baselines/<model>.pt`) on every test drive ->
+    out_root/<model>/drive=<d>/part.parquet. Returns one row per (model, drive) with the row count."""
+    import torch
+
+    from pipeline.frame_store import open_frame_shards
+    from pipeline.models import load
+
+    if threads:
+        torch.set_num_threads(int(threads))
+    models_dir, timeline_root, out_root = Path(models_dir), Path(timeline_root), Path(out_root)
+    paths = sorted(models_dir.glob("*.pt")) + sorted(models_dir.glob("baselines/*.pt"))
+    if not paths:
+        raise FileNotFoundError(f"{models_dir}: no model files (*.pt); run the train stages first")
+    timelines = {}
+    for d in sorted(test_drives):
+        p = timeline_root / f"drive={d}" / "part.parquet"
+        if not p.is_file():
+            raise FileNotFoundError(f"{p}: no timeline for test drive {d}")
+        timelines[d] = (p, pl.read_parquet(p))
+    shards: dict[str, Any] = {}
+    summary = []
+    for mp in paths:
+        model = load(mp)
+        sha = file_sha256(mp)
+        kind = model.meta.get("kind", "controller")
+        for d, (tp, tl) in timelines.items():
+            if kind == "image":
+                if d not in shards:
+                    shards[d] = open_frame_shards(Path(frames_root) / f"drive={d}")
+                df = predict_image(model, tl, shards[d], where=str(tp))
+            else:
+                df = predict_controller(model, tl, where=str(tp))
+            write_predictions(df, out_root / mp.stem / f"drive={d}" / "part.parquet",
+                              {"model": mp.stem, "model_file": str(mp), "model_sha256": sha,
+                               "timeline": str(tp), "kind": kind, "targets": model.meta["targets"]})
+            summary.append({"model": mp.stem, "drive": d, "rows": df.height})
+    return summary

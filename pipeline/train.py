@@ -1,0 +1,282 @@
+"""The training loop every n2c model uses: Adam with Keras' time-based decay, per-epoch validation,
+early stopping on the best validation loss, an atomic checkpoint per epoch, dvclive logs, a progress bar.
+
+Resuming: a killed run leaves `<checkpoint>` (the last finished epoch: weights, Adam state, iteration
+count, best weights so far, history). `fit` started again with the same `fingerprint` (a hash of the
+data, the params and the code's format) continues from it and ends with the weights an uninterrupted
+run gives, because every random draw of an epoch (shuffle, augmentation, dropout) is seeded by
+(seed, epoch) alone. A checkpoint with another fingerprint is ignored (and overwritten).
+
+The batches come from callables (`train_epoch(epoch)`, `val_batches()`), so the loop knows nothing of
+windows or frames: see `pipeline.train_jobs` for the controllers and the image models.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+import sys
+import time
+from collections.abc import Callable, Iterable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from pipeline.atomic import write_atomic
+
+CHECKPOINT_FORMAT = "n2c-checkpoint"
+CHECKPOINT_VERSION = 1
+
+
+@dataclass(frozen=True)
+class OptimConfig:
+    """Adam as the paper's Keras set-up: lr / (1 + decay * iteration) per batch, Keras' epsilon."""
+
+    lr: float = 0.008
+    decay: float = 1e-4
+    eps: float = 1e-7
+    epochs: int = 500
+    patience: int | None = None  # epochs without a better validation loss before stopping (None: never)
+    seed: int = 0
+
+    def lr_at(self, iteration: int) -> float:
+        """Keras' time-based decay (Keras 2 `decay` argument): lr0 / (1 + decay * iterations)."""
+        return self.lr / (1.0 + self.decay * iteration)
+
+
+@dataclass
+class FitResult:
+    """What a finished `fit` returns (the module holds the best weights when it returns)."""
+
+    history: list[dict[str, float]]
+    best_epoch: int
+    best_val_loss: float
+    epochs_run: int
+    stopped_early: bool
+    resumed_from: int | None
+    train_time_s: float
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+def select_device(name: str | None = "auto") -> torch.device:
+    """'auto' (or None): CUDA when present, else CPU; 'cpu' / 'cuda' / 'cuda:1' as given."""
+    if name in (None, "auto"):
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    dev = torch.device(name)
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise ValueError(f"train.device is {name!r} but no CUDA device is available")
+    return dev
+
+
+def set_determinism(threads: int | None) -> None:
+    """Bit-identical CPU training for a commit: deterministic kernels, a fixed thread count (params)."""
+    torch.use_deterministic_algorithms(True, warn_only=False)
+    os.environ.setdefault("CUBLAS_WORKSPACE_CONFIG", ":4096:8")  # what deterministic cuBLAS needs
+    if threads:
+        torch.set_num_threads(int(threads))
+
+
+def epoch_seed(seed: int, epoch: int) -> int:
+    """The torch seed of one epoch (dropout): a pure function of (seed, epoch), so a resume replays it."""
+    return int.from_bytes(hashlib.sha256(f"{seed}:{epoch}".encode()).digest()[:7], "little")
+
+
+def fingerprint(*parts: Any) -> str:
+    """sha256 over JSON-able parts and files (Path): what a checkpoint must match to be resumed."""
+    h = hashlib.sha256()
+    for p in parts:
+        if isinstance(p, Path):
+            with open(p, "rb") as fh:
+                for chunk in iter(lambda: fh.read(1 << 20), b""):
+                    h.update(chunk)
+        else:
+            h.update(json.dumps(p, sort_keys=True, default=str).encode())
+        h.update(b"\0")
+    return h.hexdigest()
+
+
+def _save_checkpoint(path: Path, state: dict[str, Any]) -> None:
+    write_atomic(path, lambda tmp: torch.save(state, tmp))
+
+
+def _load_checkpoint(path: Path, want: str, log: Callable[[str], None]) -> dict[str, Any] | None:
+    if not path.is_file():
+        return None
+    try:
+        ck = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # a checkpoint we cannot read is not worth a failed run: start over
+        log(f"{path}: unreadable checkpoint ({type(exc).__name__}: {exc}); training from the start")
+        return None
+    if not isinstance(ck, dict) or ck.get("format") != CHECKPOINT_FORMAT:
+        log(f"{path}: not an n2c checkpoint; training from the start")
+        return None
+    if ck.get("fingerprint") != want:
+        log(f"{path}: checkpoint of other data or params; training from the start")
+        return None
+    return ck
+
+
+class _Progress:
+    """A tqdm bar per epoch on stderr (loss, windows/s), quiet when N2C_PROGRESS=0."""
+
+    def __init__(self, total: int, desc: str) -> None:
+        self.bar = None
+        if os.environ.get("N2C_PROGRESS", "1") != "0":
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=total, desc=desc, unit="win", file=sys.stderr, leave=False,
+                            mininterval=0.5, dynamic_ncols=True)
+
+    def update(self, n: int, loss: float, rate: float) -> None:
+        if self.bar is not None:
+            self.bar.set_postfix(loss=f"{loss:.4g}", win_s=f"{rate:,.0f}", refresh=False)
+            self.bar.update(n)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+
+
+def _forward(module: torch.nn.Module, x: torch.Tensor) -> torch.Tensor:
+    out = module(x)
+    return out[0] if isinstance(out, tuple) else out  # sequence nets return (y, state)
+
+
+def evaluate(module: torch.nn.Module, batches: Iterable[tuple[torch.Tensor, torch.Tensor]],
+             loss_fn: Callable[[torch.Tensor, torch.Tensor], torch.Tensor], device: torch.device) -> float:
+    """Mean loss over batches, weighted by batch size, in eval mode without gradients."""
+    module.eval()
+    total, n = 0.0, 0
+    with torch.no_grad():
+        for x, y in batches:
+            x, y = x.to(device), y.to(device)
+            total += float(loss_fn(_forward(module, x), y)) * len(x)
+            n += len(x)
+    return total / n if n else math.nan
+
+
+def fit(
+    module: torch.nn.Module,
+    *,
+    train_epoch: Callable[[int], Iterable[tuple[torch.Tensor, torch.Tensor]]],
+    n_train: int,
+    val_batches: Callable[[], Iterable[tuple[torch.Tensor, torch.Tensor]]],
+    loss_fn: Callable[[torch.Tensor, torch.Tensor], torch.Tensor],
+    optim: OptimConfig,
+    checkpoint: str | Path,
+    fingerprint: str,
+    live_dir: str | Path | None = None,
+    device: torch.device | None = None,
+    desc: str = "train",
+    log: Callable[[str], None] | None = None,
+    on_epoch: Callable[[int], None] | None = None,
+) -> FitResult:
+    """Train `module` for `optim.epochs` epochs (or until `optim.patience` epochs bring no better
+    validation loss), keep the best-validation weights in `module`, log to dvclive in `live_dir`.
+
+    The checkpoint is written after every epoch (atomically) and removed once training has finished."""
+    log = log or (lambda m: print(m, file=sys.stderr))
+    device = device or torch.device("cpu")
+    module.to(device)
+    ckpt_path = Path(checkpoint)
+    opt = torch.optim.Adam(module.parameters(), lr=optim.lr, eps=optim.eps)
+    history: list[dict[str, float]] = []
+    start, iteration, best_val, best_epoch, bad = 0, 0, math.inf, -1, 0
+    best_state: dict[str, torch.Tensor] | None = None
+    resumed = None
+    ck = _load_checkpoint(ckpt_path, fingerprint, log)
+    if ck is not None:
+        module.load_state_dict(ck["model"])
+        opt.load_state_dict(ck["optimizer"])
+        start, iteration = int(ck["epoch"]) + 1, int(ck["iteration"])
+        best_val, best_epoch, bad = float(ck["best_val"]), int(ck["best_epoch"]), int(ck["bad_epochs"])
+        best_state, history = ck["best_model"], list(ck["history"])
+        resumed = start
+        log(f"{desc}: resuming after epoch {start} from {ckpt_path}")
+    live = _open_live(live_dir, history)
+    elapsed = float(ck.get("elapsed_s", 0.0)) if ck is not None else 0.0
+    stopped = False
+    epoch = start - 1
+    for epoch in range(start, optim.epochs):
+        if optim.patience is not None and bad >= optim.patience:
+            stopped = True
+            break
+        t0 = time.perf_counter()
+        torch.manual_seed(epoch_seed(optim.seed, epoch))
+        module.train()
+        bar = _Progress(n_train, f"{desc} epoch {epoch + 1}/{optim.epochs}")
+        total, seen = 0.0, 0
+        for x, y in train_epoch(epoch):
+            x, y = x.to(device, non_blocking=True), y.to(device, non_blocking=True)
+            for g in opt.param_groups:
+                g["lr"] = optim.lr_at(iteration)
+            opt.zero_grad(set_to_none=True)
+            loss = loss_fn(_forward(module, x), y)
+            if not torch.isfinite(loss):
+                raise FloatingPointError(f"{desc}: loss became {float(loss)} in epoch {epoch + 1} "
+                                         f"(iteration {iteration}); lower train lr?")
+            loss.backward()
+            opt.step()
+            iteration += 1
+            total += float(loss.detach()) * len(x)
+            seen += len(x)
+            bar.update(len(x), total / seen, seen / max(time.perf_counter() - t0, 1e-9))
+        bar.close()
+        train_loss = total / seen if seen else math.nan
+        val_loss = evaluate(module, val_batches(), loss_fn, device)
+        dt = time.perf_counter() - t0
+        elapsed += dt
+        row = {"epoch": epoch + 1, "loss": train_loss, "val_loss": val_loss,
+               "lr": optim.lr_at(iteration)}
+        history.append(row)
+        improved = val_loss < best_val
+        if improved:
+            best_val, best_epoch, bad = val_loss, epoch, 0
+            best_state = {k: v.detach().cpu().clone() for k, v in module.state_dict().items()}
+        else:
+            bad += 1
+        log(f"{desc} epoch {epoch + 1}/{optim.epochs}: loss {train_loss:.5g}, val_loss {val_loss:.5g}"
+            f"{' (best)' if improved else ''}, {seen / dt:,.0f} windows/s")
+        if live is not None:
+            _log_live(live, row)
+        _save_checkpoint(ckpt_path, {
+            "format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION, "fingerprint": fingerprint,
+            "epoch": epoch, "iteration": iteration, "model": module.state_dict(),
+            "optimizer": opt.state_dict(), "best_val": best_val, "best_epoch": best_epoch,
+            "bad_epochs": bad, "best_model": best_state, "history": history, "elapsed_s": elapsed})
+        if on_epoch is not None:
+            on_epoch(epoch)
+    if best_state is None:
+        raise ValueError(f"{desc}: no epoch was trained (train.epochs = {optim.epochs})")
+    module.load_state_dict(best_state)
+    if live is not None:
+        live.summary.update({"best_val_loss": best_val, "best_epoch": best_epoch + 1,
+                             "epochs_run": len(history)})
+        live.end()
+    ckpt_path.unlink(missing_ok=True)
+    return FitResult(history=history, best_epoch=best_epoch + 1, best_val_loss=best_val,
+                     epochs_run=len(history), stopped_early=stopped, resumed_from=resumed,
+                     train_time_s=elapsed)
+
+
+def _open_live(live_dir: str | Path | None, history: list[Mapping[str, float]]):
+    """A fresh dvclive log (no DVC experiment, no dvc.yaml of its own), with a resumed run's history
+    replayed so the curves are whole."""
+    if live_dir is None:
+        return None
+    from dvclive import Live
+
+    live = Live(dir=str(live_dir), save_dvc_exp=False, dvcyaml=None, report=None, resume=False)
+    for row in history:
+        _log_live(live, row)
+    return live
+
+
+def _log_live(live, row: Mapping[str, float]) -> None:
+    for key in ("loss", "val_loss", "lr"):
+        live.log_metric(key, row[key])
+    live.next_step()

@@ -1,0 +1,217 @@
+"""What the training stages run: a controller net on a dataset's windows, an image net on its camera
+frames, and the trivial baselines; each ends in one model file (`pipeline.models.save`).
+
+Validation is carved from the training drives by time blocks with a gap (`pipeline.splits`), never from
+the test drives and never by random windows. Controllers learn raw targets (throttle, brake in [0, 1],
+torque in [-1, 1]: their tanh output range) from standardised inputs; image nets learn standardised
+speed and steering angle (the paper's MSE(speed) + MSE(steer) on normalised targets).
+"""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from pipeline import models
+from pipeline.features import load_norm_json
+from pipeline.splits import time_block_split
+from pipeline.train import FitResult, OptimConfig, fingerprint, fit, select_device, set_determinism
+
+LOSSES = ("mse", "huber")
+FORMAT_TAG = "n2c-train-1"  # part of every checkpoint fingerprint: bump when the loop's meaning changes
+
+
+def loss_function(name: str, huber_delta: float = 1.0):
+    """MSE or Huber (smooth-L1 with delta) averaged over every element."""
+    if name == "mse":
+        return torch.nn.functional.mse_loss
+    if name == "huber":
+        return lambda p, y: torch.nn.functional.huber_loss(p, y, delta=huber_delta)
+    raise ValueError(f"unknown loss {name!r}; known: {', '.join(LOSSES)}")
+
+
+def image_loss(pred: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+    """The paper's image loss: MSE(speed) + MSE(steer), i.e. the per-target MSEs summed."""
+    return ((pred - y) ** 2).mean(dim=0).sum()
+
+
+def _optim(p: Mapping[str, Any], seed: int) -> OptimConfig:
+    return OptimConfig(lr=float(p["lr"]), decay=float(p["decay"]), eps=float(p.get("adam_eps", 1e-7)),
+                       epochs=int(p["epochs"]), patience=p.get("patience"), seed=seed)
+
+
+def _check_norm_for(norm: Mapping[str, Any], where: Path, drives: Sequence[str]) -> None:
+    fitted = norm.get("fitted_on") or {}
+    if fitted.get("split") != "train" or sorted(fitted.get("drives") or []) != sorted(set(drives)):
+        raise ValueError(f"{where}: statistics fitted on {fitted.get('split')!r} drives "
+                         f"{fitted.get('drives')}, but the training windows are of {sorted(set(drives))}; "
+                         "normalisation must be fitted on the training drives only (rerun windows@)")
+
+
+def load_training_windows(windows_dir: Path):
+    """(WindowDataset of train.parquet in physical units, norm.json) checked against each other."""
+    from pipeline.windows import WindowDataset
+
+    norm_path = windows_dir / "norm.json"
+    norm = load_norm_json(norm_path)
+    ds = WindowDataset(windows_dir / "train.parquet")
+    if list(norm["inputs"]) != ds.inputs or list(norm["targets"]) != ds.targets:
+        raise ValueError(f"{norm_path}: statistics for inputs {list(norm['inputs'])} / targets "
+                         f"{list(norm['targets'])}, {windows_dir / 'train.parquet'} holds {ds.inputs} / "
+                         f"{ds.targets}")
+    _check_norm_for(norm, norm_path, ds.drive.tolist())
+    y = ds.Y.numpy()
+    if len(y) and (np.abs(y).max() > 1.0 + 1e-6):
+        raise ValueError(f"{windows_dir / 'train.parquet'}: targets {ds.targets} reach "
+                         f"{float(np.abs(y).max()):.3g}; the controller nets end in tanh and need targets "
+                         "in [-1, 1] (throttle, brake in [0, 1], torque in [-1, 1])")
+    return ds, norm
+
+
+def controller_split(ds, val: Mapping[str, Any]) -> tuple[np.ndarray, np.ndarray]:
+    """Time-block validation windows of the training drives, a gap of `gap_windows` window lengths."""
+    rate = float(ds.meta.get("rate_hz") or 50.0)
+    window_s = int(ds.meta["timesteps"]) / rate
+    # windows overlap while their starts are under one window length apart: a gap of g window lengths
+    # between a training and a validation window means starts at least (1 + g) lengths apart
+    gap_s = (1.0 + float(val["gap_windows"])) * window_s
+    return time_block_split(ds.t0_ns, ds.drive, block_s=float(val["block_s"]),
+                            val_every=int(val["val_every"]), gap_s=gap_s)
+
+
+def train_controller(windows_dir: str | Path, out: str | Path, *, dataset: str, net: str, loss: str,
+                     params: Mapping[str, Any], live_dir: str | Path | None, checkpoint: str | Path,
+                     on_epoch=None) -> FitResult:
+    """Train controller `net` with `loss` on `windows_dir`'s train windows; write the model file `out`.
+
+    `params` is params.yaml's `train` group (seed, threads, device, controller: {...})."""
+    from pipeline.sequence_batches import SequenceAugment, SequenceBatches
+
+    windows_dir, c = Path(windows_dir), params["controller"]
+    seed = int(params["seed"])
+    set_determinism(params.get("threads"))
+    device = select_device(params.get("device", "auto"))
+    ds, norm = load_training_windows(windows_dir)
+    train_idx, val_idx = controller_split(ds, c["validation"])
+    config = {"n_in": len(ds.inputs), "n_out": len(ds.targets), **(c.get("net", {}).get(net) or {})}
+    torch.manual_seed(seed)
+    module = models.build(net, **config)
+    X, Y = ds.X.numpy(), ds.Y.numpy()
+    aug = SequenceAugment.from_params(c.get("augment"))
+    common = {"inputs": ds.inputs, "targets": ds.targets}
+    train = SequenceBatches(X, Y, norm, train_idx, batch_size=int(c["batch_size"]), seed=seed,
+                            shuffle=True, augment=aug, **common)
+    val = SequenceBatches(X, Y, norm, val_idx, batch_size=256, shuffle=False, **common)
+    name = f"{net}-{loss}"
+    print(f"{dataset}/{name}: {models.count_parameters(module):,} parameters, {len(train_idx):,} training "
+          f"and {len(val_idx):,} validation windows (of {len(ds):,}), on {device}", file=sys.stderr)
+    result = fit(module, train_epoch=train.epoch, n_train=len(train), val_batches=lambda: val.epoch(0),
+                 loss_fn=loss_function(loss, float(c.get("huber_delta", 1.0))), optim=_optim(c, seed),
+                 checkpoint=checkpoint, live_dir=live_dir, device=device, desc=f"{dataset}/{name}",
+                 fingerprint=fingerprint(FORMAT_TAG, name, config, dict(c), seed,
+                                         windows_dir / "train.parquet", windows_dir / "norm.json"),
+                 on_epoch=on_epoch)
+    meta = {"dataset": dataset, "model": name, "net": net, "loss": loss, "kind": "controller",
+            "inputs": ds.inputs, "targets": ds.targets, "norm": norm, "train_drives": sorted(set(ds.drive)),
+            "train_windows": len(train_idx), "val_windows": len(val_idx), "params": _plain(params),
+            "history": result.history, "best_epoch": result.best_epoch,
+            "best_val_loss": result.best_val_loss, "train_time_s": round(result.train_time_s, 3),
+            "n_parameters": models.count_parameters(module), "device": str(device)}
+    models.save(out, module.cpu(), name=net, config=config, meta=meta)
+    return result
+
+
+def train_image(timeline_root: str | Path, frames_root: str | Path, out: str | Path, *, dataset: str,
+                net: str, train_drives: Sequence[str], params: Mapping[str, Any],
+                live_dir: str | Path | None, checkpoint: str | Path) -> FitResult:
+    """Train image net `net` (vision, pilotnet) on the training drives' frames -> speed and steering."""
+    from pipeline.image_data import AugmentConfig, ImageBatches, image_samples, image_stats, target_norm
+
+    v, seed = params["vision"], int(params["seed"])
+    set_determinism(params.get("threads"))
+    device = select_device(params.get("device", "auto"))
+    targets = list(v.get("targets", ["speed_mps", "steer_rad"]))
+    samples = image_samples(timeline_root, frames_root, train_drives, targets,
+                            frame_stride=int(v.get("frame_stride", 1)))
+    val = v["validation"]
+    train_idx, val_idx = time_block_split(samples.t_ns, samples.drive, block_s=float(val["block_s"]),
+                                          val_every=int(val["val_every"]), gap_s=float(val["gap_s"]))
+    if len(train_idx) == 0 or len(val_idx) == 0:
+        raise ValueError(f"{frames_root}: {len(train_idx)} training / {len(val_idx)} validation frames for "
+                         f"{dataset} (drives {list(train_drives)}); too few camera frames to train {net}")
+    mean, std = image_stats(samples, seed=seed)  # pixel statistics of the training drives' frames
+    tnorm = target_norm(samples.Y[train_idx], targets)
+    config = {"n_out": len(targets), **(v.get("net", {}).get(net) or {})}
+    torch.manual_seed(seed)
+    module = models.build(net, **config)
+    module.set_image_stats(torch.as_tensor(mean, dtype=torch.float32),
+                           torch.as_tensor(std, dtype=torch.float32))
+    a = v.get("augment") or {}
+    aug = AugmentConfig(**{k: a[k] for k in a if k != "enabled"}) if a and a.get("enabled", True) else None
+    train = ImageBatches(samples, train_idx, int(v["batch_size"]), shuffle=True, seed=seed, augment=aug,
+                         target_norm=tnorm)
+    valb = ImageBatches(samples, val_idx, 64, shuffle=False, seed=seed, augment=None, target_norm=tnorm)
+    print(f"{dataset}/{net}: {models.count_parameters(module):,} parameters, {len(train_idx):,} training "
+          f"and {len(val_idx):,} validation frames, on {device}", file=sys.stderr)
+    result = fit(module, train_epoch=train.epoch, n_train=len(train_idx), val_batches=lambda: valb.epoch(0),
+                 loss_fn=image_loss, optim=_optim(v, seed), checkpoint=checkpoint, live_dir=live_dir,
+                 device=device, desc=f"{dataset}/{net}",
+                 fingerprint=fingerprint(FORMAT_TAG, net, config, dict(v), seed, sorted(train_drives),
+                                         *sorted(Path(timeline_root).glob("drive=*/part.parquet"))))
+    meta = {"dataset": dataset, "model": net, "net": net, "loss": "mse", "kind": "image",
+            "targets": targets, "norm": tnorm, "image_mean": [float(m) for m in mean],
+            "image_std": [float(s) for s in std], "train_drives": sorted(train_drives),
+            "train_frames": len(train_idx), "val_frames": len(val_idx), "params": _plain(params),
+            "history": result.history, "best_epoch": result.best_epoch,
+            "best_val_loss": result.best_val_loss, "train_time_s": round(result.train_time_s, 3),
+            "n_parameters": models.count_parameters(module), "device": str(device)}
+    models.save(out, module.cpu(), name=net, config=config, meta=meta)
+    return result
+
+
+def make_baselines(windows_dir: str | Path, out_dir: str | Path, *, dataset: str,
+                   image: Mapping[str, Any] | None = None) -> list[Path]:
+    """The zero and mean predictors as model files: `zero`, `mean` for the controllers (mean of the
+    training targets) and, with `image` = {timeline_root, frames_root, train_drives, targets}, `image_zero`,
+    `image_mean` for speed and steering (these output standardised targets, as the image nets do)."""
+    windows_dir, out_dir = Path(windows_dir), Path(out_dir)
+    ds, norm = load_training_windows(windows_dir)
+    base = {"dataset": dataset, "kind": "controller", "inputs": ds.inputs, "targets": ds.targets,
+            "norm": norm, "train_drives": sorted(set(ds.drive)), "n_parameters": 0, "train_time_s": 0.0}
+    mean = [float(norm["targets"][t]["mean"]) for t in ds.targets]  # fitted on the training windows
+    written = []
+    for name, value in (("zero", [0.0] * len(ds.targets)), ("mean", mean)):
+        cfg = {"n_out": len(ds.targets), "value": value, "kind": "sequence"}
+        written.append(models.save(out_dir / f"{name}.pt", models.build(name, **cfg), name=name, config=cfg,
+                                   meta={**base, "model": name, "net": name}))
+    if image is not None:
+        from pipeline.image_data import image_samples, target_norm
+
+        targets = list(image["targets"])
+        samples = image_samples(image["timeline_root"], image["frames_root"], image["train_drives"], targets)
+        tnorm = target_norm(samples.Y, targets)
+        mu = np.array([tnorm["targets"][t]["mean"] for t in targets])
+        sd = np.array([tnorm["targets"][t]["std"] for t in targets])
+        zero_std = (-mu / np.where(sd > 0, sd, 1.0)).tolist()  # physical 0 in standardised units
+        ibase = {"dataset": dataset, "kind": "image", "targets": targets, "norm": tnorm,
+                 "train_drives": sorted(image["train_drives"]), "n_parameters": 0, "train_time_s": 0.0}
+        for name, net, value in (("image_zero", "zero", zero_std),
+                                 ("image_mean", "mean", [0.0] * len(targets))):
+            cfg = {"n_out": len(targets), "value": value, "kind": "image"}
+            written.append(models.save(out_dir / f"{name}.pt", models.build(net, **cfg), name=net, config=cfg,
+                                       meta={**ibase, "model": name, "net": net}))
+    return written
+
+
+def _plain(p: Any) -> Any:
+    """params as plain JSON-able data (for the model file's meta)."""
+    if isinstance(p, Mapping):
+        return {str(k): _plain(v) for k, v in p.items()}
+    if isinstance(p, (list, tuple)):
+        return [_plain(v) for v in p]
+    return p

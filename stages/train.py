@@ -1,0 +1,17 @@
+"""DVC stage `train@<dataset>-<net>-<loss>`: a controller net (lstm5, conv_lstm, conv) on the dataset's
+training windows -> models/<dataset>/<net>-<loss>.pt, its dvclive curves in reports/train/."""
+
+import sys
+
+from _params import ROOT, dataset, params
+
+from pipeline.train_jobs import train_controller
+
+spec, net, loss = dataset(sys.argv[1]), sys.argv[2], sys.argv[3]
+name = f"{net}-{loss}"
+r = train_controller(ROOT / "data/windows" / spec.name, ROOT / "models" / spec.name / f"{name}.pt",
+                     dataset=spec.name, net=net, loss=loss, params=params()["train"],
+                     live_dir=ROOT / "reports/train" / spec.name / name,
+                     checkpoint=ROOT / "data/checkpoints" / spec.name / f"{name}.ckpt")
+print(f"{spec.name}/{name}: best validation loss {r.best_val_loss:.5g} at epoch {r.best_epoch} of "
+      f"{r.epochs_run}, {r.train_time_s:.1f} s", file=sys.stderr)

@@ -1,0 +1,199 @@
+"""The training loop and jobs: bit-identical weights for a seed, a run killed with SIGKILL resumes to the
+same weights as an uninterrupted one, validation carved from training drives only, clear errors for
+statistics fitted on test drives, and a net that actually learns an analytic controller."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import polars as pl
+import pytest
+import torch
+
+from pipeline import models
+from pipeline.features import fit_norm, save_norm_json
+from pipeline.windows import build_windows, write_windows
+
+REPO = Path(__file__).resolve().parents[1]
+RATE = 50.0
+
+
+def _timeline(seed: int, seconds: float) -> pl.DataFrame:
+    """A drive whose pedals are a known causal function of speed and steering (an analytic controller)."""
+    rng = np.random.default_rng(seed)
+    n = int(seconds * RATE)
+    t = np.arange(n) / RATE
+    speed = 8 + 4 * np.sin(2 * np.pi * t / 9 + seed) + rng.normal(0, 0.05, n)
+    steer = 0.3 * np.sin(2 * np.pi * t / 5 + 2 * seed)
+    throttle = np.clip(0.1 + 0.06 * (speed - 8), 0, 1)
+    brake = np.clip(0.06 * (7 - speed), 0, 1)
+    torque = np.clip(1.5 * steer, -1, 1)
+    return pl.DataFrame({"t_ns": (1_600_000_000 * 10**9 + (t * 1e9).round()).astype(np.int64),
+                         "segment": np.zeros(n, np.int32), "speed_mps": speed, "steer_rad": steer,
+                         "throttle": throttle, "brake": brake, "torque": torque})
+
+
+@pytest.fixture(scope="module")
+def windows_dir(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("windows")
+    tl = {"a": _timeline(1, 90), "b": _timeline(2, 60), "c": _timeline(3, 30)}
+    w = build_windows(tl, length=50, stride=10)
+    train, test = w.filter(pl.col("drive") != "c"), w.filter(pl.col("drive") == "c")
+    write_windows(train, test, fit_norm(train), out, meta={"length": 50, "stride": 10, "rate_hz": RATE})
+    return out
+
+
+def _params(epochs: int = 3, **controller) -> dict:
+    c = {"epochs": epochs, "patience": None, "batch_size": 32, "lr": 0.008, "decay": 1e-4, "adam_eps": 1e-7,
+         "huber_delta": 1.0, "validation": {"block_s": 10.0, "val_every": 5, "gap_windows": 1},
+         "augment": {"mirror": 0.5, "time_warp": 0.2, "noise_std": 0.02},
+         "net": {"lstm5": {"units": [24, 16, 12, 8, 6]}, "conv": {"channels": [8, 8, 8, 8, 8]},
+                 "conv_lstm": {"conv_channels": [8, 8], "units": [12, 8, 8, 6]}}}
+    c.update(controller)
+    return {"seed": 7, "threads": 1, "device": "cpu", "controller": c}
+
+
+def _train(windows_dir: Path, out: Path, net: str = "lstm5", loss: str = "huber", **kw):
+    from pipeline.train_jobs import train_controller
+
+    return train_controller(windows_dir, out / f"{net}-{loss}.pt", dataset="t", net=net, loss=loss,
+                            params=kw.pop("params", _params()), live_dir=out / "live",
+                            checkpoint=out / "ckpt" / f"{net}-{loss}.ckpt", **kw)
+
+
+def _state(path: Path) -> dict[str, torch.Tensor]:
+    return models.load(path).module.state_dict()
+
+
+def _assert_same(a: dict, b: dict) -> None:
+    assert a.keys() == b.keys()
+    for k in a:
+        assert torch.equal(a[k], b[k]), k
+
+
+@pytest.mark.parametrize("net", ["lstm5", "conv"])
+def test_same_seed_gives_bit_identical_weights(windows_dir, tmp_path, net):
+    _train(windows_dir, tmp_path / "1", net=net, params=_params(epochs=2))
+    _train(windows_dir, tmp_path / "2", net=net, params=_params(epochs=2))
+    a, b = _state(tmp_path / "1" / f"{net}-huber.pt"), _state(tmp_path / "2" / f"{net}-huber.pt")
+    _assert_same(a, b)
+    p = _params(epochs=2)
+    p["seed"] = 8
+    _train(windows_dir, tmp_path / "3", net=net, params=p)
+    c = _state(tmp_path / "3" / f"{net}-huber.pt")
+    assert any(not torch.equal(a[k], c[k]) for k in a), "another seed must give other weights"
+
+
+_KILL_SCRIPT = """
+import os, signal, sys, json
+from pathlib import Path
+sys.path.insert(0, {repo!r})
+from pipeline.train_jobs import train_controller
+params = json.loads({params!r})
+kill_after = int(sys.argv[1])
+def on_epoch(e):
+    if e == kill_after:
+        os.kill(os.getpid(), signal.SIGKILL)  # no clean-up of any kind, as a killed machine
+out = Path({out!r})
+train_controller(Path({wdir!r}), out / "lstm5-mse.pt", dataset="t", net="lstm5", loss="mse", params=params,
+                 live_dir=out / "live", checkpoint=out / "ckpt" / "lstm5-mse.ckpt", on_epoch=on_epoch)
+"""
+
+
+def test_killed_training_resumes_to_the_same_weights(windows_dir, tmp_path):
+    params = _params(epochs=4)
+    straight = tmp_path / "straight"
+    _train(windows_dir, straight, net="lstm5", loss="mse", params=params)
+    killed = tmp_path / "killed"
+    script = tmp_path / "run.py"
+    script.write_text(_KILL_SCRIPT.format(repo=str(REPO), params=json.dumps(params), out=str(killed),
+                                          wdir=str(windows_dir)))
+    env = {**os.environ, "N2C_PROGRESS": "0"}
+    r = subprocess.run([sys.executable, str(script), "1"], env=env, capture_output=True, text=True)
+    assert r.returncode == -9, r.stderr  # killed after epoch 2's checkpoint
+    ckpt = killed / "ckpt" / "lstm5-mse.ckpt"
+    assert ckpt.is_file() and not (killed / "lstm5-mse.pt").exists()
+    assert int(torch.load(ckpt, weights_only=True)["epoch"]) == 1
+    r = subprocess.run([sys.executable, str(script), "-1"], env=env, capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    assert "resuming after epoch 2" in r.stderr
+    assert not ckpt.exists(), "a finished training removes its checkpoint"
+    _assert_same(_state(straight / "lstm5-mse.pt"), _state(killed / "lstm5-mse.pt"))
+    a, b = models.load(straight / "lstm5-mse.pt").meta, models.load(killed / "lstm5-mse.pt").meta
+    assert [h["val_loss"] for h in a["history"]] == [h["val_loss"] for h in b["history"]]
+    # the dvclive curves of the resumed run are whole (epochs 1-4, replayed ones included)
+    tsv = (killed / "live" / "plots" / "metrics" / "val_loss.tsv").read_text().splitlines()
+    assert len(tsv) == 1 + 4
+
+
+def test_checkpoint_of_other_params_is_not_resumed(windows_dir, tmp_path):
+    from pipeline.train import fingerprint
+
+    assert fingerprint("x", {"lr": 0.008}) != fingerprint("x", {"lr": 0.004})
+    out = tmp_path / "o"
+    (out / "ckpt").mkdir(parents=True)
+    torch.save({"format": "n2c-checkpoint", "fingerprint": "other"}, out / "ckpt" / "conv-mse.ckpt")
+    r = _train(windows_dir, out, net="conv", loss="mse", params=_params(epochs=1))
+    assert r.resumed_from is None and r.epochs_run == 1
+
+
+def test_validation_is_carved_from_training_drives_with_a_gap(windows_dir, tmp_path):
+    from pipeline.train_jobs import controller_split, load_training_windows
+
+    ds, _ = load_training_windows(windows_dir)
+    tr, va = controller_split(ds, _params()["controller"]["validation"])
+    assert set(ds.drive[va]) <= {"a", "b"} and len(va) > 0 and len(tr) > len(va)
+    assert not set(tr) & set(va)
+    window_ns = 50 / RATE * 1e9
+    for d in ("a", "b"):
+        t_tr = ds.t0_ns[tr][ds.drive[tr] == d]
+        t_va = ds.t0_ns[va][ds.drive[va] == d]
+        gap = np.abs(t_tr[:, None] - t_va[None, :]).min()
+        assert gap >= 2 * window_ns, "a training window within one window length of a validation window"
+    r = _train(windows_dir, tmp_path, net="conv", loss="mse", params=_params(epochs=1))
+    meta = models.load(tmp_path / "conv-mse.pt").meta
+    assert meta["train_drives"] == ["a", "b"] and meta["val_windows"] == len(va)
+    assert r.best_val_loss == pytest.approx(meta["best_val_loss"])
+
+
+def test_norm_fitted_on_test_drives_is_refused(windows_dir, tmp_path):
+    bad = tmp_path / "w"
+    bad.mkdir()
+    for f in ("train.parquet", "test.parquet"):
+        (bad / f).write_bytes((windows_dir / f).read_bytes())
+    norm = json.loads((windows_dir / "norm.json").read_text())
+    norm["fitted_on"]["drives"] = ["c"]
+    save_norm_json(norm, bad / "norm.json")
+    with pytest.raises(ValueError, match=r"norm\.json.*fitted on.*training drives only"):
+        _train(bad, tmp_path / "o", net="conv", loss="mse", params=_params(epochs=1))
+
+
+def test_lstm_learns_more_than_the_mean(windows_dir, tmp_path):
+    """On an analytic controller the small LSTM must beat the mean predictor on held-out windows."""
+    from pipeline.control.n2c_controller import run_sequence
+    from pipeline.windows import WindowDataset
+
+    p = _params(epochs=12)
+    p["controller"]["augment"] = {"mirror": 0.0, "time_warp": 0.0, "noise_std": 0.0}
+    _train(windows_dir, tmp_path, net="lstm5", loss="mse", params=p)
+    model = models.load(tmp_path / "lstm5-mse.pt")
+    test = WindowDataset(windows_dir / "test.parquet")
+    X, Y = test.X.numpy(), test.Y.numpy()
+    pred = run_sequence(model, X)
+    mean = np.array([model.meta["norm"]["targets"][t]["mean"] for t in model.meta["targets"]])
+    rmse_net = np.sqrt(((pred - Y)[:, 10:] ** 2).mean())
+    rmse_mean = np.sqrt(((mean - Y)[:, 10:] ** 2).mean())
+    assert rmse_net < 0.8 * rmse_mean, (rmse_net, rmse_mean)
+
+
+def test_keras_time_based_decay():
+    from pipeline.train import OptimConfig
+
+    o = OptimConfig(lr=0.008, decay=1e-4)
+    assert o.lr_at(0) == 0.008
+    assert o.lr_at(10_000) == pytest.approx(0.004)
