@@ -228,7 +228,8 @@ def test_the_tree_has_the_commands_and_their_actions():
     top = [p for p in TREE if " " not in p]
     assert top == COMMANDS
     assert {"profile apply", "profile list", "vehicle check", "dataset add", "dataset list", "dataset sync",
-            "drive add", "dbc check", "dbc show", "models list", "models show"} == {p for p in TREE if " " in p}
+            "drive add", "dbc check", "dbc show", "models list", "models show"} == {
+        p for p in TREE if " " in p}
 
 
 @pytest.mark.parametrize("command", TREE)

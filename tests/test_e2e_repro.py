@@ -66,6 +66,53 @@ def test_repro_builds_every_dataset_artifact(repo):
     assert set(summary["drives"]) == {f"kia/{d}" for d in drives} | {f"udacity/{d}" for d in udacity}
 
 
+
+def test_every_model_is_trained_and_predicts_every_test_row(repo):
+    """The models half: 3 nets x 2 losses and the image nets per dataset, the baselines, one model file
+    each (loadable without the training code), predictions for each model and test drive, the training
+    curves as DVC plots, and predictions queryable by model."""
+    from pipeline.models import load
+    from pipeline.query import run_query
+    from pipeline.windows import usable_runs
+
+    p = yaml.safe_load((repo / "params.yaml").read_text())
+    nets, losses = p["train"]["controller"]["nets"], p["train"]["controller"]["losses"]
+    for ds in ("kia", "udacity"):
+        names = [f"{n}-{loss}" for n in nets for loss in losses] + list(p["train"]["vision"]["nets"])
+        for name in names:
+            m = load(repo / "models" / ds / f"{name}.pt")
+            assert m.meta["dataset"] == ds and "test_01" not in m.meta["train_drives"]
+            assert (repo / f"reports/train/{ds}/{name}/metrics.json").is_file()
+        names += ["zero", "mean", "image_zero", "image_mean"]
+        tl = pl.read_parquet(repo / f"data/timeline/{ds}/drive=test_01/part.parquet")
+        starts, lengths = usable_runs(tl, ["speed_mps", "steer_rad"])
+        for name in names:
+            pred = pl.read_parquet(repo / f"data/predictions/{ds}/{name}/drive=test_01/part.parquet")
+            if name.startswith(("vision", "pilotnet", "image_")):
+                assert pred.height == tl["frame"].drop_nulls().n_unique() and "steer_rad_pred" in pred.columns
+            else:
+                assert pred.height == int(lengths.sum()), name  # every usable row predicted once
+                assert pred["t_ns"].is_unique().all() and "throttle_pred" in pred.columns
+    got = run_query("SELECT dataset, model, count(*) AS n FROM predictions GROUP BY ALL ORDER BY ALL",
+                    root=repo / "data", dataset="predictions")
+    assert got.height == 2 * (len(nets) * len(losses) + len(p["train"]["vision"]["nets"]) + 4)
+    env = {**os.environ, "PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}"}
+    proc = subprocess.run([str(Path(sys.executable).parent / "dvc"), "plots", "show", "--json"], cwd=repo,
+                          env=env, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    assert "reports/train/kia/lstm5-huber/plots/metrics/val_loss.tsv" in proc.stdout
+
+
+def test_the_logging_outage_splits_the_drive_and_no_window_crosses_it(repo):
+    tl = pl.read_parquet(repo / "data/timeline/kia/drive=train_02/part.parquet")
+    assert tl["segment"].drop_nulls().n_unique() == 2
+    w = pl.read_parquet(repo / "data/windows/kia/train.parquet").filter(pl.col("drive") == "train_02")
+    assert set(w["segment"]) == set(tl["segment"].drop_nulls())
+    ends = tl.group_by("segment").agg(pl.col("t_ns").max().alias("end"))
+    length_ns = 50 * 20_000_000
+    joined = w.join(ends, on="segment")
+    assert (joined["t0_ns"] + length_ns - 20_000_000 <= joined["end"]).all()  # inside its own segment
+
 def test_timeline_is_queryable_across_drives(repo):
     lf = pl.scan_parquet(str(repo / "data/timeline/kia/**/*.parquet"), hive_partitioning=True)
     per = lf.group_by("drive").agg(pl.len()).collect()
