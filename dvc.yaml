@@ -316,6 +316,7 @@ stages:
       - train.vision.decay
       - train.vision.adam_eps
       - train.vision.frame_stride
+      - train.vision.precise_bn
       - train.vision.validation
       - train.vision.augment
       - train.vision.net.${item.net}

@@ -107,6 +107,10 @@ train:                              # the models (stages train@, train_image@, b
     decay: 0.0001                   # Keras time-based decay (the paper: 0.0001)
     adam_eps: 1.0e-7                # Adam epsilon (Keras' default)
     frame_stride: 4                 # use every 4th camera frame (neighbouring frames are near copies)
+    precise_bn:                     # recompute batch-norm statistics after each epoch (before validation)
+      enabled: true                 # over unaugmented training frames, cumulative average (false: training's EMA)
+      max_frames: 512               # evenly spaced training frames used
+      batch_size: 64                # frames per batch
     validation:                     # time blocks of the training drives, as for the controllers
       block_s: 20.0                 # block length (s)
       val_every: 5                  # every 5th block is validation

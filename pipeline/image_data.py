@@ -363,7 +363,9 @@ class ImageBatches:
 
     Yields (x float32 [B, 3, H, W] RGB in [0, 1], y float32 [B, T]); y is standardised with
     `target_norm` (features' format) when given, after augmentation (steer sign flip in rad first).
-    The last batch may be short.
+    The last batch may be short; `drop_last` leaves it out (for training batch-norm nets: a batch of a
+    few frames gives noisy batch statistics, one of a single frame none at all). With `shuffle` the
+    left-out frames differ from epoch to epoch, so none is left out of training for good.
     """
 
     def __init__(
@@ -376,6 +378,7 @@ class ImageBatches:
         seed: int,
         augment: AugmentConfig | None,
         target_norm: Mapping[str, Any] | None,
+        drop_last: bool = False,
     ) -> None:
         if batch_size < 1:
             raise ValueError(f"batch_size must be >= 1, got {batch_size}")
@@ -384,14 +387,21 @@ class ImageBatches:
         if len(self.indices) and (self.indices.min() < 0 or self.indices.max() >= len(samples)):
             raise IndexError(f"indices must lie in [0, {len(samples)})")
         self.batch_size, self.shuffle, self.seed = batch_size, shuffle, seed
-        self.augment, self.target_norm = augment, target_norm
+        self.augment, self.target_norm, self.drop_last = augment, target_norm, bool(drop_last)
         if target_norm is not None and list(target_norm["targets"]) != list(samples.targets):
             raise ValueError(f"target_norm is for targets {list(target_norm['targets'])}, the samples "
                              f"have {list(samples.targets)}")
         self.steer_index = samples.targets.index(STEER_TARGET) if STEER_TARGET in samples.targets else None
 
     def __len__(self) -> int:
+        if self.drop_last:
+            return len(self.indices) // self.batch_size
         return -(-len(self.indices) // self.batch_size)
+
+    @property
+    def n_frames(self) -> int:
+        """Frames an epoch yields (all of `indices` unless `drop_last` leaves a short batch out)."""
+        return len(self) * self.batch_size if self.drop_last else len(self.indices)
 
     def order(self, epoch: int) -> np.ndarray:
         """The sample indices of `epoch` in the order they are batched."""
@@ -404,7 +414,8 @@ class ImageBatches:
         """Batches of one epoch; the order and augmentation draws come from default_rng([seed, epoch])."""
         rng = np.random.default_rng([self.seed, epoch])
         order = self._order(rng)
-        for i in range(0, len(order), self.batch_size):
+        stop = len(self) * self.batch_size if self.drop_last else len(order)
+        for i in range(0, stop, self.batch_size):
             idx = order[i:i + self.batch_size]
             x = to_tensor(load_rgb(self.samples, idx))
             y = self.samples.Y[idx].astype(np.float32, copy=True)

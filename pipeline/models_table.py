@@ -1,17 +1,21 @@
 """The models table: one row per trained model file under models/ (what `n2c models list` prints and the
-README shows): dataset, model, kind, parameters, epochs, best validation loss, training time, device."""
+README shows): dataset, model, kind, parameters, epochs, best validation loss, training time, device, and
+the test RMSE (mean over the model's targets, in their units) recomputed from data/predictions/."""
 
 from __future__ import annotations
 
 from pathlib import Path
 from typing import Any
 
-COLUMNS = ("dataset", "model", "kind", "parameters", "epochs", "best_epoch", "val_loss", "train_time_s",
-           "train_windows_or_frames", "device")
+COLUMNS = ("dataset", "model", "kind", "parameters", "epochs", "best_epoch", "val_loss", "test_rmse",
+           "train_time_s", "train_windows_or_frames", "device")
 
 
-def model_rows(root: str | Path = "models") -> list[dict[str, Any]]:
-    """Rows of every `<root>/<dataset>/*.pt` and `<root>/<dataset>/baselines/*.pt`, sorted."""
+def model_rows(root: str | Path = "models", predictions: str | Path | None = "data/predictions"
+               ) -> list[dict[str, Any]]:
+    """Rows of every `<root>/<dataset>/*.pt` and `<root>/<dataset>/baselines/*.pt`, sorted; `test_rmse`
+    from `<predictions>/<dataset>/<model>/` where those files exist (else None)."""
+    from pipeline.metrics import model_metrics
     from pipeline.models import load
 
     root = Path(root)
@@ -22,15 +26,21 @@ def model_rows(root: str | Path = "models") -> list[dict[str, Any]]:
     for p in paths:
         m = load(p)
         meta = m.meta
+        ds = meta.get("dataset", p.parent.name)
+        test_rmse = None
+        if predictions is not None and Path(predictions, ds, p.stem).is_dir():
+            test_rmse = model_metrics(Path(predictions, ds), p.stem, meta["targets"])["mean"]["rmse"]
         rows.append({
             "dataset": meta.get("dataset", p.parent.name), "model": p.stem,
             "kind": meta.get("kind", "?") + (" baseline" if p.parent.name == "baselines" else ""),
             "parameters": int(meta.get("n_parameters", 0)), "epochs": len(meta.get("history", [])),
             "best_epoch": meta.get("best_epoch"), "val_loss": meta.get("best_val_loss"),
+            "test_rmse": test_rmse,
             "train_time_s": meta.get("train_time_s"),
             "train_windows_or_frames": meta.get("train_windows", meta.get("train_frames")),
             "device": meta.get("device", "-"),
         })
+    rows.sort(key=lambda r: (r["dataset"], "baseline" in r["kind"], r["model"]))
     return rows
 
 
@@ -53,7 +63,7 @@ def format_rows(rows: list[dict[str, Any]], fmt: str = "table") -> str:
     cells = [[_cell(r[c]) for c in COLUMNS] for r in rows]
     if fmt == "markdown":
         head = "| " + " | ".join(COLUMNS) + " |"
-        numeric = {"parameters", "epochs", "best_epoch", "val_loss", "train_time_s",
+        numeric = {"parameters", "epochs", "best_epoch", "val_loss", "test_rmse", "train_time_s",
                    "train_windows_or_frames"}
         rule = "|" + "|".join("---:" if c in numeric else "---" for c in COLUMNS) + "|"
         return "\n".join([head, rule, *("| " + " | ".join(c) + " |" for c in cells)])

@@ -174,9 +174,15 @@ def fit(
     desc: str = "train",
     log: Callable[[str], None] | None = None,
     on_epoch: Callable[[int], None] | None = None,
+    after_epoch: Callable[[torch.nn.Module, int], None] | None = None,
 ) -> FitResult:
     """Train `module` for `optim.epochs` epochs (or until `optim.patience` epochs bring no better
     validation loss), keep the best-validation weights in `module`, log to dvclive in `live_dir`.
+
+    `after_epoch(module, epoch)`, when given, runs after an epoch's last optimiser step and before its
+    validation (e.g. recomputing batch-norm statistics); what it leaves in `module` is validated, kept
+    as the best weights and checkpointed, so it must be deterministic given the weights and `epoch` for
+    a resumed run to end as an uninterrupted one. `on_epoch(epoch)` runs after the checkpoint.
 
     The checkpoint is written after every epoch (atomically) and removed once training has finished."""
     log = log or (lambda m: print(m, file=sys.stderr))
@@ -227,6 +233,8 @@ def fit(
             bar.update(len(x), total / seen, seen / max(time.perf_counter() - t0, 1e-9))
         bar.close()
         train_loss = total / seen if seen else math.nan
+        if after_epoch is not None:
+            after_epoch(module, epoch)
         val_loss = evaluate(module, val_batches(), loss_fn, device)
         dt = time.perf_counter() - t0
         elapsed += dt
@@ -270,7 +278,14 @@ def _open_live(live_dir: str | Path | None, history: list[Mapping[str, float]]):
         return None
     from dvclive import Live
 
-    live = Live(dir=str(live_dir), save_dvc_exp=False, dvcyaml=None, report=None, resume=False)
+    class StageLive(Live):
+        """dvclive's files (metrics.json, plots/metrics/*.tsv) without its experiment tracking: our
+        stages are DVC's own, and dvclive 3.49's repository probe fails in a git repo with no commit."""
+
+        def _init_dvc(self) -> None:
+            self._dvc_file = self._init_dvc_file()
+
+    live = StageLive(dir=str(live_dir), save_dvc_exp=False, dvcyaml=None, report=None, resume=False)
     for row in history:
         _log_live(live, row)
     return live

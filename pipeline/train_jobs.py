@@ -10,7 +10,7 @@ speed and steering angle (the paper's MSE(speed) + MSE(steer) on normalised targ
 from __future__ import annotations
 
 import sys
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -24,6 +24,8 @@ from pipeline.train import FitResult, OptimConfig, fingerprint, fit, select_devi
 
 LOSSES = ("mse", "huber")
 FORMAT_TAG = "n2c-train-1"  # part of every checkpoint fingerprint: bump when the loop's meaning changes
+IMAGE_FORMAT_TAG = "n2c-train-image-2"  # ... and of the image nets' (2: precise BN, no short last batch)
+PRECISE_BN_DEFAULTS = {"enabled": True, "max_frames": 2048, "batch_size": 64}
 
 
 def loss_function(name: str, huber_delta: float = 1.0):
@@ -38,6 +40,96 @@ def loss_function(name: str, huber_delta: float = 1.0):
 def image_loss(pred: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
     """The paper's image loss: MSE(speed) + MSE(steer), i.e. the per-target MSEs summed."""
     return ((pred - y) ** 2).mean(dim=0).sum()
+
+
+def batch_norm_layers(module: torch.nn.Module) -> list[torch.nn.modules.batchnorm._BatchNorm]:
+    """The batch-norm layers of `module` that keep running statistics."""
+    return [m for m in module.modules()
+            if isinstance(m, torch.nn.modules.batchnorm._BatchNorm) and m.track_running_stats]
+
+
+def recompute_batch_norm(module: torch.nn.Module, batches: Iterable[tuple[torch.Tensor, Any]],
+                         device: torch.device | None = None) -> int:
+    """"Precise BN": replace every batch-norm layer's running mean / variance by the average of its
+    batch statistics over `batches` ((x, y) pairs, y unused), the module's weights fixed.
+
+    Training leaves running statistics that are an exponential average (momentum 0.1, i.e. of the last
+    ~10 batches) of batch statistics of *augmented* frames taken while the weights still moved, which
+    at the paper's batch of 12 is far from what the finished net sees on real frames in eval mode.
+    Here the layers are reset and run with `momentum=None` (PyTorch's cumulative average over batches,
+    so give batches of one size), batch-norm layers in train mode and everything else in eval mode
+    (dropout off), without gradients; momentum and the train/eval mode are restored afterwards.
+    Returns the number of frames seen (0, and nothing changed, for a net without batch norm)."""
+    bns = batch_norm_layers(module)
+    if not bns:
+        return 0
+    device = device or next(module.parameters()).device
+    was_training = module.training
+    momenta = [b.momentum for b in bns]
+    saved = [(b.running_mean.clone(), b.running_var.clone(), b.num_batches_tracked.clone()) for b in bns]
+    n = 0
+    try:
+        module.eval()
+        for b in bns:
+            b.reset_running_stats()
+            b.momentum = None
+            b.train()
+        with torch.no_grad():
+            for x, *_ in batches:
+                module(x.to(device))
+                n += len(x)
+    finally:
+        for b, m in zip(bns, momenta, strict=True):
+            b.momentum = m
+        module.train(was_training)
+    if n == 0:  # no batch: keep what training left rather than the reset (0, 1) statistics
+        with torch.no_grad():
+            for b, (mean, var, count) in zip(bns, saved, strict=True):
+                b.running_mean.copy_(mean)
+                b.running_var.copy_(var)
+                b.num_batches_tracked.copy_(count)
+    return n
+
+
+def precise_bn_config(p: Any) -> dict[str, Any]:
+    """train.vision.precise_bn: absent / None (the defaults), a bool, or {enabled, max_frames,
+    batch_size}; the missing keys from PRECISE_BN_DEFAULTS."""
+    if p is None:
+        p = {}
+    elif isinstance(p, bool):
+        p = {"enabled": p}
+    elif not isinstance(p, Mapping):
+        raise ValueError(f"train.vision.precise_bn must be a bool or a mapping, got {p!r}")
+    unknown = sorted(set(p) - set(PRECISE_BN_DEFAULTS))
+    if unknown:
+        raise ValueError(f"train.vision.precise_bn: unknown key(s) {unknown}; "
+                         f"known: {list(PRECISE_BN_DEFAULTS)}")
+    cfg = {**PRECISE_BN_DEFAULTS, **p}
+    cfg = {"enabled": bool(cfg["enabled"]), "max_frames": int(cfg["max_frames"]),
+           "batch_size": int(cfg["batch_size"])}
+    if cfg["max_frames"] < 2 or cfg["batch_size"] < 2:
+        raise ValueError(f"train.vision.precise_bn: max_frames and batch_size must be >= 2, got {cfg}")
+    return cfg
+
+
+def _precise_bn_hook(samples, train_idx: np.ndarray, cfg: Mapping[str, Any], seed: int,
+                     device: torch.device):
+    """fit's after_epoch for an image net: `recompute_batch_norm` over at most `max_frames` evenly
+    spaced training frames (never validation ones), unaugmented, in batches of one size (a shuffle of
+    them drawn from (seed, epoch), as ImageBatches does, so that a batch is not a run of near-copies)."""
+    from pipeline.image_data import ImageBatches
+
+    idx = np.asarray(train_idx, dtype=np.int64)
+    if len(idx) > cfg["max_frames"]:
+        idx = idx[np.linspace(0, len(idx) - 1, cfg["max_frames"]).round().astype(np.int64)]
+    bs = min(cfg["batch_size"], len(idx))
+    batches = ImageBatches(samples, idx, bs, shuffle=True, seed=seed, augment=None, target_norm=None,
+                           drop_last=True)
+
+    def after_epoch(module: torch.nn.Module, epoch: int) -> None:
+        recompute_batch_norm(module, batches.epoch(epoch), device)
+
+    return after_epoch
 
 
 def _optim(p: Mapping[str, Any], seed: int) -> OptimConfig:
@@ -99,6 +191,11 @@ def train_controller(windows_dir: str | Path, out: str | Path, *, dataset: str, 
     ds, norm = load_training_windows(windows_dir)
     train_idx, val_idx = controller_split(ds, c["validation"])
     config = {"n_in": len(ds.inputs), "n_out": len(ds.targets), **(c.get("net", {}).get(net) or {})}
+    if (config["n_in"], config["n_out"]) != (len(ds.inputs), len(ds.targets)):
+        raise ValueError(f"{windows_dir / 'train.parquet'}: windows of {len(ds.inputs)} inputs {ds.inputs} "
+                         f"and {len(ds.targets)} targets {ds.targets}, but train.controller.net.{net} asks "
+                         f"for n_in={config['n_in']}, n_out={config['n_out']} (leave them out: they come "
+                         "from the windows)")
     torch.manual_seed(seed)
     module = models.build(net, **config)
     X, Y = ds.X.numpy(), ds.Y.numpy()
@@ -116,14 +213,21 @@ def train_controller(windows_dir: str | Path, out: str | Path, *, dataset: str, 
                  fingerprint=fingerprint(FORMAT_TAG, name, config, dict(c), seed,
                                          windows_dir / "train.parquet", windows_dir / "norm.json"),
                  on_epoch=on_epoch)
-    meta = {"dataset": dataset, "model": name, "net": net, "loss": loss, "kind": "controller",
-            "inputs": ds.inputs, "targets": ds.targets, "norm": norm, "train_drives": sorted(set(ds.drive)),
-            "train_windows": len(train_idx), "val_windows": len(val_idx), "params": _plain(params),
-            "history": result.history, "best_epoch": result.best_epoch,
-            "best_val_loss": result.best_val_loss, "train_time_s": round(result.train_time_s, 3),
-            "n_parameters": models.count_parameters(module), "device": str(device)}
-    models.save(out, module.cpu(), name=net, config=config, meta=meta)
+    _save_trained(out, module, net, config, params, result, device, dataset=dataset, model=name, loss=loss,
+                  kind="controller", inputs=ds.inputs, targets=ds.targets, norm=norm,
+                  train_drives=sorted(set(ds.drive)), train_windows=len(train_idx), val_windows=len(val_idx))
     return result
+
+
+def _save_trained(out: str | Path, module: torch.nn.Module, net: str, config: Mapping[str, Any],
+                  params: Mapping[str, Any], result: FitResult, device: torch.device, **meta: Any) -> Path:
+    """The model file of a trained net: weights, config, the exact `train` params and what `meta` adds
+    (dataset, targets, norm statistics, drives), with the training history and time."""
+    meta.update({"net": net, "params": _plain(params), "history": result.history,
+                 "best_epoch": result.best_epoch, "best_val_loss": result.best_val_loss,
+                 "train_time_s": round(result.train_time_s, 3),
+                 "n_parameters": models.count_parameters(module), "device": str(device)})
+    return models.save(out, module.cpu(), name=net, config=config, meta=meta)
 
 
 def train_image(timeline_root: str | Path, frames_root: str | Path, out: str | Path, *, dataset: str,
@@ -153,24 +257,30 @@ def train_image(timeline_root: str | Path, frames_root: str | Path, out: str | P
                            torch.as_tensor(std, dtype=torch.float32))
     a = v.get("augment") or {}
     aug = AugmentConfig(**{k: a[k] for k in a if k != "enabled"}) if a and a.get("enabled", True) else None
-    train = ImageBatches(samples, train_idx, int(v["batch_size"]), shuffle=True, seed=seed, augment=aug,
-                         target_norm=tnorm)
+    has_bn = bool(batch_norm_layers(module))
+    bs = int(v["batch_size"])
+    # a batch-norm net never trains on a short last batch (one of 1 frame would fail, one of a few
+    # gives noisy statistics), when there is more than one batch to train on
+    train = ImageBatches(samples, train_idx, bs, shuffle=True, seed=seed, augment=aug, target_norm=tnorm,
+                         drop_last=has_bn and len(train_idx) >= bs)
     valb = ImageBatches(samples, val_idx, 64, shuffle=False, seed=seed, augment=None, target_norm=tnorm)
+    pbn = precise_bn_config(v.get("precise_bn"))
+    after_epoch = None
+    if has_bn and pbn["enabled"] and len(train_idx) >= 2:  # batch norm needs 2 frames a batch
+        after_epoch = _precise_bn_hook(samples, train_idx, pbn, seed, device)
     print(f"{dataset}/{net}: {models.count_parameters(module):,} parameters, {len(train_idx):,} training "
-          f"and {len(val_idx):,} validation frames, on {device}", file=sys.stderr)
-    result = fit(module, train_epoch=train.epoch, n_train=len(train_idx), val_batches=lambda: valb.epoch(0),
+          f"and {len(val_idx):,} validation frames, on {device}"
+          f"{', precise batch norm' if after_epoch else ''}", file=sys.stderr)
+    result = fit(module, train_epoch=train.epoch, n_train=train.n_frames, val_batches=lambda: valb.epoch(0),
                  loss_fn=image_loss, optim=_optim(v, seed), checkpoint=checkpoint, live_dir=live_dir,
-                 device=device, desc=f"{dataset}/{net}",
-                 fingerprint=fingerprint(FORMAT_TAG, net, config, dict(v), seed, sorted(train_drives),
+                 device=device, desc=f"{dataset}/{net}", after_epoch=after_epoch,
+                 fingerprint=fingerprint(FORMAT_TAG, IMAGE_FORMAT_TAG, net, config, dict(v), pbn, seed,
+                                         sorted(train_drives),
                                          *sorted(Path(timeline_root).glob("drive=*/part.parquet"))))
-    meta = {"dataset": dataset, "model": net, "net": net, "loss": "mse", "kind": "image",
-            "targets": targets, "norm": tnorm, "image_mean": [float(m) for m in mean],
-            "image_std": [float(s) for s in std], "train_drives": sorted(train_drives),
-            "train_frames": len(train_idx), "val_frames": len(val_idx), "params": _plain(params),
-            "history": result.history, "best_epoch": result.best_epoch,
-            "best_val_loss": result.best_val_loss, "train_time_s": round(result.train_time_s, 3),
-            "n_parameters": models.count_parameters(module), "device": str(device)}
-    models.save(out, module.cpu(), name=net, config=config, meta=meta)
+    _save_trained(out, module, net, config, params, result, device, dataset=dataset, model=net, loss="mse",
+                  kind="image", targets=targets, norm=tnorm, image_mean=[float(m) for m in mean],
+                  image_std=[float(s) for s in std], train_drives=sorted(train_drives),
+                  train_frames=len(train_idx), val_frames=len(val_idx))
     return result
 
 

@@ -25,3 +25,15 @@ def project(tmp_path, monkeypatch) -> Path:
     shutil.copytree(ROOT / "dbc", tmp_path / "dbc")
     monkeypatch.chdir(tmp_path)
     return tmp_path
+
+
+@pytest.fixture
+def one_torch_thread():
+    """Tiny per-step tensors: one intra-op torch thread (as a real-time controller runs) keeps such tests
+    fast; the count is restored afterwards."""
+    import torch
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)

@@ -89,7 +89,7 @@ def test_every_model_is_trained_and_predicts_every_test_row(repo):
         for name in names:
             pred = pl.read_parquet(repo / f"data/predictions/{ds}/{name}/drive=test_01/part.parquet")
             if name.startswith(("vision", "pilotnet", "image_")):
-                assert pred.height == tl["frame"].drop_nulls().n_unique() and "steer_rad_pred" in pred.columns
+                assert pred.height == tl["frame"].is_not_null().sum() and "steer_rad_pred" in pred.columns
             else:
                 assert pred.height == int(lengths.sum()), name  # every usable row predicted once
                 assert pred["t_ns"].is_unique().all() and "throttle_pred" in pred.columns

@@ -21,13 +21,7 @@ NORM = {"inputs": {"speed_mps": {"mean": 8.0, "std": 4.0}, "steer_rad": {"mean":
 META = {"norm": NORM, "inputs": ["speed_mps", "steer_rad"], "targets": ["throttle", "brake", "torque"]}
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    """Tiny per-step tensors: one intra-op thread (as the controller runs) keeps these tests fast."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def _saved(tmp_path, name: str, meta: dict = META) -> LoadedModel:

@@ -173,6 +173,13 @@ def test_norm_fitted_on_test_drives_is_refused(windows_dir, tmp_path):
         _train(bad, tmp_path / "o", net="conv", loss="mse", params=_params(epochs=1))
 
 
+def test_a_net_that_does_not_fit_the_windows_is_refused(windows_dir, tmp_path):
+    p = _params(epochs=1)
+    p["controller"]["net"]["conv"] = {"n_in": 3}
+    with pytest.raises(ValueError, match=r"train\.parquet: windows of 2 inputs .* n_in=3"):
+        _train(windows_dir, tmp_path, net="conv", loss="mse", params=p)
+
+
 def test_lstm_learns_more_than_the_mean(windows_dir, tmp_path):
     """On an analytic controller the small LSTM must beat the mean predictor on held-out windows."""
     from pipeline.control.n2c_controller import run_sequence

@@ -9,7 +9,7 @@ from pipeline.cli.common import EXIT_OK, HELP_FORMAT, CliError, examples
 
 EXAMPLES = """
 examples:
-  n2c models list                     # every model: parameters, epochs, validation loss, training time
+  n2c models list                     # every model: parameters, epochs, validation and test loss, time
   n2c models list --format markdown   # the README's models table
   n2c models show models/kia/lstm5-huber.pt   # its config, params, norm statistics, drives, history
 """
@@ -22,6 +22,8 @@ def add_subparser(sub, add) -> None:
     msub = p.add_subparsers(dest="models_command", metavar="ACTION", required=True)
     c = msub.add_parser("list", help="one row per model file", epilog=epilog, formatter_class=HELP_FORMAT)
     c.add_argument("--root", default="models", help="models directory (default models)")
+    c.add_argument("--predictions", default="data/predictions",
+                   help="predictions root for the test_rmse column (default data/predictions)")
     c.add_argument("--format", choices=("table", "markdown", "json"), default="table")
     c.set_defaults(func=cmd_models_list)
     c = msub.add_parser("show", help="what a model file holds (no weights)", epilog=epilog,
@@ -34,7 +36,7 @@ def cmd_models_list(args: argparse.Namespace) -> int:
     from pipeline.models_table import format_rows, model_rows
 
     try:
-        print(format_rows(model_rows(args.root), args.format))
+        print(format_rows(model_rows(args.root, args.predictions), args.format))
     except (FileNotFoundError, ValueError) as exc:
         raise CliError(str(exc)) from exc
     return EXIT_OK
