@@ -249,6 +249,7 @@ stages:
       - pipeline/features.py
       - pipeline/models
       - pipeline/timeline.py
+      - pipeline/vehicles.py
       - pipeline/windows.py
       - pipeline/sequence_batches.py
       - pipeline/splits.py
@@ -294,6 +295,7 @@ stages:
       - pipeline/features.py
       - pipeline/models
       - pipeline/timeline.py
+      - pipeline/vehicles.py
       - pipeline/windows.py
       - pipeline/frame_store.py
       - pipeline/image_data.py
@@ -344,6 +346,7 @@ stages:
         - pipeline/features.py
         - pipeline/models
         - pipeline/timeline.py
+        - pipeline/vehicles.py
         - pipeline/windows.py
         - pipeline/frame_store.py
         - pipeline/image_data.py
@@ -373,11 +376,13 @@ stages:
         - pipeline/features.py
         - pipeline/models
         - pipeline/timeline.py
+        - pipeline/vehicles.py
         - pipeline/windows.py
         - pipeline/control
         - pipeline/frame_store.py
         - pipeline/image_data.py
         - pipeline/predict.py
+        - pipeline/splits.py
         - models/${key}
         - data/timeline/${key}
         - data/frames/${key}
@@ -388,5 +393,84 @@ stages:
       outs:
         - data/predictions/${key}
 
+  evaluate:
+    foreach: ${dvc_foreach.datasets}
+    do:
+      cmd: python stages/evaluate.py ${key}
+      deps:
+        - stages/evaluate.py
+        - stages/_params.py
+        - pipeline/__init__.py
+        - pipeline/_startup.py
+        - pipeline/atomic.py
+        - pipeline/control
+        - pipeline/dataset_config.py
+        - pipeline/evaluate.py
+        - pipeline/features.py
+        - pipeline/frame_store.py
+        - pipeline/image_data.py
+        - pipeline/metrics.py
+        - pipeline/models
+        - pipeline/predict.py
+        - pipeline/splits.py
+        - pipeline/timeline.py
+        - pipeline/vehicles.py
+        - pipeline/windows.py
+        - models/${key}
+        - data/predictions/${key}
+        - data/timeline/${key}
+        - data/frames/${key}
+        - ${item.raw}
+      params:
+        - datasets.${key}.drives
+        - datasets.${key}.test_drives
+        - evaluate
+      outs:
+        - data/evaluation/${key}
+        - reports/evaluation/${key}.json:
+            cache: false
+
+  report:
+    cmd: python stages/report.py
+    deps:
+      - stages/report.py
+      - stages/_params.py
+      - pipeline/__init__.py
+      - pipeline/_startup.py
+      - pipeline/atomic.py
+      - pipeline/dataset_config.py
+      - pipeline/paper_tables.py
+      - pipeline/report_build.py
+      - pipeline/report_plots.py
+      - pipeline/report_tables.py
+      - reports/evaluation
+      - data/predictions
+    params:
+      - profile
+      - report
+      - datasets
+    outs:
+      - reports/metrics:
+          cache: false
+          persist: true   # rebuilt aside and swapped in whole: a failed run keeps the last tables
+      - reports/plots:
+          cache: false
+          persist: true
+      - reports/README.md:
+          cache: false
+          persist: true
+
 metrics:
   - reports/quality/summary.json
+  - reports/metrics
+
+plots:
+  - reports/plots/figures            # the PNGs (per-output bars, noise curves, time series)
+  - reports/plots/noise:             # RMSE against the input-noise sigma, one CSV per dataset, net, loss
+      template: linear
+      x: sigma
+      y: rmse
+  - reports/plots/series:            # predicted and recorded over a test drive, one CSV per target
+      template: linear
+      x: t_s
+      y: [recorded, predicted]

@@ -124,6 +124,22 @@ train:                              # the models (stages train@, train_image@, b
       vision: {input_hw: [66, 200], base_filters: 8, blocks_per_module: 1}  # smoke: small, fast (defaults 32, 2)
       pilotnet: {}                  # NVIDIA's layer sizes at 66 x 200
 
+evaluate:                           # the paper's tables from the predictions (stages evaluate@, report)
+  noise_sigmas: [0.0, 0.05, 0.1, 0.2, 0.5, 1.0]  # Gaussian input noise, std in standardised units (the paper: 1)
+  noise_seed: 0                     # seeds the noise draws
+  unified_controllers: [lstm5-huber, lstm5-mse]  # controllers behind the image models (Table VI)
+  pairs:                            # the paper's tracker + controller pairs (PP+NN, PP+PID, MPC+NN, MPC+PID)
+    datasets: [kia]                 # datasets with a GNSS pose on every row (Udacity's GPS is 1 Hz)
+    trackers:
+      pp: {k: 1.0, lfc_m: 4.0}      # pure pursuit look-ahead Ld = k v + lfc (s, m); shorter chases GNSS noise
+      mpc: {horizon: 20, dt_s: 0.1, q_ey: 1.0, q_epsi: 2.0, r: 0.5, r_rate: 20.0}  # horizon steps, step (s), weights
+
+report:                             # reports/metrics, reports/plots, reports/README.md (stage report)
+  series:                           # predicted-vs-recorded time series plotted for the first test drive
+    - {dataset: kia, model: lstm5-huber, targets: [throttle, brake, torque]}
+    - {dataset: udacity, model: lstm5-huber, targets: [throttle, brake, torque]}
+    - {dataset: kia, model: pilotnet, targets: [speed_mps, steer_rad]}
+
 # GENERATED from `datasets` by n2c (dataset add / drive add / dataset sync): what dvc.yaml's foreach
 # loops run over. Do not edit; every stage refuses to run when it is out of step with `datasets`.
 dvc_foreach:

@@ -35,25 +35,41 @@ def _timeline_columns(timeline: pl.DataFrame, names, where: str) -> None:
         raise ValueError(f"{where}: timeline lacks {missing}, which the model needs")
 
 
-def predict_controller(model, timeline: pl.DataFrame, *, where: str = "timeline") -> pl.DataFrame:
-    """One causal run per usable stretch of `timeline` -> t_ns, segment, t_run_s, targets, *_pred."""
+def run_controller(model, timeline: pl.DataFrame, *, where: str = "timeline",
+                   inputs: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(rows, t_run_s, predictions) of one causal run per usable stretch of `timeline`.
+
+    `inputs` [rows, n_in] or a batch [B, rows, n_in] (physical units, the model's input order) replaces
+    the recorded inputs on the same rows and runs: the noise study and the unified framework feed the
+    net other inputs this way. Predictions are [n, n_out] (or [B, n, n_out]) for the returned rows."""
     from pipeline.control.n2c_controller import run_sequence
     from pipeline.windows import usable_runs
 
-    inputs, targets = list(model.meta["inputs"]), list(model.meta["targets"])
-    _timeline_columns(timeline, inputs, where)
-    starts, lengths = usable_runs(timeline, inputs)
-    X = timeline.select(pl.col(c).cast(pl.Float32) for c in inputs).to_numpy()
+    names = list(model.meta["inputs"])
+    _timeline_columns(timeline, names, where)
+    starts, lengths = usable_runs(timeline, names)
+    X = timeline.select(pl.col(c).cast(pl.Float32) for c in names).to_numpy()
+    if inputs is not None:
+        if inputs.shape[-2:] != X.shape:
+            raise ValueError(f"{where}: inputs of shape {inputs.shape}, the timeline gives {X.shape}")
+        X = np.asarray(inputs, dtype=np.float32)
     rows = np.concatenate([np.arange(s, s + n) for s, n in zip(starts, lengths, strict=True)]
                           or [np.empty(0, np.int64)])
-    pred = np.empty((len(rows), len(targets)), np.float32)
+    pred = np.empty((*X.shape[:-2], len(rows), len(model.meta["targets"])), np.float32)
     pos = 0
     for s, n in zip(starts.tolist(), lengths.tolist(), strict=True):  # a handful of runs per drive
-        pred[pos:pos + n] = run_sequence(model, X[s:s + n])
+        pred[..., pos:pos + n, :] = run_sequence(model, X[..., s:s + n, :])
         pos += n
     t = timeline["t_ns"].to_numpy()
     t_run = np.concatenate([(t[s:s + n] - t[s]) / 1e9 for s, n in zip(starts, lengths, strict=True)]
                            or [np.empty(0)])
+    return rows, t_run, pred
+
+
+def controller_frame(timeline: pl.DataFrame, rows: np.ndarray, t_run: np.ndarray, pred: np.ndarray,
+                     targets) -> pl.DataFrame:
+    """The predictions table of a controller: t_ns, segment, t_run_s, each target and `<target>_pred`."""
+    t = timeline["t_ns"].to_numpy()
     out = {"t_ns": pl.Series("t_ns", t[rows], pl.Int64),
            "segment": pl.Series("segment", timeline["segment"].to_numpy()[rows], pl.Int32),
            "t_run_s": pl.Series("t_run_s", t_run, pl.Float64)}
@@ -62,6 +78,14 @@ def predict_controller(model, timeline: pl.DataFrame, *, where: str = "timeline"
         out[name] = pl.Series(name, recorded if recorded is not None else np.full(len(rows), np.nan))
         out[f"{name}_pred"] = pl.Series(f"{name}_pred", pred[:, j].astype(np.float64))
     return pl.DataFrame(out)
+
+
+def predict_controller(model, timeline: pl.DataFrame, *, where: str = "timeline",
+                       inputs: np.ndarray | None = None) -> pl.DataFrame:
+    """One causal run per usable stretch of `timeline` -> t_ns, segment, t_run_s, targets, *_pred
+    (`inputs`: see run_controller)."""
+    rows, t_run, pred = run_controller(model, timeline, where=where, inputs=inputs)
+    return controller_frame(timeline, rows, t_run, pred, list(model.meta["targets"]))
 
 
 def predict_image(model, timeline: pl.DataFrame, shards, *, batch: int = 256,

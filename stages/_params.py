@@ -100,7 +100,7 @@ def _trace_sources() -> None:
         lib_root = Path(lib.__file__).resolve().parents[1] if lib is not None else repo
         for name, mod in list(sys.modules.items()):
             f = getattr(mod, "__file__", None)
-            if not f:
+            if not f or not os.path.isabs(f):  # torch._classes and torch._ops say "_classes.py"
                 continue
             f = Path(f).resolve()
             root = lib_root if name == "pipeline" or name.startswith("pipeline.") else repo

@@ -21,8 +21,10 @@ from pipeline.cli import EXIT_OK, EXIT_USAGE, CliError, build_parser, main
 
 ROOT = Path(__file__).resolve().parents[1]
 KIA_DIR = ROOT / "dbc" / "kia_soul_ev"
-COMMANDS = ["decode", "inspect", "query", "profile", "vehicle", "dataset", "drive", "dbc", "models"]
-MODULES = ["common", "decode", "inspect", "query", "profile", "vehicle", "dataset", "dbc", "models"]
+COMMANDS = ["decode", "inspect", "query", "profile", "vehicle", "dataset", "drive", "dbc", "models", "report",
+            "score"]
+MODULES = ["common", "decode", "inspect", "query", "profile", "vehicle", "dataset", "dbc", "models", "report",
+           "score"]
 T0 = 1_700_000_000.0
 N = 50
 
@@ -228,7 +230,8 @@ def test_the_tree_has_the_commands_and_their_actions():
     top = [p for p in TREE if " " not in p]
     assert top == COMMANDS
     assert {"profile apply", "profile list", "vehicle check", "dataset add", "dataset list", "dataset sync",
-            "drive add", "dbc check", "dbc show", "models list", "models show"} == {
+            "drive add", "dbc check", "dbc show", "models list", "models show", "report show",
+            "report diff"} == {
         p for p in TREE if " " in p}
 
 

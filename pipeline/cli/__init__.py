@@ -11,6 +11,8 @@
   drive     pipeline/cli/dataset.py   drives of a dataset: add
   dbc       pipeline/cli/dbc.py       DBC files as n2c loads them: check, show
   models    pipeline/cli/models.py    trained model files: list (the models table), show
+  report    pipeline/cli/report.py    the metrics tables (reports/metrics): show, diff two git revisions
+  score     pipeline/cli/score.py     RMSE and MAE of a steering prediction (Udacity challenge 2 CSV)
 
 What they share (exit codes, CliError, input options, the progress bar) is pipeline/cli/common.py. A user
 error is one line `n2c <command>: error: <message>` on stderr and exit 2, printed here by main(). No
@@ -23,7 +25,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from pipeline.cli import dataset, dbc, decode, inspect, models, profile, query, vehicle
+from pipeline.cli import dataset, dbc, decode, inspect, models, profile, query, report, score, vehicle
 from pipeline.cli.common import EXIT_OK, EXIT_USAGE, HELP_FORMAT, CliError
 
 __all__ = ["EXIT_OK", "EXIT_USAGE", "CliError", "build_parser", "main", "n2c_version"]
@@ -76,6 +78,8 @@ def build_parser() -> argparse.ArgumentParser:
     dataset.add_subparsers(sub, add)  # `dataset` and `drive`
     dbc.add_subparser(sub, add)
     models.add_subparser(sub, add)
+    report.add_subparser(sub, add)
+    score.add_subparser(sub, add)
     return parser
 
 

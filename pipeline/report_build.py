@@ -1,0 +1,87 @@
+"""What the `report` stage writes: reports/metrics/<table>.json (the paper's tables, DVC metrics),
+reports/plots/ (PNG figures and the CSVs `dvc plots` draws) and reports/README.md (every table and
+figure, readable on GitHub). Each directory is rebuilt aside and swapped in whole, so a failed run keeps
+the reports of the last good one."""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import polars as pl
+
+from pipeline.atomic import replace_dir_atomic
+from pipeline.paper_tables import build_tables
+
+README_HEADER = """# n2c results
+
+Every table below is rendered from `reports/metrics/<table>.json` (DVC metrics: `dvc metrics show`,
+`dvc metrics diff HEAD~1`, `n2c report diff HEAD~1 HEAD`) by the `report` stage, and every number in
+those files is recomputed from the prediction files under `data/predictions/` and `data/evaluation/`
+(`pipeline/metrics.py`). Units: throttle and brake in [0, 1], steering torque in [-1, 1]; speed in m/s,
+steering angle in rad. The paper's numbers, where shown, were measured on the authors' data, not ours.
+
+Profile: **{profile}**. {profile_note}
+"""
+PROFILE_NOTES = {
+    "smoke": "The smoke profile is a pipeline check (minutes of simulated driving, a few epochs): its "
+             "numbers show that every stage runs and where the nets stand against the baselines, not "
+             "the paper's results.",
+}
+
+
+def _json(path: Path, obj: Any) -> None:
+    path.write_text(json.dumps(obj, indent=1, sort_keys=True) + "\n", encoding="utf-8")
+
+
+def _plots(tables: Mapping[str, Mapping[str, float]], predictions_root: Path,
+           series: Sequence[Mapping[str, Any]], out: Path) -> None:
+    from pipeline.report_plots import noise_curves, output_bars, prediction_series
+
+    for table, loss in (("table1", "MSE"), ("table2", "smooth-L1")):
+        if table in tables:
+            for metric in ("rmse", "mae"):
+                output_bars(tables[table], metric,
+                            f"KIA, nets trained with {loss}: {metric.upper()} per output",
+                            out / "figures" / f"{table}_{metric}_per_output.png")
+    if "noise" in tables:
+        noise_curves(tables["noise"], out / "figures" / "noise_rmse.png", out / "noise")
+    for s in series:
+        files = sorted((predictions_root / s["dataset"] / s["model"]).glob("drive=*/part.parquet"))
+        if not files:
+            continue
+        pred = pl.read_parquet(files[0])
+        name = f"{s['dataset']}_{s['model']}_{files[0].parent.name.removeprefix('drive=')}"
+        prediction_series(pred, s["targets"], f"{s['dataset']} {s['model']}, test drive "
+                          f"{files[0].parent.name.removeprefix('drive=')}: recorded and predicted",
+                          out / "figures" / f"series_{name}.png", out / "series", name)
+
+
+def build_reports(evaluation_dir: Path, predictions_root: Path, reports_dir: Path, *,
+                  datasets: Sequence[str], series: Sequence[Mapping[str, Any]], profile: str,
+                  extra_tables: Mapping[str, Mapping[str, float]] | None = None) -> dict[str, int]:
+    """reports/metrics, reports/plots and reports/README.md from the per-dataset evaluation metrics.
+
+    Returns {table: number of cells}."""
+    from pipeline.report_tables import SPECS, write_reports_readme
+
+    per = {}
+    for ds in datasets:
+        f = evaluation_dir / f"{ds}.json"
+        if not f.is_file():
+            raise FileNotFoundError(f"{f}: no evaluation metrics for dataset {ds} (run evaluate@{ds})")
+        per[ds] = json.loads(f.read_text(encoding="utf-8"))
+    tables = build_tables(per) | dict(extra_tables or {})
+
+    def metrics(tmp: Path) -> None:
+        for name, t in tables.items():
+            _json(tmp / f"{name}.json", dict(sorted(t.items())))
+
+    replace_dir_atomic(reports_dir / "metrics", metrics)
+    replace_dir_atomic(reports_dir / "plots", lambda tmp: _plots(tables, predictions_root, series, tmp))
+    header = README_HEADER.format(profile=profile, profile_note=PROFILE_NOTES.get(profile, ""))
+    write_reports_readme(SPECS, reports_dir / "metrics", reports_dir / "plots", reports_dir / "README.md",
+                         header=header)
+    return {name: len(t) for name, t in tables.items()}

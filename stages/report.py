@@ -1,0 +1,15 @@
+"""DVC stage `report`: every dataset's evaluation metrics -> reports/metrics/<table>.json (the paper's
+tables; DVC metrics), reports/plots/ (figures, and CSVs for `dvc plots`) and reports/README.md."""
+
+import sys
+
+from _params import ROOT, params
+
+from pipeline.dataset_config import dataset_specs
+from pipeline.report_build import build_reports
+
+p = params()
+cells = build_reports(ROOT / "reports/evaluation", ROOT / "data/predictions", ROOT / "reports",
+                      datasets=list(dataset_specs(p)), series=p["report"]["series"], profile=p["profile"])
+print(", ".join(f"{t}: {n} cells" for t, n in cells.items()) + " -> reports/metrics/, reports/README.md",
+      file=sys.stderr)

@@ -1,0 +1,207 @@
+"""Closed-loop driving (pipeline.closed_loop) on a short simulated route: a stiff PP+PID and MPC+PID
+complete it close to the human's path, a controller with its steering torque sign flipped leaves the lane
+and says where, the human reference has zero cross-track error against itself, runs are deterministic for
+a seed, the pedal-switch count matches a hand count, and the N2C adapter maps outputs by name."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pipeline.closed_loop import (
+    DEFAULT_TRACKER_PARAMS,
+    METRIC_NAMES,
+    ActuatorScale,
+    NNPedals,
+    PIDPedals,
+    closed_loop_metrics,
+    drive_closed_loop,
+    human_result,
+    model_key,
+    pedal_switches,
+    plot_paths,
+    reference_route,
+    route_from_truth,
+    run_all,
+)
+from pipeline.control.pairs import make_tracker
+from pipeline.control.pid import PIDGains
+from pipeline.sim.road import generate_road
+from pipeline.sim.simulate import simulate_drive
+from pipeline.sim.vehicle import VehicleParams
+from pipeline.vehicles import load_vehicle
+
+ROOT = Path(__file__).resolve().parents[1]
+KIA_TEST = ROOT / "data/sim/kia/test_01"
+# Hand-set stiff gains (the gains tune_gains fits open loop on the smoke drives are too soft to hold the
+# lane in closed loop, which is a finding of the evaluation, not a property of the loop under test).
+STIFF = {"longitudinal": PIDGains(0.3, 0.05, 0.0), "lateral": PIDGains(1.0, 0.3, 0.05)}
+
+
+@pytest.fixture(scope="module")
+def route():
+    """A 25 s human drive on the first 150 m of a 500 m urban road (a straight, then a bend)."""
+    road = generate_road("train", length_m=500.0)
+    params = VehicleParams.from_dict(load_vehicle(ROOT / "dbc/kia_soul_ev").constants, ignore_unknown=True)
+    sim = simulate_drive(road, params, "normal", duration_s=25.0, seed=3)
+    return route_from_truth(sim.truth, name="short", road=road, vehicle=params,
+                            scale=ActuatorScale.from_vehicle_map(ROOT / "dbc/kia_soul_ev"))
+
+
+class FlippedTorque(PIDPedals):
+    """A broken controller: the PIDs with the steering torque's sign flipped (positive feedback)."""
+
+    def step(self, v_cmd_mps, steer_cmd_rad, speed_mps, steer_rad, dt_s):
+        thr, brk, tq = super().step(v_cmd_mps, steer_cmd_rad, speed_mps, steer_rad, dt_s)
+        return thr, brk, -tq
+
+
+def _drive(route, tracker="pp", controller=None, **kw):
+    trk = make_tracker(tracker, route.geometry, DEFAULT_TRACKER_PARAMS[tracker])
+    return drive_closed_loop(route, tracker=trk, controller=controller or PIDPedals(STIFF), **kw)
+
+
+def test_actuator_scale_is_the_vehicle_maps_normalisation():
+    scale = ActuatorScale.from_vehicle_map(ROOT / "dbc/kia_soul_ev")
+    assert scale.to_physical(0.25, 1.0, -1.0) == pytest.approx((0.25, 1.5e7, -8.0))
+    thr, brk, tq = scale.to_normalised(0.25, 3.0e6, 2.0)
+    assert (float(thr), float(brk), float(tq)) == pytest.approx((0.25, 0.2, 0.25))
+
+
+@pytest.mark.parametrize("tracker", ["pp", "mpc"])
+def test_stiff_pid_completes_close_to_the_human_path(route, tracker):
+    res = _drive(route, tracker)
+    m = closed_loop_metrics(res, route)
+    assert res.completed and res.fail_reason == "" and m["completed"] == 1.0
+    assert m["fail_s_m"] is None and m["fail_t_s"] is None
+    assert m["distance_m"] > route.length_m - 3.0
+    assert m["cross_track_rms_m"] < (0.4 if tracker == "pp" else 0.1)  # PP cuts the bend (4 m + v x 1 s)
+    assert m["cross_track_max_m"] < (0.8 if tracker == "pp" else 0.2)
+    assert m["lane_offset_max_m"] < 1.0
+    assert m["speed_error_rms_mps"] < 1.0
+    assert set(m) == set(METRIC_NAMES)
+    assert all(math.isfinite(v) for k, v in m.items() if k not in ("fail_s_m", "fail_t_s"))
+
+
+def test_flipped_torque_leaves_the_lane_and_says_where(route):
+    res = _drive(route, controller=FlippedTorque(STIFF))
+    m = closed_loop_metrics(res, route)
+    assert not res.completed and res.fail_reason == "lane_departure" and m["completed"] == 0.0
+    assert 0.0 < m["fail_s_m"] < route.length_m and m["fail_s_m"] == pytest.approx(res.s_m[-1], abs=0.5)
+    assert 0.0 < m["fail_t_s"] < 25.0
+    half = 0.5 * float(route.road.lane_width_m[0])  # the car fails within the first section's lane
+    assert abs(res.lane_offset_m[-1]) > half - 0.2 and m["lane_offset_max_m"] <= half
+
+
+def test_fail_offset_and_timeout(route):
+    res = _drive(route, fail_offset_m=0.05)  # PP cuts the bend by more than 5 cm
+    assert res.fail_reason == "lane_departure"
+    short = _drive(route, max_time_s=3.0)
+    assert short.fail_reason == "timeout" and short.fail_t_s == pytest.approx(3.0)
+    assert closed_loop_metrics(short, route)["fail_s_m"] == pytest.approx(short.fail_s_m)
+
+
+def test_the_human_reference_has_no_cross_track_error(route):
+    m = closed_loop_metrics(human_result(route), route)
+    assert m["cross_track_rms_m"] < 1e-9 and m["cross_track_max_m"] < 1e-9
+    assert m["speed_error_rms_mps"] < 0.02
+    assert m["completed"] == 1.0 and m["duration_s"] == pytest.approx(25.0)
+    # the lane offset is the simulator's own lateral error of the human, at the same rows
+    assert m["lane_offset_max_m"] < 0.3
+
+
+def test_deterministic_for_a_seed(route):
+    noise = {"throttle": 0.01, "brake": 0.002, "torque": 0.01}
+    a = closed_loop_metrics(_drive(route, seed=5, noise_rms=noise), route)
+    b = closed_loop_metrics(_drive(route, seed=5, noise_rms=noise), route)
+    c = closed_loop_metrics(_drive(route, seed=6, noise_rms=noise), route)
+    assert a == b
+    assert a["cross_track_rms_m"] != c["cross_track_rms_m"]
+
+
+def test_pedal_switches_hand_count():
+    # throttle, coast, brake (1), brake held, throttle (2), both pressed -> the larger, brake (3),
+    # tiny values below the threshold are coasting, throttle (4)
+    thr = [0.2, 0.3, 0.0, 0.0, 0.0, 0.4, 0.1, 0.05, 0.005, 0.2]
+    brk = [0.0, 0.0, 0.0, 0.1, 0.2, 0.0, 0.3, 0.0, 0.005, 0.0]
+    assert pedal_switches(thr, brk, threshold=0.01) == 4
+    assert pedal_switches([0.0] * 5, [0.0] * 5) == 0
+    assert pedal_switches([0.1, 0.0, 0.1], [0.0, 0.0, 0.0]) == 0
+
+
+class _StubN2C:
+    """Stands in for N2CController: records its inputs, answers in a non-default target order."""
+
+    inputs = ["speed_mps", "steer_rad"]
+    targets = ["torque", "throttle", "brake"]
+
+    def __init__(self):
+        self.calls: list[dict] = []
+
+    def reset(self):
+        self.calls.clear()
+
+    def step(self, **named):
+        self.calls.append(named)
+        return (0.1, 0.2, 0.3)
+
+
+def test_nn_pedals_feed_the_commands_and_map_outputs_by_name(monkeypatch):
+    import pipeline.control.n2c_controller as n2c
+
+    monkeypatch.setattr(n2c, "N2CController", _StubN2C)
+    stub = _StubN2C()
+    ctrl = NNPedals(stub)
+    assert ctrl.step(5.0, 0.3, 4.0, 0.1, 0.02) == (0.2, 0.3, 0.1)
+    assert stub.calls == [{"speed_mps": 5.0, "steer_rad": 0.3}]  # the commands, not the measured state
+
+
+def test_run_all_keys_and_plot(route, tmp_path):
+    gains = {"pp": STIFF, "mpc": STIFF}
+    out = run_all(route, gains=gains, pairs=("pp_pid",), max_time_s=30.0)
+    assert set(out.results) == {"human.reference", "pid.pp_pid"}
+    assert out.metrics["human.reference.cross_track_rms_m"] < 1e-9
+    assert out.metrics["pid.pp_pid.completed"] == 1.0
+    assert {k.rsplit(".", 1)[1] for k in out.metrics} == set(METRIC_NAMES)
+    broken = _drive(route, controller=FlippedTorque(STIFF), name="broken")
+    png = plot_paths({**out.results, "broken": broken}, route, tmp_path / "plots" / "paths.png")
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert model_key("models/kia/lstm5-huber.pt") == "lstm5.huber"
+    with pytest.raises(ValueError, match="train_timelines"):
+        run_all(route, pairs=("mpc_pid",))
+
+
+def test_route_from_truth_needs_a_multiple_of_the_step(route):
+    import polars as pl
+
+    truth = pl.DataFrame({c: np.zeros(10) for c in ("x_m", "y_m", "yaw_rad", "speed_mps")}
+                         | {"t_s": np.arange(10) * 0.01})
+    with pytest.raises(ValueError, match="multiple"):
+        route_from_truth(truth, dt_s=0.015)
+
+
+@pytest.mark.skipif(not (KIA_TEST / "meta.yaml").exists(), reason="no simulated kia test drive")
+def test_reference_route_rebuilds_the_road_of_the_test_drive():
+    import polars as pl
+
+    r = reference_route(KIA_TEST)
+    truth = pl.read_parquet(KIA_TEST / "truth.parquet")
+    assert r.road is not None and len(r.t_s) == truth.height // 2
+    lane = human_result(r).lane_offset_m
+    assert np.allclose(lane, truth["lateral_error_m"].to_numpy()[::2], atol=1e-9)
+    assert r.length_m == pytest.approx(float(truth["s_m"][-1] - truth["s_m"][0]), rel=1e-3)
+
+
+@pytest.mark.skipif(not (ROOT / "models/kia/lstm5-huber.pt").exists(), reason="no trained kia model")
+def test_nn_pair_runs_and_is_deterministic(route):
+    import torch
+
+    torch.set_num_threads(1)
+    ctrl = NNPedals(ROOT / "models/kia/lstm5-huber.pt")
+    a = _drive(route, controller=ctrl, max_time_s=3.0)
+    b = _drive(route, controller=ctrl, max_time_s=3.0)  # reset() between runs: same outputs
+    assert len(a.t_s) == 150 and np.array_equal(a.throttle, b.throttle) and np.array_equal(a.x_m, b.x_m)
+    assert ((a.throttle >= 0) & (a.throttle <= 1) & (a.brake >= 0) & (a.brake <= 1)).all()

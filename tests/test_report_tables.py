@@ -1,0 +1,128 @@
+"""pipeline.report_tables: metrics files laid out by their TableSpec (rows, groups, order, missing cells,
+the paper's block), in Markdown and aligned text, and reports/README.md from a partial pipeline."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from pipeline.report_tables import (
+    MISSING,
+    PAPER_BLOCK,
+    SPECS,
+    TableSpec,
+    format_number,
+    load_metrics,
+    render_markdown,
+    render_terminal,
+    split_key,
+    write_reports_readme,
+)
+
+SPEC = TableSpec(name="t1", title="Table I", rows=("lstm5", "conv"), groups=("human", "pp_nn"),
+                 columns=("rmse.mean", "mae.mean"), row_header=("network",),
+                 paper={"lstm5.human.rmse.mean": 0.05593}, note="a note")
+METRICS = {
+    "zero.human.rmse.mean": 0.3, "conv.human.rmse.mean": 0.07, "lstm5.pp_nn.rmse.mean": 0.061234567,
+    "lstm5.human.rmse.mean": 0.05, "lstm5.human.mae.mean": 0.03, "noise_floor.human.rmse.mean": 0.001,
+    "mean.human.rmse.mean": 0.2, "lstm5.human.rmse.throttle": 9.0,  # not in the spec's columns
+}
+
+
+def test_split_key_keeps_a_dot_between_digits():
+    assert split_key("kia.lstm5.huber.sigma_0.5.rmse.mean") == ["kia", "lstm5", "huber", "sigma_0.5", "rmse",
+                                                                  "mean"]
+    assert split_key("a.b") == ["a", "b"] and split_key("") == []
+
+
+@pytest.mark.parametrize(("value", "text"), [
+    (0.055934, "0.05593"), (1.0, "1"), (True, "1"), (None, MISSING), (float("nan"), MISSING),
+    (123456.7, "123457"), (12.3456, "12.35"), ("n/a", "n/a")])
+def test_format_number(value, text):
+    assert format_number(value) == text
+
+
+def test_markdown_rows_columns_and_missing_cells():
+    md = render_markdown(SPEC, METRICS)
+    lines = md.splitlines()
+    assert lines[0] == "### Table I"
+    assert lines[2] == ("| network | Human driving / RMSE mean | Human driving / MAE mean "
+                        "| PP+NN / RMSE mean | PP+NN / MAE mean |")
+    assert lines[3] == "|---|---:|---:|---:|---:|"
+    # nets in the spec's order, then the baselines in theirs; "–" for a cell the metrics lack
+    assert lines[4:10] == [
+        "| LSTM-5 | 0.05 | 0.03 | 0.06123 | – |",
+        "| Conv | 0.07 | – | – | – |",
+        "| zero | 0.3 | – | – | – |",
+        "| mean | 0.2 | – | – | – |",
+        "| noise floor | 0.001 | – | – | – |",
+        "",
+    ]
+    assert lines[10] == f"_{PAPER_BLOCK}_"
+    assert "| LSTM-5 | 0.05593 |" in md and lines[-1] == "a note"
+    assert "9" not in md.split(PAPER_BLOCK)[0].replace("0.09", "")  # the throttle column is not shown
+
+
+def test_terminal_is_aligned_with_group_labels_over_their_columns():
+    text = render_terminal(SPEC, METRICS)
+    lines = text.splitlines()
+    assert lines[0] == "Table I"
+    groups, heads, first = lines[1], lines[2], lines[3]
+    assert heads.split() == ["network", "RMSE", "mean", "MAE", "mean", "RMSE", "mean", "MAE", "mean"]
+    assert first.split() == ["LSTM-5", "0.05", "0.03", "0.06123", MISSING]
+    # every number ends where its header ends (right-aligned columns)
+    assert heads.index("MAE mean") + len("MAE mean") == first.index("0.03") + len("0.03")
+    assert groups.split() == ["Human", "driving", "PP+NN"]
+    assert groups.index("PP+NN") > heads.index("MAE mean")
+    assert [ln.split()[0] for ln in lines[3:8]] == ["LSTM-5", "Conv", "zero", "mean", "noise"]
+    assert f"{PAPER_BLOCK}:" in lines and lines[-1] == "note: a note"
+
+
+def test_all_columns_in_component_order_without_a_column_list():
+    spec = TableSpec(name="noise", title="Noise", row_depth=3, row_header=("dataset", "net", "loss"))
+    m = {"kia.lstm5.huber.sigma_0.5.mae.mean": 3, "kia.lstm5.huber.sigma_0.5.rmse.mean": 2,
+         "kia.lstm5.huber.sigma_0.05.rmse.mean": 1, "kia.mean.none.sigma_0.05.rmse.mean": 9,
+         "udacity.conv.mse.sigma_0.5.rmse.mean": 4}
+    lines = render_terminal(spec, m).splitlines()
+    assert lines[1].split() == ["sigma_0.05", "sigma_0.5"]
+    assert lines[2].split() == ["dataset", "net", "loss", "RMSE", "mean", "RMSE", "mean", "MAE", "mean"]
+    assert lines[3].split() == ["kia", "LSTM-5", "smooth-L1", "1", "2", "3"]
+    assert lines[4].split() == ["udacity", "Conv", "MSE", MISSING, "4", MISSING]
+    assert lines[5].split() == ["kia", "mean", "none", "9", MISSING, MISSING]
+
+
+def test_the_shipped_specs_render_the_paper_block():
+    text = render_terminal(SPECS[0], {})
+    assert "(no values)" in text and "0.05593" in text.split(PAPER_BLOCK)[1]
+
+
+def test_load_metrics_flattens_and_rejects_non_objects(tmp_path):
+    p = tmp_path / "m.json"
+    p.write_text(json.dumps({"a": {"b": 1}, "c": 2}))
+    assert load_metrics(p) == {"a.b": 1, "c": 2}
+    p.write_text("[1]")
+    with pytest.raises(ValueError, match=r"m\.json: expected a JSON object"):
+        load_metrics(p)
+
+
+def test_readme_with_a_missing_table_and_figures(tmp_path):
+    reports = tmp_path / "reports"
+    (reports / "metrics").mkdir(parents=True)
+    (reports / "metrics" / "t1.json").write_text(json.dumps(METRICS))
+    (reports / "metrics" / "stray.json").write_text("{}")
+    (reports / "plots" / "kia").mkdir(parents=True)
+    (reports / "plots" / "kia" / "rmse.png").write_bytes(b"\x89PNG")
+    later = TableSpec(name="t9", title="Table IX")
+    out = write_reports_readme([SPEC, later], reports / "metrics", reports / "plots", reports / "README.md",
+                               header="# Reports\n\nGenerated.")
+    text = out.read_text()
+    assert text.startswith("# Reports\n\nGenerated.\n\n## Tables\n\n### Table I\n")
+    assert "| LSTM-5 | 0.05 | 0.03 | 0.06123 | – |" in text
+    assert "### Table IX\n\n_not computed yet_ (`metrics/t9.json` is missing)" in text
+    assert "Metrics without a table spec: `metrics/stray.json`" in text
+    assert "**kia/rmse**\n\n![kia/rmse](plots/kia/rmse.png)" in text
+    assert [p.name for p in reports.iterdir() if p.name.startswith(".")] == []  # no temp file left
+    none = tmp_path / "none"
+    empty = write_reports_readme([later], none, none, tmp_path / "R.md", header="# R")
+    assert "_not computed yet_" in empty.read_text() and "_no figures yet_" in empty.read_text()
