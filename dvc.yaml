@@ -430,6 +430,39 @@ stages:
         - reports/evaluation/${key}.json:
             cache: false
 
+  closed_loop:
+    foreach: ${closed_loop.datasets}
+    do:
+      cmd: python stages/closed_loop.py ${item}
+      deps:
+        - stages/closed_loop.py
+        - stages/_params.py
+        - pipeline/__init__.py
+        - pipeline/_startup.py
+        - pipeline/atomic.py
+        - pipeline/closed_loop.py
+        - pipeline/closed_loop_stage.py
+        - pipeline/control
+        - pipeline/dataset_config.py
+        - pipeline/features.py
+        - pipeline/models
+        - pipeline/sim
+        - pipeline/timeline.py
+        - pipeline/vehicles.py
+        - pipeline/windows.py
+        - models/${item}
+        - data/timeline/${item}
+        - data/sim/${item}
+      params:
+        - datasets.${item}.drives
+        - datasets.${item}.test_drives
+        - closed_loop
+        - evaluate.pairs.trackers
+      outs:
+        - data/closed_loop/${item}
+        - reports/evaluation/closed_loop_${item}.json:
+            cache: false
+
   report:
     cmd: python stages/report.py
     deps:
@@ -445,8 +478,10 @@ stages:
       - pipeline/report_tables.py
       - reports/evaluation
       - data/predictions
+      - data/closed_loop
     params:
       - profile
+      - closed_loop.datasets
       - report
       - datasets
     outs:

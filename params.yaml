@@ -134,6 +134,12 @@ evaluate:                           # the paper's tables from the predictions (s
       pp: {k: 1.0, lfc_m: 4.0}      # pure pursuit look-ahead Ld = k v + lfc (s, m); shorter chases GNSS noise
       mpc: {horizon: 20, dt_s: 0.1, q_ey: 1.0, q_epsi: 2.0, r: 0.5, r_rate: 20.0}  # horizon steps, step (s), weights
 
+closed_loop:                        # every pair drives the test route in the simulator (stage closed_loop@)
+  datasets: [kia]                   # simulated datasets: their test drives' truth is the route and the reference
+  dt_s: 0.02                        # control period (s); the simulator steps at 0.01 s
+  seed: 0                           # seeds the (optional) actuator noise
+  max_time_s: null                  # cap on each run's simulated time (null: 1.5 x the human's + 20 s)
+
 report:                             # reports/metrics, reports/plots, reports/README.md (stage report)
   series:                           # predicted-vs-recorded time series plotted for the first test drive
     - {dataset: kia, model: lstm5-huber, targets: [throttle, brake, torque]}

@@ -6,6 +6,7 @@ the reports of the last good one."""
 from __future__ import annotations
 
 import json
+import shutil
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -61,6 +62,7 @@ def _plots(tables: Mapping[str, Mapping[str, float]], predictions_root: Path,
 
 def build_reports(evaluation_dir: Path, predictions_root: Path, reports_dir: Path, *,
                   datasets: Sequence[str], series: Sequence[Mapping[str, Any]], profile: str,
+                  closed_loop_root: Path | None = None,
                   extra_tables: Mapping[str, Mapping[str, float]] | None = None) -> dict[str, int]:
     """reports/metrics, reports/plots and reports/README.md from the per-dataset evaluation metrics.
 
@@ -74,13 +76,27 @@ def build_reports(evaluation_dir: Path, predictions_root: Path, reports_dir: Pat
             raise FileNotFoundError(f"{f}: no evaluation metrics for dataset {ds} (run evaluate@{ds})")
         per[ds] = json.loads(f.read_text(encoding="utf-8"))
     tables = build_tables(per) | dict(extra_tables or {})
+    closed = {}
+    for f in sorted(evaluation_dir.glob("closed_loop_*.json")):
+        ds = f.stem.removeprefix("closed_loop_")
+        closed |= {f"{ds}.{k}": v for k, v in json.loads(f.read_text(encoding="utf-8")).items()}
+    if closed:
+        tables["closed_loop"] = closed
 
     def metrics(tmp: Path) -> None:
         for name, t in tables.items():
             _json(tmp / f"{name}.json", dict(sorted(t.items())))
 
     replace_dir_atomic(reports_dir / "metrics", metrics)
-    replace_dir_atomic(reports_dir / "plots", lambda tmp: _plots(tables, predictions_root, series, tmp))
+
+    def plots(tmp: Path) -> None:
+        _plots(tables, predictions_root, series, tmp)
+        for png in sorted(closed_loop_root.glob("*/*/paths.png")) if closed_loop_root else []:
+            ds, drive = png.parent.parent.name, png.parent.name
+            (tmp / "figures").mkdir(parents=True, exist_ok=True)
+            shutil.copyfile(png, tmp / "figures" / f"closed_loop_{ds}_{drive}.png")
+
+    replace_dir_atomic(reports_dir / "plots", plots)
     header = README_HEADER.format(profile=profile, profile_note=PROFILE_NOTES.get(profile, ""))
     write_reports_readme(SPECS, reports_dir / "metrics", reports_dir / "plots", reports_dir / "README.md",
                          header=header)

@@ -376,6 +376,22 @@ def _specs() -> tuple[TableSpec, ...]:
                   rows=("kia", "udacity", "vision", "pilotnet", *_NETS, "huber", "mse"),
                   columns=("rmse.mean", "mae.mean"), row_header=("dataset", "image model", "network", "loss"),
                   paper=PAPER["table6"]),
+        TableSpec(name="closed_loop", title="Closed loop: each pair drives the test route in the simulator "
+                  "(the simulated human is the reference)", row_depth=4, group_depth=0,
+                  rows=("kia", "human", "lstm5-huber", "lstm5-mse", "conv_lstm-huber", "conv_lstm-mse",
+                        "conv-huber", "conv-mse", "pid", "reference", "pp_nn", "mpc_nn", "pp_pid", "mpc_pid"),
+                  columns=("completed", "fail_s_m", "cross_track_rms_m", "cross_track_max_m",
+                           "speed_error_rms_mps", "jerk_lon_rms_mps3", "jerk_lat_rms_mps3",
+                           "pedal_switches_per_min", "duration_s"),
+                  row_header=("dataset", "drive", "controller", "pair"),
+                  labels={"completed": "completed", "fail_s_m": "failed at (m)",
+                          "cross_track_rms_m": "cross-track RMS (m)",
+                          "cross_track_max_m": "cross-track max (m)",
+                          "speed_error_rms_mps": "speed error RMS (m/s)", "jerk_lon_rms_mps3": "jerk lon RMS",
+                          "jerk_lat_rms_mps3": "jerk lat RMS",
+                          "pedal_switches_per_min": "pedal switches/min", "duration_s": "duration (s)"},
+                  note="completed: 1 if the run reached the route's end; a run that left the lane (or stalled) "
+                  "failed at the arc length given. Jerk in m/s^3. Pure pursuit k = 1 s, lfc = 4 m."),
     )
 
 

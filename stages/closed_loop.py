@@ -1,0 +1,28 @@
+"""DVC stage `closed_loop@<dataset>` (simulated datasets): every controller pair drives each test drive's
+route in the simulator; the simulated human on the same route is the reference ->
+reports/evaluation/closed_loop_<dataset>.json and data/closed_loop/<dataset>/<drive>/ (runs, paths.png)."""
+
+import json
+import sys
+
+from _params import ROOT, dataset, params
+
+from pipeline.atomic import write_text_atomic
+from pipeline.closed_loop_stage import closed_loop_dataset
+from pipeline.windows import split_by_drive
+
+spec, p = dataset(sys.argv[1]), params()
+if not spec.simulated:
+    raise ValueError(f"closed_loop.datasets lists {spec.name}, which is not simulated: the closed loop "
+                     "drives the simulator on a simulated drive's route (its truth.parquet is the reference)")
+train_drives, test_drives = split_by_drive(list(spec.drives), test_drives=list(spec.test_drives))
+metrics = closed_loop_dataset(ROOT / spec.raw, ROOT / "models" / spec.name,
+                              ROOT / "data/timeline" / spec.name,
+                              ROOT / "data/closed_loop" / spec.name, train_drives=train_drives,
+                              test_drives=test_drives, settings=p["closed_loop"],
+                              tracker_params=p["evaluate"]["pairs"]["trackers"])
+write_text_atomic(json.dumps(metrics, indent=1) + "\n",
+                  ROOT / "reports/evaluation" / f"closed_loop_{spec.name}.json")
+done = sum(v for k, v in metrics.items() if k.endswith(".completed"))
+runs = sum(1 for k in metrics if k.endswith(".completed"))
+print(f"{spec.name}: {int(done)} of {runs} closed-loop runs completed the route", file=sys.stderr)
