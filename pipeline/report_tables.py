@@ -390,8 +390,8 @@ def _specs() -> tuple[TableSpec, ...]:
                           "speed_error_rms_mps": "speed error RMS (m/s)", "jerk_lon_rms_mps3": "jerk lon RMS",
                           "jerk_lat_rms_mps3": "jerk lat RMS",
                           "pedal_switches_per_min": "pedal switches/min", "duration_s": "duration (s)"},
-                  note="completed: 1 if the run reached the route's end; a run that left the lane (or stalled) "
-                  "failed at the arc length given. Jerk in m/s^3. Pure pursuit k = 1 s, lfc = 4 m."),
+                  note="completed: 1 if the run reached the route's end; a run that left the lane (or "
+                  "stalled) failed at the arc length given. Jerk in m/s^3. Pure pursuit k = 1 s, lfc = 4 m."),
     )
 
 
