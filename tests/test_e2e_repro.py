@@ -103,6 +103,47 @@ def test_every_model_is_trained_and_predicts_every_test_row(repo):
     assert "reports/train/kia/lstm5-huber/plots/metrics/val_loss.tsv" in proc.stdout
 
 
+
+def test_one_cell_of_every_table_recomputes_from_the_prediction_files(repo):
+    """reports/metrics/<table>.json is a copy of what the Parquet files give (pipeline.metrics)."""
+    import numpy as np
+
+    from pipeline.metrics import error_metrics
+
+    ctl = ["throttle", "brake", "torque"]
+    ev = repo / "data/evaluation"
+
+    def pred(path: Path) -> pl.DataFrame:
+        return pl.read_parquet(path / "drive=test_01" / "part.parquet")
+
+    cells = {
+        ("table1", "lstm5.human.rmse.mean"): error_metrics(pred(repo / "data/predictions/kia/lstm5-mse"),
+                                                           ctl)["mean"]["rmse"],
+        ("table2", "lstm5.pp_nn.mae.throttle"): error_metrics(pred(ev / "kia/pairs/lstm5-huber/pp_nn"),
+                                                              ctl)["throttle"]["mae"],
+        ("table2", "pid.mpc_pid.rmse.torque"): error_metrics(pred(ev / "kia/pairs/pid/mpc_pid"),
+                                                             ctl)["torque"]["rmse"],
+        ("table3", "conv.huber.rmse.mean"): error_metrics(pred(repo / "data/predictions/udacity/conv-huber"),
+                                                          ctl)["mean"]["rmse"],
+        ("noise", "kia.lstm5.huber.sigma1.rmse.mean"): error_metrics(
+            pred(ev / "kia/noise/lstm5-huber/sigma1"), ctl)["mean"]["rmse"],
+        ("table4", "udacity.vision.rmse.steer_rad"): error_metrics(
+            pred(repo / "data/predictions/udacity/vision"), ["speed_mps", "steer_rad"])["steer_rad"]["rmse"],
+        ("table6", "kia.vision.lstm5.huber.rmse.mean"): error_metrics(
+            pred(ev / "kia/unified/vision+lstm5-huber"), ctl)["mean"]["rmse"],
+    }
+    run = pl.read_parquet(repo / "data/closed_loop/kia/test_01/pid.pp_pid.parquet")
+    cells[("closed_loop", "kia.test_01.pid.pp_pid.cross_track_rms_m")] = float(
+        np.sqrt(np.mean(run["cross_track_m"].to_numpy() ** 2)))
+    for (table, key), want in cells.items():
+        got = json.loads((repo / "reports/metrics" / f"{table}.json").read_text())[key]
+        assert got == pytest.approx(want, rel=1e-9, abs=1e-12), (table, key)
+    noise = json.loads((repo / "reports/metrics/noise.json").read_text())
+    t1 = json.loads((repo / "reports/metrics/table2.json").read_text())
+    assert noise["kia.lstm5.huber.sigma0.rmse.mean"] == pytest.approx(t1["lstm5.human.rmse.mean"], rel=1e-6)
+    readme = (repo / "reports/README.md").read_text()
+    assert "### Table I:" in readme and "### Closed loop" in readme and "figures/noise_rmse.png" in readme
+
 def test_the_logging_outage_splits_the_drive_and_no_window_crosses_it(repo):
     tl = pl.read_parquet(repo / "data/timeline/kia/drive=train_02/part.parquet")
     assert tl["segment"].drop_nulls().n_unique() == 2
@@ -290,3 +331,30 @@ def test_a_drive_without_its_log_fails_clearly_and_changes_nothing(user_repo, tm
     assert _tree_digest(repo / "data/raw/mycar/road_01") == {
         k.removeprefix("mycar/road_01/"): v
         for k, v in user_repo["before"].items() if k.startswith("mycar/road_01/")}
+
+
+
+def test_a_changed_training_param_shows_in_metrics_diff_and_report_diff(repo):
+    """Commit, change a training knob of one net, rerun, commit: `dvc metrics diff` and `n2c report diff`
+    both show the cells that moved and only those (on the tiny repo, last: it changes it)."""
+    ident = ("-c", "user.email=e2e@n2c", "-c", "user.name=e2e")
+    _run(repo, "git", "add", "-A")
+    _run(repo, "git", *ident, "commit", "-qm", "tiny repro")
+    params = repo / "params.yaml"
+    text = params.read_text()
+    old = "      conv: {}                      # 5 causal convolutions"
+    assert old in text
+    params.write_text(text.replace(old, "      conv: {kernel_size: 2}        # 5 causal convolutions"))
+    status = json.loads(_run(repo, "dvc", "status", "--json").stdout)
+    assert {s for s in status if s.startswith("train")} == {  # this net's trainings, no other
+        "train@kia-conv-mse", "train@kia-conv-huber", "train@udacity-conv-mse", "train@udacity-conv-huber"}
+    _run(repo, "dvc", "repro")
+    _run(repo, "git", "add", "-A")
+    _run(repo, "git", *ident, "commit", "-qm", "conv kernel 2")
+    dvc_diff = _run(repo, "dvc", "metrics", "diff", "HEAD~1", "HEAD").stdout
+    assert "reports/metrics/table1.json" in dvc_diff and "conv.human.rmse.mean" in dvc_diff
+    assert "lstm5.human.rmse.mean" not in dvc_diff  # the other nets' cells did not move
+    ours = _run(repo, "n2c", "report", "diff", "HEAD~1", "HEAD", "--table", "table1").stdout
+    assert "table1:" in ours and "conv.human.rmse.mean" in ours and "lstm5.human" not in ours
+    md = _run(repo, "n2c", "report", "diff", "HEAD~1", "HEAD", "--format", "markdown").stdout
+    assert "| `conv.human.rmse.mean` |" in md
