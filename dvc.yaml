@@ -121,6 +121,7 @@ stages:
         - pipeline/dataset_config.py
         - pipeline/features.py
         - pipeline/frame_store.py
+        - pipeline/rosbag_udacity.py
         - pipeline/timeline.py
         - pipeline/udacity.py
         - pipeline/udacity_format.py
@@ -147,6 +148,7 @@ stages:
         - pipeline/dataset_config.py
         - pipeline/features.py
         - pipeline/frame_store.py
+        - pipeline/rosbag_udacity.py
         - pipeline/timeline.py
         - pipeline/udacity.py
         - pipeline/udacity_format.py

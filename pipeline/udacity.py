@@ -193,6 +193,7 @@ def read_udacity_csv(
     *,
     optional: Sequence[str] = (),
     bad_rows: Literal["skip", "error"] = "skip",
+    text: str | None = None,
 ) -> tuple[pl.DataFrame, FileReport]:
     """Read the named columns of one export CSV (typed int64 / float64 / str), vectorised.
 
@@ -200,14 +201,17 @@ def read_udacity_csv(
     `latitude`, are accepted; `optional` columns may be absent). Rows with the wrong number of fields or
     a value that does not parse are skipped and counted with their line numbers, or raise with
     `bad_rows="error"`. The result has a `_row` column: the data-row position (0-based) in the file.
+    `text`: the file's content, already in memory (the export a drive folder of ROS bags would give,
+    pipeline.rosbag_udacity); `path` then only names it.
     """
     path = Path(path)
     if bad_rows not in ("skip", "error"):
         raise ValueError(f"bad_rows must be 'skip' or 'error', got {bad_rows!r}")
-    try:
-        text = path.read_bytes().decode("utf-8", errors="replace")
-    except FileNotFoundError:
-        raise UdacityFormatError(f"{path}: file does not exist") from None
+    if text is None:
+        try:
+            text = path.read_bytes().decode("utf-8", errors="replace")
+        except FileNotFoundError:
+            raise UdacityFormatError(f"{path}: file does not exist") from None
     lines = text.split("\n")
     if lines and lines[-1] == "":
         lines.pop()  # the final newline
@@ -281,13 +285,15 @@ class UdacityDrive:
 
 
 def camera_rows(
-    camera_csv: str | Path, camera: str = "center_camera", *, bad_rows: Literal["skip", "error"] = "skip"
+    camera_csv: str | Path, camera: str = "center_camera", *, bad_rows: Literal["skip", "error"] = "skip",
+    text: str | None = None,
 ) -> tuple[pl.DataFrame, FileReport]:
     """The rows of one camera in camera.csv, in file order: index (the 0-based data-row position in the
     whole file, i.e. the frame number; skipped bad rows keep the others' positions), t_ns, width, height,
-    frame_id, filename."""
+    frame_id, filename. `text`: the file's content if already in memory (read_udacity_csv)."""
     df, rep = read_udacity_csv(camera_csv, {"timestamp": "int", "width": "int", "height": "int",
-                                            "frame_id": "str", "filename": "str"}, bad_rows=bad_rows)
+                                            "frame_id": "str", "filename": "str"}, bad_rows=bad_rows,
+                               text=text)
     frames = df.rename({"_row": "index", "timestamp": "t_ns"})
     return frames.filter(pl.col("frame_id") == camera).select(
         "index", "t_ns", "width", "height", "frame_id", "filename"), rep
@@ -324,9 +330,14 @@ def read_udacity_drive(
     camera: str = "center_camera",
     bad_rows: Literal["skip", "error"] = "skip",
     course_min_move_m: float = 1.0,
+    texts: Mapping[str, str] | None = None,
 ) -> UdacityDrive:
     """Read an export folder: every channel of the vehicle map (SI, via Channel.to_si), the `camera` frames
-    of camera.csv and the GPS pose (ENU about the first fix). Missing required files raise."""
+    of camera.csv and the GPS pose (ENU about the first fix). Missing required files raise.
+
+    `texts` (file name -> content) stands in for the folder's files: a folder of ROS bags is read as the
+    export `n2c udacity export` would make of it, text and all (pipeline.rosbag_udacity.bag_csv_texts), so
+    both give the same drive."""
     root = Path(path)
     if not root.is_dir():
         raise UdacityFormatError(f"{root}: not a directory; expected a udacity-driving-reader export folder "
@@ -335,10 +346,14 @@ def read_udacity_drive(
     for name, (fname, col) in _channel_sources(vehicle).items():
         by_file.setdefault(fname, []).append((name, col))
     drive = UdacityDrive(path=root, channels={}, frames=None, pose=None, origin=None)
+
+    def present(fname: str) -> bool:
+        return (root / fname).is_file() if texts is None else fname in texts
+
     for fname, wanted in by_file.items():
         f = root / fname
         needed_by = [n for n, _ in wanted if vehicle.channels[n].required]
-        if not f.is_file():
+        if not present(fname):
             if needed_by:
                 raise UdacityFormatError(
                     f"{root}: missing {fname}, needed for required channel(s) {needed_by} of vehicle "
@@ -346,7 +361,8 @@ def read_udacity_drive(
             drive.missing_files.append(fname)
             continue
         cols: dict[str, ColumnKind] = {"timestamp": "int", **{c: "float" for _, c in wanted}}
-        df, rep = read_udacity_csv(f, cols, bad_rows=bad_rows)
+        df, rep = read_udacity_csv(f, cols, bad_rows=bad_rows,
+                                   text=None if texts is None else texts[fname])
         drive.files[fname] = rep
         t = df["timestamp"].to_numpy().astype(np.int64, copy=False)
         for name, col in wanted:
@@ -354,16 +370,18 @@ def read_udacity_drive(
             drive.channels[name] = (t, np.asarray(ch.to_si(df[col].to_numpy()), dtype=np.float64))
 
     cam_file = root / "camera.csv"
-    if cam_file.is_file():
-        drive.frames, drive.files["camera.csv"] = camera_rows(cam_file, camera, bad_rows=bad_rows)
+    if present("camera.csv"):
+        drive.frames, drive.files["camera.csv"] = camera_rows(
+            cam_file, camera, bad_rows=bad_rows, text=None if texts is None else texts["camera.csv"])
     else:
         drive.missing_files.append("camera.csv")
 
     gps_file = root / "gps.csv"
-    if gps_file.is_file():
+    if present("gps.csv"):
         df, rep = read_udacity_csv(gps_file, {"timestamp": "int", "status": "int", "lat": "float",
                                               "long": "float", "alt": "float"},
-                                   optional=("status", "alt"), bad_rows=bad_rows)
+                                   optional=("status", "alt"), bad_rows=bad_rows,
+                                   text=None if texts is None else texts["gps.csv"])
         drive.files["gps.csv"] = rep
         lat, lon = df["lat"].to_numpy(), df["long"].to_numpy()
         alt = df["alt"].to_numpy() if "alt" in df.columns else np.zeros(df.height)
@@ -397,15 +415,17 @@ def udacity_timeline(
     bad_rows: Literal["skip", "error"] = "skip",
     course_min_move_m: float = 1.0,
     keep_invalid: bool = False,
+    texts: Mapping[str, str] | None = None,
 ) -> tuple[pl.DataFrame, TimelineReport]:
     """A Udacity export folder -> (canonical timeline, TimelineReport), through `build_timeline`.
 
     `pose_stale_s` must exceed the GPS period (1 s on the MKZ); `frame_tol_ns` defaults to one grid
     period. The report's `notes` carry what reading the files found (bad rows with line numbers,
     missing optional files, GPS rows without a fix); `udacity_read` in the notes is the JSON summary.
+    `texts`: the export's files in memory (read_udacity_drive; a folder of ROS bags).
     """
     drive = read_udacity_drive(path, vehicle, camera=camera, bad_rows=bad_rows,
-                               course_min_move_m=course_min_move_m)
+                               course_min_move_m=course_min_move_m, texts=texts)
     frames_t = drive.frames["t_ns"].to_numpy() if drive.frames is not None else None
     frames_idx = drive.frames["index"].to_numpy() if drive.frames is not None else None
     df, report = build_timeline(drive.channels, vehicle, rate_hz=rate_hz, frames_t_ns=frames_t,
@@ -442,6 +462,12 @@ def load_jpeg(path: str | Path) -> tuple[np.ndarray | None, str]:
         return None, "missing"
     except OSError as e:
         return None, f"unreadable: {e.strerror or e}"
+    return decode_jpeg_bytes(data)
+
+
+def decode_jpeg_bytes(data: bytes) -> tuple[np.ndarray | None, str]:
+    """JPEG bytes (a file, or a CompressedImage's data) -> (BGR uint8 image, '') or (None, reason) as
+    `load_jpeg`."""
     if not data.startswith(_JPEG_SOI):
         return None, "not a JPEG"
     # 0xFF inside entropy-coded data is stuffed (FF 00), so FF DA / FF D9 there are always markers
@@ -484,6 +510,7 @@ def udacity_frames(
     `VideoReport.to_dict` (what `pipeline.quality.video_quality` reads; `dropped_ranges` are runs of
     consecutive frames of this camera, as inclusive frame numbers) and is stored in the index metadata
     under "video". `workers` > 1 decodes in that many threads (cv2 releases the GIL), in order.
+    (A folder of ROS bags: pipeline.rosbag_udacity.bag_udacity_frames, same frame numbers and keys.)
     """
     root = Path(drive_dir)
     cam_csv = root / "camera.csv"

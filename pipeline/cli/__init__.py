@@ -13,6 +13,7 @@
   models    pipeline/cli/models.py    trained model files: list (the models table), show
   report    pipeline/cli/report.py    the metrics tables (reports/metrics): show, diff two git revisions
   score     pipeline/cli/score.py     RMSE and MAE of a steering prediction (Udacity challenge 2 CSV)
+  udacity   pipeline/cli/udacity.py   Udacity ROS 1 bags: export the udacity-driving-reader layout
 
 What they share (exit codes, CliError, input options, the progress bar) is pipeline/cli/common.py. A user
 error is one line `n2c <command>: error: <message>` on stderr and exit 2, printed here by main(). No
@@ -25,7 +26,19 @@ import argparse
 import sys
 from pathlib import Path
 
-from pipeline.cli import dataset, dbc, decode, inspect, models, profile, query, report, score, vehicle
+from pipeline.cli import (
+    dataset,
+    dbc,
+    decode,
+    inspect,
+    models,
+    profile,
+    query,
+    report,
+    score,
+    udacity,
+    vehicle,
+)
 from pipeline.cli.common import EXIT_OK, EXIT_USAGE, HELP_FORMAT, CliError
 
 __all__ = ["EXIT_OK", "EXIT_USAGE", "CliError", "build_parser", "main", "n2c_version"]
@@ -80,6 +93,7 @@ def build_parser() -> argparse.ArgumentParser:
     models.add_subparser(sub, add)
     report.add_subparser(sub, add)
     score.add_subparser(sub, add)
+    udacity.add_subparser(sub, add)
     return parser
 
 
