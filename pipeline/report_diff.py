@@ -21,6 +21,7 @@ __all__ = ["WORKSPACE", "CellDiff", "MetricsDiff", "ReportDiffError", "TableDiff
            "read_metrics_at"]
 
 WORKSPACE = "workspace"
+DEFAULT_RTOL = 1e-6  # relative change below which a cell counts as unchanged (`--rtol 0`: exact)
 
 
 class ReportDiffError(ValueError):
@@ -34,6 +35,7 @@ class CellDiff:
     key: str
     a: float | None
     b: float | None
+    rtol: float = 0.0  # relative differences up to this count as equal (float noise of batched kernels)
 
     @property
     def change(self) -> float | None:
@@ -56,6 +58,8 @@ class CellDiff:
         a, b = self.a, self.b
         if _num(a) and _num(b) and math.isnan(float(a)) and math.isnan(float(b)):  # type: ignore[arg-type]
             return False
+        if self.rtol and _num(a) and _num(b):
+            return not math.isclose(float(a), float(b), rel_tol=self.rtol, abs_tol=1e-12)  # type: ignore[arg-type]
         return a != b
 
 
@@ -133,10 +137,10 @@ def read_metrics_at(rev: str, metrics_dir: str | Path = "reports/metrics", *, cw
     return out
 
 
-def _table_diff(name: str, a: dict | None, b: dict | None, all_cells: bool) -> TableDiff:
+def _table_diff(name: str, a: dict | None, b: dict | None, all_cells: bool, rtol: float) -> TableDiff:
     a_, b_ = a or {}, b or {}
     keys = list(a_) + [k for k in b_ if k not in a_]
-    cells = [CellDiff(k, a_.get(k), b_.get(k)) for k in keys]
+    cells = [CellDiff(k, a_.get(k), b_.get(k), rtol) for k in keys]
     n_changed = sum(c.changed for c in cells)
     status = ("added" if a is None else "removed" if b is None else "changed" if n_changed else "unchanged")
     shown = cells if all_cells else [c for c in cells if c.changed]
@@ -144,10 +148,12 @@ def _table_diff(name: str, a: dict | None, b: dict | None, all_cells: bool) -> T
 
 
 def diff_metrics(rev_a: str, rev_b: str, *, metrics_dir: str | Path = "reports/metrics",
-                 tables: Iterable[str] | None = None, all_cells: bool = False, cwd: str | Path = "."
-                 ) -> MetricsDiff:
+                 tables: Iterable[str] | None = None, all_cells: bool = False, cwd: str | Path = ".",
+                 rtol: float = DEFAULT_RTOL) -> MetricsDiff:
     """The tables of rev_a and rev_b side by side; only changed cells unless all_cells; `tables` keeps
-    those names (a name in neither revision is a ReportDiffError listing the tables there are)."""
+    those names (a name in neither revision is a ReportDiffError listing the tables there are). Cells
+    within `rtol` (relative) count as unchanged: rerun CPU kernels on other batch shapes move the last
+    digits (~1e-9); 0 compares exactly."""
     ma = read_metrics_at(rev_a, metrics_dir, cwd=cwd)
     mb = read_metrics_at(rev_b, metrics_dir, cwd=cwd)
     names = sorted(set(ma) | set(mb))
@@ -159,4 +165,4 @@ def diff_metrics(rev_a: str, rev_b: str, *, metrics_dir: str | Path = "reports/m
             raise ReportDiffError(f"no table '{unknown[0]}' at {rev_a} or {rev_b} (tables: {there})")
         names = [n for n in names if n in wanted]
     return MetricsDiff(rev_a, rev_b, str(metrics_dir),
-                       [_table_diff(n, ma.get(n), mb.get(n), all_cells) for n in names])
+                       [_table_diff(n, ma.get(n), mb.get(n), all_cells, rtol) for n in names])

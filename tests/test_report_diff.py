@@ -127,3 +127,12 @@ def test_report_show(repo, capsys):
     rc, _, err = _run(capsys, "report", "show", "nope")
     assert rc == 2 and err.startswith("n2c report: error: no table 'nope': no spec and no ") and err.count(
         "\n") == 1
+
+
+def test_float_noise_under_rtol_is_not_a_change():
+    from pipeline.report_diff import CellDiff
+
+    assert not CellDiff("k", 1.0, 1.0 + 1e-9, 1e-6).changed
+    assert CellDiff("k", 1.0, 1.0 + 1e-9, 0.0).changed
+    assert CellDiff("k", 1.0, 1.01, 1e-6).changed
+    assert CellDiff("k", None, 1.0, 1e-6).changed

@@ -38,6 +38,8 @@ def add_subparser(sub, add) -> None:
     c.add_argument("--table", action="append", default=None, metavar="NAME",
                    help="only this table (file stem; repeatable)")
     c.add_argument("--all", action="store_true", help="every cell, not only the changed ones")
+    c.add_argument("--rtol", type=float, default=1e-6,
+                   help="relative change under which a cell counts as unchanged (default 1e-6; 0: exact)")
     c.add_argument("--format", choices=FORMATS, default="terminal")
     c.add_argument("--metrics-dir", default="reports/metrics", help="default reports/metrics")
     c.set_defaults(func=cmd_report_diff)
@@ -140,7 +142,7 @@ def cmd_report_diff(args: argparse.Namespace) -> int:
 
     try:
         diff = diff_metrics(args.rev_a, args.rev_b, metrics_dir=args.metrics_dir, tables=args.table,
-                            all_cells=args.all)
+                            all_cells=args.all, rtol=args.rtol)
     except ReportDiffError as exc:
         raise CliError(str(exc)) from exc
     sys.stdout.write(format_diff(diff, args.format, all_cells=args.all))
