@@ -481,6 +481,7 @@ stages:
       - reports/evaluation
       - data/predictions
       - data/closed_loop
+      - reports/train
     params:
       - profile
       - closed_loop.datasets

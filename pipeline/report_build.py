@@ -38,8 +38,13 @@ def _json(path: Path, obj: Any) -> None:
 
 
 def _plots(tables: Mapping[str, Mapping[str, float]], predictions_root: Path,
-           series: Sequence[Mapping[str, Any]], out: Path) -> None:
-    from pipeline.report_plots import noise_curves, output_bars, prediction_series
+           series: Sequence[Mapping[str, Any]], out: Path, *, datasets: Sequence[str] = (),
+           train_root: Path | None = None) -> None:
+    from pipeline.report_plots import noise_curves, output_bars, prediction_series, training_curves
+
+    for ds in datasets if train_root is not None else ():
+        training_curves(train_root / ds, out / "figures" / f"training_{ds}.png",
+                        f"{ds}: training curves (dvclive, reports/train/{ds}/)")
 
     for table, loss in (("table1", "MSE"), ("table2", "smooth-L1")):
         if table in tables:
@@ -62,7 +67,7 @@ def _plots(tables: Mapping[str, Mapping[str, float]], predictions_root: Path,
 
 def build_reports(evaluation_dir: Path, predictions_root: Path, reports_dir: Path, *,
                   datasets: Sequence[str], series: Sequence[Mapping[str, Any]], profile: str,
-                  closed_loop_root: Path | None = None,
+                  closed_loop_root: Path | None = None, train_root: Path | None = None,
                   extra_tables: Mapping[str, Mapping[str, float]] | None = None) -> dict[str, int]:
     """reports/metrics, reports/plots and reports/README.md from the per-dataset evaluation metrics.
 
@@ -90,7 +95,7 @@ def build_reports(evaluation_dir: Path, predictions_root: Path, reports_dir: Pat
     replace_dir_atomic(reports_dir / "metrics", metrics)
 
     def plots(tmp: Path) -> None:
-        _plots(tables, predictions_root, series, tmp)
+        _plots(tables, predictions_root, series, tmp, datasets=datasets, train_root=train_root)
         for png in sorted(closed_loop_root.glob("*/*/paths.png")) if closed_loop_root else []:
             ds, drive = png.parent.parent.name, png.parent.name
             (tmp / "figures").mkdir(parents=True, exist_ok=True)

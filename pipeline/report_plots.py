@@ -113,3 +113,41 @@ def prediction_series(pred: pl.DataFrame, targets: Sequence[str], title: str, pa
     axes[0][0].legend(fontsize=7, loc="upper right")
     fig.suptitle(title, fontsize=10)
     return _save(plt, fig, path_png)
+
+
+def _read_tsv_curve(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    """(step, value) of one dvclive metric file (`step<TAB>name` header, one row per epoch)."""
+    data = np.loadtxt(path, delimiter="\t", skiprows=1, ndmin=2)
+    return data[:, 0], data[:, 1]
+
+
+def training_curves(train_dir: Path, path_png: Path, title: str) -> Path | None:
+    """Loss (dashed) and validation loss (solid) per epoch of every model under `train_dir`
+    (reports/train/<dataset>/<model>/plots/metrics/*.tsv, as dvclive writes them); one panel for the
+    controllers and one for the image models, whose losses are on other scales."""
+    models = sorted(d for d in train_dir.iterdir() if (d / "plots/metrics/val_loss.tsv").is_file()) \
+        if train_dir.is_dir() else []
+    if not models:
+        return None
+    image = {"vision", "pilotnet"}
+    groups = [(t, [m for m in models if (m.name in image) == is_img])
+              for t, is_img in (("controllers", False), ("image models", True))]
+    groups = [(t, ms) for t, ms in groups if ms]
+    plt, fig, axes = _figure(1, len(groups), (5.2 * len(groups), 3.4))
+    for ax, (kind, ms) in zip(axes[0], groups, strict=True):
+        for i, m in enumerate(ms):
+            color = f"C{i % 10}"
+            for name, style in (("loss", "--"), ("val_loss", "-")):
+                f = m / "plots/metrics" / f"{name}.tsv"
+                if f.is_file():
+                    step, value = _read_tsv_curve(f)
+                    ax.plot(step + 1, value, style, color=color, lw=1.0, marker=".",
+                            label=m.name if name == "val_loss" else None)
+        ax.set_yscale("log")
+        ax.xaxis.get_major_locator().set_params(integer=True)
+        ax.set_xlabel("epoch")
+        ax.set_ylabel("loss (dashed) / validation loss (solid)")
+        ax.set_title(kind, fontsize=9)
+        ax.legend(fontsize=6, ncol=2)
+    fig.suptitle(title, fontsize=10)
+    return _save(plt, fig, path_png)

@@ -11,6 +11,6 @@ from pipeline.report_build import build_reports
 p = params()
 cells = build_reports(ROOT / "reports/evaluation", ROOT / "data/predictions", ROOT / "reports",
                       datasets=list(dataset_specs(p)), series=p["report"]["series"], profile=p["profile"],
-                      closed_loop_root=ROOT / "data/closed_loop")
+                      closed_loop_root=ROOT / "data/closed_loop", train_root=ROOT / "reports/train")
 print(", ".join(f"{t}: {n} cells" for t, n in cells.items()) + " -> reports/metrics/, reports/README.md",
       file=sys.stderr)
