@@ -50,12 +50,24 @@ def profile_names(profiles_dir: str | Path) -> list[str]:
     return sorted(p.stem for p in Path(profiles_dir).glob("*.yaml"))
 
 
+_ABBREVIATIONS = ("e.g.", "i.e.", "cf.", "vs.", "etc.")
+
+
 def profile_description(path: str | Path) -> str:
-    """A profile's first comment line, without the `#` ("" if it has none)."""
+    """The first sentence of a profile's leading comment block, without the `#`s ("" if it has none);
+    a sentence may run over several comment lines."""
+    words: list[str] = []
     for line in Path(path).read_text(encoding="utf-8").splitlines():
-        if line.lstrip().startswith("#"):
-            return line.lstrip().lstrip("#").strip()
-    return ""
+        text = line.strip()
+        if not text.startswith("#"):
+            if words or text:
+                break
+            continue
+        words += text.lstrip("#").split()
+        for i, w in enumerate(words):
+            if w.endswith(".") and w.lower() not in _ABBREVIATIONS:
+                return " ".join(words[: i + 1])
+    return " ".join(words)
 
 
 def list_profiles(profiles_dir: str | Path) -> list[tuple[str, str]]:

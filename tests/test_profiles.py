@@ -269,6 +269,19 @@ def test_profile_list_of_the_repository(capsys):
     lines = capsys.readouterr().out.splitlines()
     assert [line[:2] + line[2:].split()[0] for line in lines] == ["  paper", "* smoke", "  study", "  tiny"]
     assert "The `paper` profile:" in lines[0]
+    # a sentence over two comment lines
+    assert lines[2].endswith("(5 x 10 min of training drives, 2 x 5 min of test drives) and epochs for "
+                             "LSTM-5 to converge on 2 CPU cores in under an hour.")
+
+
+def test_profile_description_is_the_first_sentence_of_the_leading_comment(tmp_path):
+    from pipeline.profiles import profile_description
+
+    f = tmp_path / "p.yaml"
+    f.write_text("# Long images, e.g. 400 x 400,\n#   for a GPU. Then more.\n# third\nkey: 1  # no\n")
+    assert profile_description(f) == "Long images, e.g. 400 x 400, for a GPU."
+    f.write_text("# No full stop\n# here\n\nkey: 1\n# after\n")
+    assert profile_description(f) == "No full stop here"
 
 
 def test_version(capsys, monkeypatch):
