@@ -131,6 +131,9 @@ stages:
       params:
         - timeline
         - datasets.${item.dataset}.vehicle
+        - udacity_bags.stamp
+        - udacity_bags.topics
+        - udacity_bags.camera_topics
       outs:
         - data/timeline/${item.dataset}/drive=${item.drive}
 
@@ -156,6 +159,8 @@ stages:
         - ${item.raw}
       params:
         - camera_frames
+        - udacity_bags.stamp
+        - udacity_bags.camera_topics
       outs:
         - data/frames/${item.dataset}/drive=${item.drive}
 

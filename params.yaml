@@ -54,6 +54,21 @@ simulate:
     origin_lon_deg: 126.8430        # local plane origin, longitude (deg)
     render_workers: null            # camera render processes (null: one per core for drives over 1,500 frames)
 
+udacity_bags:                       # Udacity drives given as ROS 1 bags (*.bag in the drive folder; read with rosbags)
+  stamp: header                     # CSV timestamp: header (message header stamp, as bagdump) | receive (bag record time)
+  topics:                           # stream -> topic (dbw_mkz driver defaults)
+    steering: /vehicle/steering_report
+    throttle: /vehicle/throttle_report
+    brake: /vehicle/brake_report
+    gear: /vehicle/gear_report
+    imu: /vehicle/imu/data_raw
+    gps: /vehicle/gps/fix
+  camera_topics:                    # camera -> topics tried in order (compressed JPEG first, then raw)
+    left_camera: [/left_camera/image_color/compressed, /left_camera/image_color]
+    center_camera: [/center_camera/image_color/compressed, /center_camera/image_color]
+    right_camera: [/right_camera/image_color/compressed, /right_camera/image_color]
+  workers: 4                        # image-decoding threads (output is the same for any number; not a stage dependency)
+
 timeline:                           # resampling onto a uniform clock (rules per channel: dbc/<vehicle>.yaml)
   rate_hz: 50.0                     # timeline rate (Hz)
   frame_tol_s: 0.025                # camera frame joins the nearest row within this (s)

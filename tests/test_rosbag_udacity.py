@@ -520,3 +520,16 @@ def test_the_cli_and_library_import_nothing_heavy():
     code = "import sys, pipeline.cli.udacity; print('rosbags' in sys.modules, 'numpy' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO)
     assert out.stdout.split() == ["False", "False"], out.stderr
+
+
+def test_params_yaml_udacity_bags_spells_out_the_code_defaults():
+    """params.yaml shows every bag knob; what it says must be what the code does without it."""
+    import yaml
+
+    from pipeline.rosbag_udacity import DEFAULT_CAMERA_TOPICS, DEFAULT_TOPICS, BagOptions
+
+    p = yaml.safe_load((Path(__file__).resolve().parents[1] / "params.yaml").read_text())["udacity_bags"]
+    o = BagOptions.from_params(p)
+    assert dict(o.topics) == DEFAULT_TOPICS and o.stamp == BagOptions().stamp == "header"
+    assert {k: tuple(v) for k, v in o.camera_topics.items()} == DEFAULT_CAMERA_TOPICS
+    assert set(p) == {"stamp", "topics", "camera_topics", "workers"}
