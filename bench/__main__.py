@@ -6,7 +6,15 @@ import json
 import sys
 from pathlib import Path
 
-from bench import controller_bench, dataset_bench, decode_bench, sim_bench, startup_bench, timeline_bench
+from bench import (
+    controller_bench,
+    dataset_bench,
+    decode_bench,
+    rosbag_bench,
+    sim_bench,
+    startup_bench,
+    timeline_bench,
+)
 
 
 def main() -> int:
@@ -17,6 +25,7 @@ def main() -> int:
         "timeline": timeline_bench.main([]),
         "simulate": sim_bench.main(),
         "controller": controller_bench.main([]),
+        "rosbag": rosbag_bench.main([]),
     }
     out = Path(__file__).with_name("results.json")
     out.write_text(json.dumps(results, indent=2) + "\n")

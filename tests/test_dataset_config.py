@@ -132,6 +132,26 @@ def test_drive_add_copies_lists_and_refuses_bad_drives(project, capsys):
     assert sorted(p.name for p in (project / "data/raw/mine").iterdir()) == ["d1", "test_1"]
 
 
+def test_a_udacity_drive_is_an_export_or_a_folder_of_bags(project, capsys):
+    """Source udacity: a drive folder holds the export (steering.csv, ...) or the ROS bags (*.bag), which
+    the udacity stages read alike (pipeline.rosbag_udacity.is_bag_drive)."""
+    assert main(["dataset", "add", "ud", "--vehicle", "dbc/lincoln_mkz", "--source", "udacity"]) == 0
+    src = project / "in"
+    for d, f in (("exp_1", "steering.csv"), ("bags_1", "bags_1_000.bag"), ("empty", None)):
+        (src / d).mkdir(parents=True)
+        if f:
+            (src / d / f).write_bytes(b"x")
+    assert main(["drive", "add", "ud", str(src / "exp_1"), str(src / "bags_1"), "--no-dvc"]) == 0
+    assert (project / "data/raw/ud/bags_1/bags_1_000.bag").read_bytes() == b"x"
+    assert yaml.safe_load((project / "params.yaml").read_text())["datasets"]["ud"]["drives"] == [
+        "exp_1", "bags_1"]
+    capsys.readouterr()
+    assert main(["drive", "add", "ud", str(src / "empty"), "--no-dvc"]) == 2
+    err = capsys.readouterr().err
+    assert "neither an udacity-driving-reader export (no steering.csv) nor a folder of ROS bags" in err
+    assert len(err.strip().splitlines()) == 1
+
+
 def test_replace_dir_atomic_keeps_the_old_directory_when_the_build_fails(tmp_path):
     out = tmp_path / "reports"
     out.mkdir()

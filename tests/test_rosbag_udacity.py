@@ -4,16 +4,8 @@ text, so the reader must take them from the bag's connection records): values ro
 (float32), row counts and stamps, the export read back by the CSV importer, the timeline and frames from
 the bags equal to those from their export, multi-bag merge order, and each bad-input case.
 
-Definitions used (dbw_mkz_msgs as of the 2016 Udacity drives, from the package's .msg files as
-remembered; only the field names bagdump reads matter to the reader): SteeringReport = Header,
-float32 steering_wheel_angle, steering_wheel_angle_cmd, steering_wheel_torque, speed, bool enabled,
-override, driver, fault_wdc, fault_bus1, fault_bus2, fault_calibration, fault_connector; ThrottleReport =
-Header, float32 pedal_input, pedal_cmd, pedal_output, bool enabled, override, driver, WatchdogCounter
-watchdog_counter, bool fault_wdc, fault_ch1, fault_ch2, fault_connector; BrakeReport = Header, float32
-pedal_input, pedal_cmd, pedal_output, torque_input, torque_cmd, torque_output, bool boo_input, boo_cmd,
-boo_output, enabled, override, driver, WatchdogCounter watchdog_counter, bool fault_wdc, fault_ch1,
-fault_ch2, fault_boo, fault_connector; GearReport = Header, Gear state, Gear cmd, bool override,
-fault_bus; Gear = uint8 gear (+ constants).
+The dbw_mkz definitions and the message builders are pipeline.rosbag_write's (DBW_MSGS, typestore,
+report_message, compressed_image): one copy for these tests, the bag writer and the bench.
 """
 
 from __future__ import annotations
@@ -28,7 +20,6 @@ import numpy as np
 import polars as pl
 import pytest
 from rosbags.rosbag1 import Writer
-from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from pipeline.cli import main
 from pipeline.rosbag_udacity import (
@@ -38,6 +29,7 @@ from pipeline.rosbag_udacity import (
     drive_timeline,
     export_udacity_bags,
 )
+from pipeline.rosbag_write import DBW_MSGS, compressed_image, header, report_message, typestore
 from pipeline.udacity import read_udacity_csv, udacity_frames, udacity_timeline
 from pipeline.video import open_frame_shards
 
@@ -45,88 +37,11 @@ REPO = Path(__file__).resolve().parents[1]
 T0 = 1_479_424_215_000_000_000  # 2016-11-17, an HMB drive's epoch
 W, H = 64, 48  # small frames keep the tests fast; the 640x480 throughput is measured in bench
 
-DBW_MSGS = {
-    "dbw_mkz_msgs/msg/SteeringReport": """std_msgs/Header header
-float32 steering_wheel_angle      # rad
-float32 steering_wheel_angle_cmd  # rad
-float32 steering_wheel_torque     # Nm
-float32 speed                     # m/s
-bool enabled
-bool override
-bool driver
-bool fault_wdc
-bool fault_bus1
-bool fault_bus2
-bool fault_calibration
-bool fault_connector
-""",
-    "dbw_mkz_msgs/msg/WatchdogCounter": """uint8 source
-uint8 NONE=0
-uint8 OTHER_BRAKE=1
-""",
-    "dbw_mkz_msgs/msg/ThrottleReport": """std_msgs/Header header
-float32 pedal_input   # Unitless, range 0.15 to 0.80
-float32 pedal_cmd
-float32 pedal_output
-bool enabled
-bool override
-bool driver
-dbw_mkz_msgs/WatchdogCounter watchdog_counter
-bool fault_wdc
-bool fault_ch1
-bool fault_ch2
-bool fault_connector
-""",
-    "dbw_mkz_msgs/msg/BrakeReport": """std_msgs/Header header
-float32 pedal_input
-float32 pedal_cmd
-float32 pedal_output
-float32 torque_input
-float32 torque_cmd
-float32 torque_output
-bool boo_input
-bool boo_cmd
-bool boo_output
-bool enabled
-bool override
-bool driver
-dbw_mkz_msgs/WatchdogCounter watchdog_counter
-bool fault_wdc
-bool fault_ch1
-bool fault_ch2
-bool fault_boo
-bool fault_connector
-""",
-    "dbw_mkz_msgs/msg/Gear": """uint8 gear
-uint8 NONE=0
-uint8 PARK=1
-uint8 REVERSE=2
-uint8 NEUTRAL=3
-uint8 DRIVE=4
-uint8 LOW=5
-""",
-    "dbw_mkz_msgs/msg/GearReport": """std_msgs/Header header
-dbw_mkz_msgs/Gear state
-dbw_mkz_msgs/Gear cmd
-bool override
-bool fault_bus
-""",
-}
-
-
-def typestore(msgs: dict[str, str] = DBW_MSGS):
-    ts = get_typestore(Stores.ROS1_NOETIC)
-    for name, text in msgs.items():
-        ts.register(get_types_from_msg(text, name))
-    return ts
-
-
 TS = typestore()
 
 
 def _header(t_ns: int, frame_id: str = ""):
-    Time, Header = TS.types["builtin_interfaces/msg/Time"], TS.types["std_msgs/msg/Header"]
-    return Header(seq=0, stamp=Time(sec=t_ns // 10**9, nanosec=t_ns % 10**9), frame_id=frame_id)
+    return header(t_ns, frame_id, ts=TS)
 
 
 def jpeg_of(k: int) -> bytes:
@@ -179,46 +94,13 @@ TOPICS = {
 
 
 def message(kind: str, th: int, v: dict, ts=TS, bad_jpeg: set[int] = frozenset()):
-    T = ts.types
-    if kind == "steering":
-        fields = {f: False for f in ("enabled", "override", "driver", "fault_wdc", "fault_bus1", "fault_bus2",
-                                     "fault_calibration", "fault_connector")}
-        return T["dbw_mkz_msgs/msg/SteeringReport"](header=_header(th), steering_wheel_angle_cmd=0.0, **v,
-                                                    **fields)
-    if kind == "throttle":
-        return T["dbw_mkz_msgs/msg/ThrottleReport"](
-            header=_header(th), pedal_cmd=0.2, pedal_output=0.3, enabled=False, override=False, driver=True,
-            watchdog_counter=T["dbw_mkz_msgs/msg/WatchdogCounter"](source=0), fault_wdc=False,
-            fault_ch1=False, fault_ch2=False, fault_connector=False, **v)
-    if kind == "brake":
-        return T["dbw_mkz_msgs/msg/BrakeReport"](
-            header=_header(th), pedal_cmd=0.2, pedal_output=0.3, torque_input=1.0, torque_cmd=2.0,
-            torque_output=3.0, boo_input=False, boo_cmd=False, boo_output=False, enabled=False,
-            override=False, driver=True, watchdog_counter=T["dbw_mkz_msgs/msg/WatchdogCounter"](source=0),
-            fault_wdc=False, fault_ch1=False, fault_ch2=False, fault_boo=False, fault_connector=False, **v)
-    if kind == "gear":
-        G = T["dbw_mkz_msgs/msg/Gear"]
-        return T["dbw_mkz_msgs/msg/GearReport"](header=_header(th), state=G(gear=v["state"]),
-                                                cmd=G(gear=v["cmd"]), override=False, fault_bus=False)
-    if kind == "imu":
-        V3, Q = T["geometry_msgs/msg/Vector3"], T["geometry_msgs/msg/Quaternion"]
-        return T["sensor_msgs/msg/Imu"](header=_header(th), orientation=Q(x=0.0, y=0.0, z=0.0, w=1.0),
-                                        orientation_covariance=np.zeros(9),
-                                        angular_velocity=V3(x=0, y=0, z=0),
-                                        angular_velocity_covariance=np.zeros(9),
-                                        linear_acceleration=V3(x=v["ax"], y=v["ay"], z=v["az"]),
-                                        linear_acceleration_covariance=np.zeros(9))
-    if kind == "gps":
-        return T["sensor_msgs/msg/NavSatFix"](
-            header=_header(th), status=T["sensor_msgs/msg/NavSatStatus"](status=v["status"],
-                                                                         service=v["service"]),
-            latitude=v["lat"], longitude=v["lon"], altitude=v["alt"], position_covariance=np.zeros(9),
-            position_covariance_type=0)
+    """A report (pipeline.rosbag_write's builders) or a camera image of uniform colour k (`jpeg_of`)."""
+    if kind not in ("center", "left"):
+        return report_message(kind, th, v, ts=ts)
     data = jpeg_of(v["k"])
     if v["k"] in bad_jpeg:
         data = data[:2] + bytes(len(data) - 2)  # SOI, then zeros: no scan, undecodable
-    return T["sensor_msgs/msg/CompressedImage"](header=_header(th, f"{kind}_camera"), format="jpeg",
-                                                data=np.frombuffer(data, np.uint8))
+    return compressed_image(th, f"{kind}_camera", data, ts=ts)
 
 
 def write_bag(path: Path, events, *, kinds=None, ts=TS, bad_jpeg=frozenset(), chunk_bytes: int | None = None

@@ -13,7 +13,7 @@
   models    pipeline/cli/models.py    trained model files: list (the models table), show
   report    pipeline/cli/report.py    the metrics tables (reports/metrics): show, diff two git revisions
   score     pipeline/cli/score.py     RMSE and MAE of a steering prediction (Udacity challenge 2 CSV)
-  udacity   pipeline/cli/udacity.py   Udacity ROS 1 bags: export the udacity-driving-reader layout
+  udacity   pipeline/cli/udacity.py   Udacity ROS 1 bags: export the bagdump layout, write bags from one
 
 What they share (exit codes, CliError, input options, the progress bar) is pipeline/cli/common.py. A user
 error is one line `n2c <command>: error: <message>` on stderr and exit 2, printed here by main(). No

@@ -1,6 +1,7 @@
 """`n2c udacity export`: the ROS 1 bags of one Udacity drive -> the udacity-driving-reader bagdump layout
 (steering.csv ... interpolated.csv, left/ center/ right/ JPEGs), read with `rosbags`, no ROS install
-(pipeline.rosbag_udacity)."""
+(pipeline.rosbag_udacity). `n2c udacity bags`: the reverse, an export -> Udacity-style bags
+(pipeline.rosbag_write), e.g. to feed the stages bags made from the simulator's drives."""
 
 from __future__ import annotations
 
@@ -15,12 +16,20 @@ examples:
   n2c udacity export data/raw/udacity/HMB_1/ --out /tmp/HMB_1      # every *.bag of the folder, merged
   n2c udacity export part1.bag part2.bag --out out/ --stamp receive --workers 4
   n2c udacity export drive/ --out out/ --topic steering=/dbw/steering_report --camera center_camera=/cam/c
+  n2c udacity bags data/sim/udacity/train_01 --out /tmp/bags/train_01 --split-s 30   # export -> 30 s bags
+"""
+BAGS_EXAMPLES = """
+examples:
+  n2c udacity bags data/sim/udacity/train_01 --out /tmp/bags/train_01 --split-s 30   # train_01_000.bag ...
+  n2c udacity bags data/sim/udacity/test_01 --out /tmp/bags/raw --raw --size 640x480  # raw rgb8 images
+  n2c udacity export /tmp/bags/train_01 --out /tmp/train_01   # and back: the same CSV values and JPEGs
 """
 
 
 def add_subparser(sub, add) -> None:
-    """The `udacity` command and its `export` action, on the top-level parser's subparsers."""
-    p = add("udacity", "Udacity ROS 1 bags: export the udacity-driving-reader CSV + JPEG layout",
+    """The `udacity` command and its `export` and `bags` actions, on the top-level parser's subparsers."""
+    p = add("udacity", "Udacity ROS 1 bags: export the udacity-driving-reader CSV + JPEG layout, or write "
+            "bags from it",
             examples(EXAMPLES))
     acts = p.add_subparsers(dest="action", metavar="ACTION", required=True)
     e = acts.add_parser("export", help="bags of one drive -> the bagdump layout in DIR",
@@ -39,6 +48,22 @@ def add_subparser(sub, add) -> None:
     e.add_argument("--overwrite", action="store_true", help="replace DIR if it exists and is not empty")
     e.add_argument("--quiet", action="store_true", help="no progress bar")
     e.set_defaults(func=cmd_export)
+    b = acts.add_parser("bags", help="an export (bagdump layout) -> Udacity-style ROS 1 bags in DIR",
+                        description="an export folder (steering.csv ... camera.csv, center/*.jpg) -> the "
+                        "dbw_mkz + camera ROS 1 bags it would come from, split by time; `n2c udacity export` "
+                        "of them gives the same CSV values and JPEGs back",
+                        epilog=examples(BAGS_EXAMPLES), formatter_class=argparse.RawDescriptionHelpFormatter)
+    b.add_argument("export_dir", metavar="EXPORT_DIR", help="the export folder")
+    b.add_argument("--out", required=True, metavar="DIR", help="the folder of bags (<name>_000.bag, ...)")
+    b.add_argument("--split-s", type=float, default=None, metavar="S",
+                   help="seconds of recording per bag (default: one bag <name>.bag)")
+    b.add_argument("--raw", action="store_true",
+                   help="raw sensor_msgs/Image rgb8 on /<camera>/image_color instead of the JPEGs")
+    b.add_argument("--size", default=None, metavar="WxH", help="resize the images to W x H pixels")
+    b.add_argument("--name", default=None, help="bag name stem (default: the export folder's name)")
+    b.add_argument("--overwrite", action="store_true", help="replace DIR if it exists and is not empty")
+    b.add_argument("--quiet", action="store_true", help="no progress bar")
+    b.set_defaults(func=cmd_bags)
 
 
 def _pairs(items: list[str], what: str) -> dict[str, str]:
@@ -88,5 +113,52 @@ def cmd_export(args: argparse.Namespace) -> int:
         first = s["undecodable_images"][0]
         print(f"warning: {s['undecodable']} image(s) failed to decode (kept in camera.csv with width/height "
               f"0; first: {first['file']}: {first['reason']})", file=sys.stderr)
+    print(f"-> {out}/")
+    return EXIT_OK
+
+
+def _size(text: str | None) -> tuple[int, int] | None:
+    if text is None:
+        return None
+    w, sep, h = text.lower().partition("x")
+    if not sep or not w.isdigit() or not h.isdigit() or int(w) < 1 or int(h) < 1:
+        raise CliError(f"--size {text!r}: expected WIDTHxHEIGHT in pixels, e.g. 640x480")
+    return int(w), int(h)
+
+
+def cmd_bags(args: argparse.Namespace) -> int:
+    from pipeline.rosbag_write import write_udacity_bags
+    from pipeline.udacity import UdacityFormatError
+
+    out = Path(args.out)
+    if out.exists() and (not out.is_dir() or any(out.iterdir())) and not args.overwrite:
+        raise CliError(f"{out}: exists and is not an empty folder; pass --overwrite to replace it")
+    if args.split_s is not None and not args.split_s > 0:
+        raise CliError(f"--split-s {args.split_s:g}: must be a positive number of seconds")
+    size = _size(args.size)
+    bar = None
+    count = 0
+
+    def total(n: int) -> None:
+        nonlocal bar, count
+        count = n
+        bar = progress(n, "messages", enabled=not args.quiet)
+
+    def step(n: int = 1) -> None:
+        if bar is not None:
+            bar.update(n)
+
+    try:
+        bags = write_udacity_bags(args.export_dir, out, split_s=args.split_s, raw_images=args.raw,
+                                  image_size=size, name=args.name, progress=step, on_total=total)
+    except (UdacityFormatError, OSError) as exc:
+        raise CliError(str(exc)) from exc
+    finally:
+        if bar is not None:
+            bar.close()
+    mib = sum(b.stat().st_size for b in bags) / 2**20
+    kind = "raw rgb8" if args.raw else "JPEG"
+    print(f"{len(bags)} bag(s), {fmt_int(count)} messages, {mib:,.1f} MiB ({kind} images): "
+          f"{', '.join(b.name for b in bags)}")
     print(f"-> {out}/")
     return EXIT_OK
