@@ -1,6 +1,7 @@
 """The models table: one row per trained model file under models/ (what `n2c models list` prints and the
 README shows): dataset, model, kind, parameters, epochs, best validation loss, training time, device, and
-the test RMSE (mean over the model's targets, in their units) recomputed from data/predictions/."""
+the test RMSE (mean over the model's targets, in their units) recomputed from data/predictions/. The
+training time is a log of the run (data/logs/train/<dataset>/<model>.json), not part of the model file."""
 
 from __future__ import annotations
 
@@ -11,10 +12,21 @@ COLUMNS = ("dataset", "model", "kind", "parameters", "epochs", "best_epoch", "va
            "train_time_s", "train_windows_or_frames", "device")
 
 
-def model_rows(root: str | Path = "models", predictions: str | Path | None = "data/predictions"
-               ) -> list[dict[str, Any]]:
+def _train_time(logs: str | Path | None, dataset: str, model: str, meta: dict[str, Any]) -> float | None:
+    """The run's wall time from its timing log; model files written before the logs carry it in meta."""
+    import json
+
+    f = Path(logs, dataset, f"{model}.json") if logs is not None else None
+    if f is not None and f.is_file():
+        return json.loads(f.read_text(encoding="utf-8")).get("train_time_s")
+    return meta.get("train_time_s")
+
+
+def model_rows(root: str | Path = "models", predictions: str | Path | None = "data/predictions",
+               logs: str | Path | None = "data/logs/train") -> list[dict[str, Any]]:
     """Rows of every `<root>/<dataset>/*.pt` and `<root>/<dataset>/baselines/*.pt`, sorted; `test_rmse`
-    from `<predictions>/<dataset>/<model>/` where those files exist (else None)."""
+    from `<predictions>/<dataset>/<model>/` where those files exist (else None), `train_time_s` from
+    `<logs>/<dataset>/<model>.json` (None where there is no log: baselines are 0)."""
     from pipeline.metrics import model_metrics
     from pipeline.models import load
 
@@ -36,7 +48,7 @@ def model_rows(root: str | Path = "models", predictions: str | Path | None = "da
             "parameters": int(meta.get("n_parameters", 0)), "epochs": len(meta.get("history", [])),
             "best_epoch": meta.get("best_epoch"), "val_loss": meta.get("best_val_loss"),
             "test_rmse": test_rmse,
-            "train_time_s": meta.get("train_time_s"),
+            "train_time_s": 0.0 if p.parent.name == "baselines" else _train_time(logs, ds, p.stem, meta),
             "train_windows_or_frames": meta.get("train_windows", meta.get("train_frames")),
             "device": meta.get("device", "-"),
         })

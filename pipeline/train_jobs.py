@@ -178,8 +178,9 @@ def controller_split(ds, val: Mapping[str, Any]) -> tuple[np.ndarray, np.ndarray
 
 def train_controller(windows_dir: str | Path, out: str | Path, *, dataset: str, net: str, loss: str,
                      params: Mapping[str, Any], live_dir: str | Path | None, checkpoint: str | Path,
-                     on_epoch=None) -> FitResult:
-    """Train controller `net` with `loss` on `windows_dir`'s train windows; write the model file `out`.
+                     on_epoch=None, timing_log: str | Path | None = None) -> FitResult:
+    """Train controller `net` with `loss` on `windows_dir`'s train windows; write the model file `out`
+    (and the run's wall time to `timing_log`, see _save_trained).
 
     `params` is params.yaml's `train` group (seed, threads, device, controller: {...})."""
     from pipeline.sequence_batches import SequenceAugment, SequenceBatches
@@ -215,25 +216,36 @@ def train_controller(windows_dir: str | Path, out: str | Path, *, dataset: str, 
                  on_epoch=on_epoch)
     _save_trained(out, module, net, config, params, result, device, dataset=dataset, model=name, loss=loss,
                   kind="controller", inputs=ds.inputs, targets=ds.targets, norm=norm,
-                  train_drives=sorted(set(ds.drive)), train_windows=len(train_idx), val_windows=len(val_idx))
+                  train_drives=sorted(set(ds.drive)), train_windows=len(train_idx), val_windows=len(val_idx),
+                  timing_log=timing_log)
     return result
 
 
 def _save_trained(out: str | Path, module: torch.nn.Module, net: str, config: Mapping[str, Any],
-                  params: Mapping[str, Any], result: FitResult, device: torch.device, **meta: Any) -> Path:
+                  params: Mapping[str, Any], result: FitResult, device: torch.device, *,
+                  timing_log: str | Path | None = None, **meta: Any) -> Path:
     """The model file of a trained net: weights, config, the exact `train` params and what `meta` adds
-    (dataset, targets, norm statistics, drives), with the training history and time."""
+    (dataset, targets, norm statistics, drives), with the training history. The wall time goes to
+    `timing_log` (JSON), not into the file: the same commit must give the same model bytes."""
     meta.update({"net": net, "params": _plain(params), "history": result.history,
                  "best_epoch": result.best_epoch, "best_val_loss": result.best_val_loss,
-                 "train_time_s": round(result.train_time_s, 3),
                  "n_parameters": models.count_parameters(module), "device": str(device)})
-    return models.save(out, module.cpu(), name=net, config=config, meta=meta)
+    path = models.save(out, module.cpu(), name=net, config=config, meta=meta)
+    if timing_log is not None:
+        from pipeline.dataset import write_json
+
+        write_json({"model": str(out), "train_time_s": round(result.train_time_s, 3),
+                    "epochs_run": result.epochs_run, "resumed_from": result.resumed_from,
+                    "device": str(device)}, Path(timing_log))
+    return path
 
 
 def train_image(timeline_root: str | Path, frames_root: str | Path, out: str | Path, *, dataset: str,
                 net: str, train_drives: Sequence[str], params: Mapping[str, Any],
-                live_dir: str | Path | None, checkpoint: str | Path) -> FitResult:
-    """Train image net `net` (vision, pilotnet) on the training drives' frames -> speed and steering."""
+                live_dir: str | Path | None, checkpoint: str | Path,
+                timing_log: str | Path | None = None) -> FitResult:
+    """Train image net `net` (vision, pilotnet) on the training drives' frames -> speed and steering
+    (the run's wall time to `timing_log`)."""
     from pipeline.image_data import AugmentConfig, ImageBatches, image_samples, image_stats, target_norm
 
     v, seed = params["vision"], int(params["seed"])
@@ -280,7 +292,7 @@ def train_image(timeline_root: str | Path, frames_root: str | Path, out: str | P
     _save_trained(out, module, net, config, params, result, device, dataset=dataset, model=net, loss="mse",
                   kind="image", targets=targets, norm=tnorm, image_mean=[float(m) for m in mean],
                   image_std=[float(s) for s in std], train_drives=sorted(train_drives),
-                  train_frames=len(train_idx), val_frames=len(val_idx))
+                  train_frames=len(train_idx), val_frames=len(val_idx), timing_log=timing_log)
     return result
 
 

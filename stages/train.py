@@ -12,6 +12,7 @@ name = f"{net}-{loss}"
 r = train_controller(ROOT / "data/windows" / spec.name, ROOT / "models" / spec.name / f"{name}.pt",
                      dataset=spec.name, net=net, loss=loss, params=params()["train"],
                      live_dir=ROOT / "reports/train" / spec.name / name,
-                     checkpoint=ROOT / "data/checkpoints" / spec.name / f"{name}.ckpt")
+                     checkpoint=ROOT / "data/checkpoints" / spec.name / f"{name}.ckpt",
+                     timing_log=ROOT / "data/logs/train" / spec.name / f"{name}.json")
 print(f"{spec.name}/{name}: best validation loss {r.best_val_loss:.5g} at epoch {r.best_epoch} of "
       f"{r.epochs_run}, {r.train_time_s:.1f} s", file=sys.stderr)

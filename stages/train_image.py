@@ -14,6 +14,7 @@ r = train_image(ROOT / "data/timeline" / spec.name, ROOT / "data/frames" / spec.
                 ROOT / "models" / spec.name / f"{net}.pt", dataset=spec.name, net=net,
                 train_drives=train_drives, params=params()["train"],
                 live_dir=ROOT / "reports/train" / spec.name / net,
-                checkpoint=ROOT / "data/checkpoints" / spec.name / f"{net}.ckpt")
+                checkpoint=ROOT / "data/checkpoints" / spec.name / f"{net}.ckpt",
+                timing_log=ROOT / "data/logs/train" / spec.name / f"{net}.json")
 print(f"{spec.name}/{net}: best validation loss {r.best_val_loss:.5g} at epoch {r.best_epoch} of "
       f"{r.epochs_run}, {r.train_time_s:.1f} s", file=sys.stderr)

@@ -36,6 +36,19 @@ def test_models_list_reads_meta_and_recomputes_test_rmse(tree, capsys):
     assert row["test_rmse"] == pytest.approx((0.2 / 2 ** 0.5) / 3)  # throttle rmse 0.1414, others 0
 
 
+def test_train_time_comes_from_the_timing_log(tree, capsys):
+    (tree / "logs/d").mkdir(parents=True)
+    (tree / "logs/d/mean.json").write_text(json.dumps({"train_time_s": 42.5}))
+    models.save(tree / "models/d/lstm.pt", models.build("mean", n_out=3, value=[0, 0, 0], kind="sequence"),
+                name="mean", config={"n_out": 3, "value": [0, 0, 0], "kind": "sequence"},
+                meta={k: v for k, v in META.items() if k != "train_time_s"})
+    assert main(["models", "list", "--root", str(tree / "models"), "--logs", str(tree / "logs"),
+                 "--format", "json"]) == 0
+    rows = {r["model"]: r for r in map(json.loads, capsys.readouterr().out.splitlines())}
+    assert rows["mean"]["train_time_s"] == 42.5          # the log wins over an old file's meta (1.5)
+    assert rows["lstm"]["train_time_s"] is None          # no log, no meta: unknown, not 0
+
+
 def test_models_list_markdown_and_errors(tree, capsys):
     assert main(["models", "list", "--root", str(tree / "models"), "--format", "markdown"]) == 0
     out = capsys.readouterr().out

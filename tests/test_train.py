@@ -82,6 +82,9 @@ def test_same_seed_gives_bit_identical_weights(windows_dir, tmp_path, net):
     _train(windows_dir, tmp_path / "2", net=net, params=_params(epochs=2))
     a, b = _state(tmp_path / "1" / f"{net}-huber.pt"), _state(tmp_path / "2" / f"{net}-huber.pt")
     _assert_same(a, b)
+    # the whole file, not only the weights: DVC hashes it, so a rerun must not change a byte
+    one, two = (tmp_path / d / f"{net}-huber.pt" for d in ("1", "2"))
+    assert one.read_bytes() == two.read_bytes()
     p = _params(epochs=2)
     p["seed"] = 8
     _train(windows_dir, tmp_path / "3", net=net, params=p)
@@ -103,6 +106,15 @@ out = Path({out!r})
 train_controller(Path({wdir!r}), out / "lstm5-mse.pt", dataset="t", net="lstm5", loss="mse", params=params,
                  live_dir=out / "live", checkpoint=out / "ckpt" / "lstm5-mse.ckpt", on_epoch=on_epoch)
 """
+
+
+def test_wall_time_goes_to_the_timing_log_not_the_model_file(windows_dir, tmp_path):
+    import json
+
+    r = _train(windows_dir, tmp_path, net="conv", params=_params(epochs=1), timing_log=tmp_path / "t.json")
+    log = json.loads((tmp_path / "t.json").read_text())
+    assert log["train_time_s"] == round(r.train_time_s, 3) > 0 and log["epochs_run"] == 1
+    assert "train_time_s" not in models.load(tmp_path / "conv-huber.pt").meta
 
 
 def test_killed_training_resumes_to_the_same_weights(windows_dir, tmp_path):

@@ -24,6 +24,8 @@ def add_subparser(sub, add) -> None:
     c.add_argument("--root", default="models", help="models directory (default models)")
     c.add_argument("--predictions", default="data/predictions",
                    help="predictions root for the test_rmse column (default data/predictions)")
+    c.add_argument("--logs", default="data/logs/train",
+                   help="training logs for the train_time_s column (default data/logs/train)")
     c.add_argument("--format", choices=("table", "markdown", "json"), default="table")
     c.set_defaults(func=cmd_models_list)
     c = msub.add_parser("show", help="what a model file holds (no weights)", epilog=epilog,
@@ -36,7 +38,7 @@ def cmd_models_list(args: argparse.Namespace) -> int:
     from pipeline.models_table import format_rows, model_rows
 
     try:
-        print(format_rows(model_rows(args.root, args.predictions), args.format))
+        print(format_rows(model_rows(args.root, args.predictions, args.logs), args.format))
     except (FileNotFoundError, ValueError) as exc:
         raise CliError(str(exc)) from exc
     return EXIT_OK

@@ -8,6 +8,7 @@ JSON data, so `torch.load(weights_only=True)` can read it safely. Writes are ato
 from __future__ import annotations
 
 import inspect
+import io
 import json
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
@@ -94,7 +95,9 @@ def save(path: str | Path, module: nn.Module, *, name: str, config: Mapping[str,
         raise ValueError(f"{path}: the weights do not fit build({name!r}, **config): {exc}") from None
     obj = {"format": FORMAT, "format_version": FORMAT_VERSION, "name": name, "config": config,
            "state_dict": state, "meta": meta}
-    return write_atomic(path, lambda tmp: torch.save(obj, tmp))
+    buf = io.BytesIO()  # a file object, not the temp path: torch names the zip's root folder after a path
+    torch.save(obj, buf)
+    return write_atomic(path, lambda tmp: Path(tmp).write_bytes(buf.getvalue()))
 
 
 def load(path: str | Path, map_location: Any = None) -> LoadedModel:
