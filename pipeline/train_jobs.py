@@ -9,6 +9,7 @@ speed and steering angle (the paper's MSE(speed) + MSE(steer) on normalised targ
 
 from __future__ import annotations
 
+import json
 import sys
 from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
@@ -232,11 +233,11 @@ def _save_trained(out: str | Path, module: torch.nn.Module, net: str, config: Ma
                  "n_parameters": models.count_parameters(module), "device": str(device)})
     path = models.save(out, module.cpu(), name=net, config=config, meta=meta)
     if timing_log is not None:
-        from pipeline.dataset import write_json
+        from pipeline.atomic import write_text_atomic
 
-        write_json({"model": str(out), "train_time_s": round(result.train_time_s, 3),
-                    "epochs_run": result.epochs_run, "resumed_from": result.resumed_from,
-                    "device": str(device)}, Path(timing_log))
+        log = {"model": str(out), "train_time_s": round(result.train_time_s, 3),
+               "epochs_run": result.epochs_run, "resumed_from": result.resumed_from, "device": str(device)}
+        write_text_atomic(json.dumps(log, indent=2) + "\n", Path(timing_log))
     return path
 
 
