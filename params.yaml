@@ -161,6 +161,12 @@ report:                             # reports/metrics, reports/plots, reports/RE
     - {dataset: udacity, model: lstm5-huber, targets: [throttle, brake, torque]}
     - {dataset: kia, model: pilotnet, targets: [speed_mps, steer_rad]}
 
+engine:                             # `n2c fleet repro`: who runs the per-drive stages that DVC finds stale
+  kind: local                       # local (this machine) | ray (pip install -e '.[ray]')
+  workers: 1                        # drives at a time (ray without an address: the CPUs of a local cluster)
+  address: null                     # ray: an existing cluster (null: $RAY_ADDRESS, else one started for the run)
+  stages: [decode, timeline, camera_frames, udacity_timeline, udacity_camera_frames]  # the per-drive stages
+
 # GENERATED from `datasets` by n2c (dataset add / drive add / dataset sync): what dvc.yaml's foreach
 # loops run over. Do not edit; every stage refuses to run when it is out of step with `datasets`.
 dvc_foreach:

@@ -14,6 +14,7 @@
   report    pipeline/cli/report.py    the metrics tables (reports/metrics): show, diff two git revisions
   score     pipeline/cli/score.py     RMSE and MAE of a steering prediction (Udacity challenge 2 CSV)
   udacity   pipeline/cli/udacity.py   Udacity ROS 1 bags: export the bagdump layout, write bags from one
+  fleet     pipeline/cli/fleet.py     the per-drive stages in parallel on an engine (local, Ray): repro, plan
 
 What they share (exit codes, CliError, input options, the progress bar) is pipeline/cli/common.py. A user
 error is one line `n2c <command>: error: <message>` on stderr and exit 2, printed here by main(). No
@@ -30,6 +31,7 @@ from pipeline.cli import (
     dataset,
     dbc,
     decode,
+    fleet,
     inspect,
     models,
     profile,
@@ -94,6 +96,7 @@ def build_parser() -> argparse.ArgumentParser:
     report.add_subparser(sub, add)
     score.add_subparser(sub, add)
     udacity.add_subparser(sub, add)
+    fleet.add_subparser(sub, add)
     return parser
 
 

@@ -1,0 +1,131 @@
+"""DVC's own cost with many drives: `dvc status` and `dvc repro` (no-op, one changed drive) when the
+per-drive `foreach` lists hold 20, 200 or 1,000 drives.
+
+The repo it builds has n2c's per-drive shape (decode -> timeline, and camera frames, one stage instance
+per drive each, every instance depending on 15 library files, a library folder, its drive's raw folder
+and a params key), but the commands are `cp`, so what is timed is DVC's bookkeeping, not n2c's work:
+add the per-drive work (README, Performance) to get a fleet's wall time. The outputs are made once with
+a shell loop and recorded with `dvc commit`, since a first full `dvc repro` of 3,000 stages would only
+time `cp` 3,000 times.
+
+`python -m bench.dvc_scale_bench [--drives 20 200 1000] [--keep DIR]`
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import yaml
+
+from pipeline.fleet import dvc_executable as _dvc
+
+N_LIB = 15  # per-drive stages in dvc.yaml list ~15 library files each
+STAGES = {  # name: (input of the drive, output root)
+    "decode": ("raw/{d}", "data/decoded/drive={d}"),
+    "timeline": ("data/decoded/drive={d}", "data/timeline/drive={d}"),
+    "camera_frames": ("raw/{d}", "data/frames/drive={d}"),
+}
+
+
+def build_repo(root: Path, n: int) -> None:
+    """A git + DVC repo with `n` drives in n2c's per-drive stage shape, outputs made and committed."""
+    run = lambda *a: subprocess.run(a, cwd=root, check=True, capture_output=True)  # noqa: E731
+    root.mkdir(parents=True)
+    run("git", "init", "-q")
+    run("git", "config", "user.email", "bench@n2c")
+    run("git", "config", "user.name", "bench")
+    run(_dvc(), "init", "-q")
+    run(_dvc(), "config", "core.autostage", "false")
+    lib = root / "lib"
+    (lib / "pkg").mkdir(parents=True)
+    for i in range(N_LIB):
+        (lib / f"mod{i:02d}.py").write_text(f"# library module {i}\n" + "x = 1\n" * 200)
+    for i in range(10):
+        (lib / "pkg" / f"sub{i}.py").write_text(f"# sub {i}\n" * 50)
+    drives = [f"d{i:04d}" for i in range(n)]
+    for d in drives:
+        (root / "raw" / d).mkdir(parents=True)
+        (root / "raw" / d / "can.log").write_bytes(os.urandom(4096))
+    (root / "params.yaml").write_text(yaml.safe_dump(
+        {"timeline": {"rate_hz": 50}, "drives": {d: {"drive": d} for d in drives}}))
+    deps = [f"lib/mod{i:02d}.py" for i in range(N_LIB)] + ["lib/pkg"]
+    stages = {}
+    for name, (src, out) in STAGES.items():
+        s, o = src.format(d="${item.drive}"), out.format(d="${item.drive}")
+        stages[name] = {"foreach": "${drives}", "do": {
+            "cmd": f"mkdir -p {o} && cp -r {s}/. {o}/", "deps": deps + [s],
+            "params": ["timeline.rate_hz"], "outs": [o]}}
+    (root / "dvc.yaml").write_text(yaml.safe_dump({"stages": stages}, sort_keys=False))
+    for src, out in STAGES.values():  # the outputs, as the commands would make them
+        for d in drives:
+            shutil.copytree(root / src.format(d=d), root / out.format(d=d))
+    run(_dvc(), "commit", "-f", "-q")
+    run("git", "add", "-A")
+    run("git", "commit", "-q", "-m", "bench repo")
+
+
+def timed(root: Path, *cmd: str) -> dict:
+    """Wall seconds and peak resident MiB of one command (GNU time)."""
+    t0 = time.perf_counter()
+    p = subprocess.run(["/usr/bin/time", "-f", "PEAK_KB %M", *cmd], cwd=root, capture_output=True,
+                       text=True)
+    wall = time.perf_counter() - t0
+    if p.returncode:
+        raise RuntimeError(f"{' '.join(cmd)} failed in {root}:\n{p.stdout}\n{p.stderr}")
+    peak = [ln for ln in p.stderr.splitlines() if ln.startswith("PEAK_KB")]
+    return {"s": round(wall, 2), "peak_mib": round(int(peak[-1].split()[1]) / 1024) if peak else None,
+            "out": p.stdout}
+
+
+def measure(n: int, keep: Path | None) -> dict:
+    tmp = Path(tempfile.mkdtemp(prefix=f"dvcscale{n}_", dir=keep))
+    root = tmp / "repo"
+    t0 = time.perf_counter()
+    build_repo(root, n)
+    built = time.perf_counter() - t0
+    r = {"drives": n, "stages": n * len(STAGES), "build_and_commit_s": round(built, 1)}
+    r["status_noop"] = timed(root, _dvc(), "status")
+    r["repro_noop"] = timed(root, _dvc(), "repro")
+    (root / "raw" / "d0000" / "can.log").write_bytes(os.urandom(4096))
+    changed = timed(root, _dvc(), "repro")
+    r["repro_one_changed"] = changed
+    ran = changed["out"].count("Running stage")
+    r["repro_one_changed"]["stages_run"] = ran
+    r["repro_one_stage"] = timed(root, _dvc(), "repro", "-s", "timeline@d0001", "--force")
+    for k in ("status_noop", "repro_noop", "repro_one_changed", "repro_one_stage"):
+        r[k].pop("out")
+    if keep is None:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return r
+
+
+def main(argv: list[str] | None = None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--drives", type=int, nargs="+", default=[20, 200, 1000])
+    ap.add_argument("--keep", type=Path, help="build the repos under DIR and keep them")
+    a = ap.parse_args(argv)
+    print(f"DVC bookkeeping with N drives x {len(STAGES)} per-drive stages, {N_LIB + 1} library deps "
+          "each (commands are cp)")
+    print(f"{'drives':>7} {'stages':>7} {'status':>9} {'repro no-op':>12} {'1 changed':>10} "
+          f"{'-s 1 stage':>10} {'peak':>8}")
+    rows = []
+    for n in a.drives:
+        r = measure(n, a.keep)
+        rows.append(r)
+        peak = max(r[k]["peak_mib"] or 0 for k in ("status_noop", "repro_noop", "repro_one_changed"))
+        print(f"{n:7,d} {r['stages']:7,d} {r['status_noop']['s']:8.1f}s {r['repro_noop']['s']:11.1f}s "
+              f"{r['repro_one_changed']['s']:9.1f}s {r['repro_one_stage']['s']:9.1f}s {peak:6,d} MiB"
+              f"   ({r['repro_one_changed']['stages_run']} stages rerun)", flush=True)
+    return {"runs": rows}
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])
+    sys.exit(0)

@@ -1,0 +1,137 @@
+"""Execution engines for per-drive work: run a list of independent commands (one per drive) here, serially
+or a few at a time, or as one Ray task each on a Ray cluster, and say which failed and why.
+
+A task is the drive's own DVC stage command (`python stages/decode.py kia train_01`), so every engine
+writes the same bytes to the same hive layout: the engine only decides where and when it runs. A failed
+task (non-zero exit, a killed worker) is reported with its error and leaves the other tasks alone.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor, as_completed
+from dataclasses import dataclass, field
+from pathlib import Path
+
+ENGINES = ("local", "ray")
+RAY_EXTRA = "pip install -e '.[ray]'"
+
+
+@dataclass(frozen=True)
+class Task:
+    """One unit of per-drive work: `argv` run in `cwd`; `name` is the DVC stage it reproduces."""
+
+    name: str
+    argv: tuple[str, ...]
+    cwd: str = "."
+    env: tuple[tuple[str, str], ...] = field(default_factory=tuple)
+
+
+@dataclass(frozen=True)
+class Result:
+    """What became of a task: `ok`, its exit code (None when the worker died), seconds and error text."""
+
+    name: str
+    ok: bool
+    returncode: int | None
+    seconds: float
+    error: str = ""
+    where: str = ""
+
+
+def _tail(text: str, lines: int = 6) -> str:
+    return "\n".join(text.strip().splitlines()[-lines:])
+
+
+def run_task(task: Task) -> Result:
+    """Run one task in a subprocess; its stdout and stderr are kept only to explain a failure."""
+    t0 = time.perf_counter()
+    env = {**os.environ, **dict(task.env)}
+    p = subprocess.run(list(task.argv), cwd=task.cwd, env=env, capture_output=True, text=True)
+    where = os.uname().nodename
+    return Result(task.name, p.returncode == 0, p.returncode, round(time.perf_counter() - t0, 3),
+                  "" if p.returncode == 0 else _tail(p.stderr or p.stdout), where)
+
+
+def run_local(tasks: Sequence[Task], workers: int = 1,
+              on_done: Callable[[Result], None] | None = None) -> list[Result]:
+    """The tasks on this machine, `workers` subprocesses at a time (1: one after another)."""
+    results: dict[str, Result] = {}
+    if workers <= 1:
+        for t in tasks:
+            results[t.name] = r = run_task(t)
+            if on_done:
+                on_done(r)
+    else:
+        with ThreadPoolExecutor(max_workers=workers) as pool:  # threads only wait on their subprocess
+            for fut in as_completed([pool.submit(run_task, t) for t in tasks]):
+                r = fut.result()
+                results[r.name] = r
+                if on_done:
+                    on_done(r)
+    return [results[t.name] for t in tasks]
+
+
+def import_ray():
+    """Ray, or a clear error naming the extra that installs it."""
+    try:
+        import ray
+    except ImportError:
+        raise RuntimeError(f"engine 'ray' needs Ray, which is an optional extra: {RAY_EXTRA}") from None
+    return ray
+
+
+def run_ray(tasks: Sequence[Task], workers: int = 2, address: str | None = None,
+            on_done: Callable[[Result], None] | None = None) -> list[Result]:
+    """One Ray task per drive on the cluster at `address` (else $RAY_ADDRESS), or on a local cluster of
+    `workers` CPUs started for the run. The repo and its data must sit at the same path on every node
+    (a shared filesystem); a killed worker fails its task only (no retry, so a rerun shows it)."""
+    ray = import_ray()
+    address = address or os.environ.get("RAY_ADDRESS") or None
+    started = not ray.is_initialized()
+    if started:
+        kw = {"address": address} if address else {"num_cpus": workers, "include_dashboard": False}
+        ray.init(**kw, log_to_driver=False, configure_logging=False)
+    try:
+        remote = ray.remote(num_cpus=1, max_retries=0)(run_task)
+        pending = {remote.remote(t): t for t in tasks}
+        results: dict[str, Result] = {}
+        while pending:
+            done, _ = ray.wait(list(pending), num_returns=1)
+            ref = done[0]
+            t = pending.pop(ref)
+            try:
+                r = ray.get(ref)
+            except Exception as exc:  # the worker died or Ray could not run the task
+                r = Result(t.name, False, None, 0.0, f"{type(exc).__name__}: {_tail(str(exc), 3)}")
+            results[t.name] = r
+            if on_done:
+                on_done(r)
+        return [results[t.name] for t in tasks]
+    finally:
+        if started:
+            ray.shutdown()
+
+
+def run(tasks: Sequence[Task], engine: str = "local", workers: int = 1, address: str | None = None,
+        on_done: Callable[[Result], None] | None = None) -> list[Result]:
+    """Run `tasks` on `engine` (local | ray); results in the order of `tasks`."""
+    if engine not in ENGINES:
+        raise ValueError(f"engine {engine!r}: expected one of {', '.join(ENGINES)}")
+    if engine == "ray":
+        return run_ray(tasks, workers=max(1, workers), address=address, on_done=on_done)
+    return run_local(tasks, workers=workers, on_done=on_done)
+
+
+def stage_task(name: str, cmd: str, root: str | Path) -> Task:
+    """The task that reproduces DVC stage `name`: its `cmd`, with `python` this interpreter."""
+    import shlex
+
+    argv = shlex.split(cmd)
+    if argv and argv[0] == "python":
+        argv[0] = sys.executable
+    return Task(name, tuple(argv), str(Path(root).resolve()))

@@ -1,0 +1,153 @@
+"""`n2c fleet repro`: the per-drive DVC stages (decode, timeline, camera frames, ...) that DVC finds out of
+date, run in parallel on an engine (`pipeline.engine`: local processes or Ray), each recorded in dvc.lock
+as `dvc repro` would record it, then `dvc repro` for the rest of the graph.
+
+DVC stays the source of truth: it says which stage instances are stale (`Stage.changed`), the engine runs
+exactly their commands, and `dvc commit` records each one that succeeded; a failed drive is reported and
+left stale (its downstream skipped), so a rerun redoes only what failed. Upstream stages that are not per
+drive (e.g. `simulate`) are reproduced first by DVC itself.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import shutil
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from pipeline import engine as eng
+
+PER_DRIVE_STAGES = ("decode", "timeline", "camera_frames", "udacity_timeline", "udacity_camera_frames")
+
+
+@dataclass
+class FleetRun:
+    """What a fleet run did: results per stage instance, those skipped because an upstream drive failed."""
+
+    results: list[eng.Result] = field(default_factory=list)
+    skipped: list[str] = field(default_factory=list)
+    up_to_date: int = 0
+
+    @property
+    def failed(self) -> list[eng.Result]:
+        return [r for r in self.results if not r.ok]
+
+
+def _template(stage_name: str) -> str:
+    return stage_name.split("@", 1)[0]
+
+
+@contextlib.contextmanager
+def _repo(root: Path):
+    """DVC's Repo at `root`, with the working directory there (DVC resolves stage paths from the cwd)."""
+    from dvc.repo import Repo
+
+    with contextlib.chdir(root), Repo(str(root)) as repo:
+        yield repo
+
+
+def plan(root: str | Path, stages: Sequence[str] = PER_DRIVE_STAGES) -> tuple[list[str], list[list[str]]]:
+    """(upstream stages that are not per drive, per-drive stage names in dependency generations)."""
+    import networkx as nx
+
+    with _repo(Path(root)) as repo:
+        g = repo.index.graph  # edges: stage -> the stages it depends on
+        per = [s for s in g if _template(s.name) in stages]
+        per_set = set(per)
+        upstream = sorted({u.name for s in per for u in nx.descendants(g, s) if u not in per_set})
+        gens = [sorted(s.name for s in gen)
+                for gen in nx.topological_generations(g.subgraph(per).reverse(copy=True))]
+        return upstream, gens
+
+
+def _stale(root: Path, names: Sequence[str]) -> list[tuple[str, str, list[str]]]:
+    """(name, cmd, out paths) of the named stages DVC finds changed."""
+    with _repo(root) as repo, repo.lock:  # Stage.changed reads dvc.lock and hashes under the repo lock
+        by = {s.name: s for s in repo.index.graph}
+        return [(n, by[n].cmd, [str(o.fs_path) for o in by[n].outs]) for n in names if by[n].changed()]
+
+
+def _commit(root: Path, names: Sequence[str]) -> None:
+    """Record each stage in dvc.lock and cache its outputs, as `dvc repro` does after running it."""
+    if names:
+        with _repo(root) as repo:
+            for n in names:
+                repo.commit(n, force=True)
+
+
+def _clear_outs(outs: Sequence[str]) -> None:
+    """Remove a stage's outputs before its command runs, as DVC does (no stale file survives a rerun)."""
+    for o in outs:
+        p = Path(o)
+        if p.is_dir() and not p.is_symlink():
+            shutil.rmtree(p)
+        elif p.exists() or p.is_symlink():
+            p.unlink()
+
+
+def _downstream_of(failed: set[str], root: Path, names: Sequence[str]) -> set[str]:
+    import networkx as nx
+
+    with _repo(root) as repo:
+        g = repo.index.graph
+        by = {s.name: s for s in g}
+        return {n for n in names if any(u.name in failed for u in nx.descendants(g, by[n]))}
+
+
+def _progress_line(n_all: int, log: Callable[[str], None]) -> Callable[[eng.Result], None]:
+    """A callback that logs `[k/n] stage: ok in 1.2 s on host` (and the error of a failure) per task."""
+    done = 0
+
+    def on_done(r: eng.Result) -> None:
+        nonlocal done
+        done += 1
+        log(f"  [{done}/{n_all}] {r.name}: {'ok' if r.ok else 'FAILED'} in {r.seconds:.1f} s"
+            + (f" on {r.where}" if r.where else "") + ("" if r.ok else f"\n    {r.error}"))
+
+    return on_done
+
+
+def fleet_repro(root: str | Path, *, engine: str = "local", workers: int = 1, address: str | None = None,
+                stages: Sequence[str] = PER_DRIVE_STAGES, log: Callable[[str], None] = print) -> FleetRun:
+    """Bring every per-drive stage instance up to date on `engine`; the upstream stages first via DVC."""
+    root = Path(root).resolve()
+    upstream, gens = plan(root, stages)
+    if upstream:
+        log(f"dvc repro {' '.join(upstream)} (upstream of the per-drive stages)")
+        p = subprocess.run([dvc_executable(), "repro", *upstream], cwd=root)
+        if p.returncode:
+            raise RuntimeError(f"dvc repro {' '.join(upstream)} failed (exit {p.returncode})")
+    run = FleetRun()
+    failed: set[str] = set()
+    for gen in gens:
+        blocked = _downstream_of(failed, root, gen) if failed else set()
+        run.skipped += sorted(blocked)
+        todo = _stale(root, [n for n in gen if n not in blocked])
+        run.up_to_date += len(gen) - len(blocked) - len(todo)
+        if not todo:
+            continue
+        log(f"{len(todo)} stage(s) to run on engine {engine!r} ({workers} worker(s)), "
+            f"{len(gen) - len(todo) - len(blocked)} up to date")
+        for _, _, outs in todo:
+            _clear_outs(outs)
+        tasks = [eng.stage_task(n, cmd, root) for n, cmd, _ in todo]
+        t0 = time.perf_counter()
+        results = eng.run(tasks, engine=engine, workers=workers, address=address,
+                          on_done=_progress_line(len(tasks), log))
+        ok = [r.name for r in results if r.ok]
+        _commit(root, ok)
+        failed |= {r.name for r in results if not r.ok}
+        run.results += results
+        log(f"  {len(ok)} recorded in dvc.lock, {len(results) - len(ok)} failed, "
+            f"{time.perf_counter() - t0:.1f} s")
+    return run
+
+
+def dvc_executable() -> str:
+    """The dvc of this interpreter's environment (else the one on PATH)."""
+    exe = Path(sys.executable).with_name("dvc")
+    return str(exe) if exe.exists() else "dvc"
