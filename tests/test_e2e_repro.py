@@ -167,6 +167,36 @@ def test_repro_again_is_a_no_op(repo):
     assert proc.returncode == 0 and "changed" not in proc.stdout, proc.stdout
 
 
+def _files(root: Path, sub: str) -> dict[str, bytes]:
+    return {str(p.relative_to(root)): p.read_bytes() for p in sorted((root / sub).rglob("*")) if p.is_file()}
+
+
+def test_fleet_on_a_2_worker_ray_cluster_rebuilds_the_per_drive_data_byte_for_byte(repo, tmp_path):
+    """engine: ray gives the data `dvc repro` gave: the per-drive outputs deleted in a copy of the repo,
+    `n2c fleet repro --engine ray --workers 2` rebuilds them on a local Ray cluster, byte for byte, in the
+    same hive layout, and DVC then finds the whole pipeline up to date."""
+    pytest.importorskip("ray")
+    copy = tmp_path / "n2c"
+    shutil.copytree(repo, copy, symlinks=True)
+    layers = ("data/decoded", "data/timeline", "data/frames")
+    for sub in layers:
+        shutil.rmtree(copy / sub)
+    env = {**os.environ, "PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}"}
+    env.pop("N2C_TRACE_SOURCES", None)
+    proc = subprocess.run([str(Path(sys.executable).parent / "n2c"), "fleet", "repro", "--engine", "ray",
+                           "--workers", "2", "--drives-only"], cwd=copy, env=env, capture_output=True,
+                          text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    drives = yaml.safe_load((repo / "params.yaml").read_text())["dvc_foreach"]
+    n = 3 * len(drives["can_drives"]) + 2 * len(drives["udacity_drives"])
+    assert f"fleet: {n} ran, 0 failed" in proc.stderr
+    for sub in layers:
+        assert _files(copy, sub) == _files(repo, sub), sub
+    status = subprocess.run([str(Path(sys.executable).parent / "dvc"), "status"], cwd=copy, env=env,
+                            capture_output=True, text=True, timeout=120)
+    assert status.returncode == 0 and "changed" not in status.stdout, status.stdout
+
+
 def test_every_stage_declares_the_source_it_ran(repo):
     """dvc.yaml lists, for every stage, each repo source file the stage's processes imported (their render
     workers included): a change to an undeclared module would otherwise leave stale outputs in place."""
