@@ -72,11 +72,22 @@ def _stale(root: Path, names: Sequence[str]) -> list[tuple[str, str, list[str]]]
 
 
 def _commit(root: Path, names: Sequence[str]) -> None:
-    """Record each stage in dvc.lock and cache its outputs, as `dvc repro` does after running it."""
-    if names:
-        with _repo(root) as repo:
-            for n in names:
-                repo.commit(n, force=True)
+    """Record each stage in dvc.lock and cache its outputs, as `dvc repro` does after running it: what
+    `dvc commit --force` does per stage, with the index loaded and dvc.lock written once for all of them
+    (per-stage `Repo.commit` calls reload both: ~2 s a stage)."""
+    if not names:
+        return
+    from itertools import groupby
+
+    with _repo(root) as repo, repo.lock:
+        by = {s.name: s for s in repo.index.stages}
+        stages = [by[n] for n in names]
+        for s in stages:
+            s.save()
+            s.commit()
+        for _, group in groupby(sorted(stages, key=lambda s: s.dvcfile.path), key=lambda s: s.dvcfile.path):
+            group = list(group)
+            group[0].dvcfile.dump_stages(group, update_pipeline=False)
 
 
 def _clear_outs(outs: Sequence[str]) -> None:
@@ -126,7 +137,9 @@ def fleet_repro(root: str | Path, *, engine: str = "local", workers: int = 1, ad
     for gen in gens:
         blocked = _downstream_of(failed, root, gen) if failed else set()
         run.skipped += sorted(blocked)
+        t_check = time.perf_counter()
         todo = _stale(root, [n for n in gen if n not in blocked])
+        t_check = time.perf_counter() - t_check
         run.up_to_date += len(gen) - len(blocked) - len(todo)
         if not todo:
             continue
@@ -138,12 +151,13 @@ def fleet_repro(root: str | Path, *, engine: str = "local", workers: int = 1, ad
         t0 = time.perf_counter()
         results = eng.run(tasks, engine=engine, workers=workers, address=address,
                           on_done=_progress_line(len(tasks), log))
+        t_run = time.perf_counter() - t0
         ok = [r.name for r in results if r.ok]
         _commit(root, ok)
         failed |= {r.name for r in results if not r.ok}
         run.results += results
-        log(f"  {len(ok)} recorded in dvc.lock, {len(results) - len(ok)} failed, "
-            f"{time.perf_counter() - t0:.1f} s")
+        log(f"  {len(ok)} recorded in dvc.lock, {len(results) - len(ok)} failed; DVC status {t_check:.1f} s, "
+            f"run {t_run:.1f} s, dvc commit {time.perf_counter() - t0 - t_run:.1f} s")
     return run
 
 
