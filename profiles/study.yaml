@@ -1,6 +1,8 @@
 # The `study` profile: enough simulated KIA driving (5 x 10 min of training drives, 2 x 5 min of test
-# drives) and epochs for LSTM-5 to converge on 2 CPU cores in under an hour. Run only what it is for:
-#   n2c profile apply study && dvc repro train@kia-lstm5-huber train@kia-lstm5-mse predict@kia
+# drives) and epochs for LSTM-5 to learn more than the mean predictor.
+# About 75 s an epoch on 2 CPU cores (12 epochs: 15 min; all 60 at most 75 min). Run only what it is for,
+# in a clone of its own (predict@kia would train every kia model first):
+#   n2c profile apply study && dvc repro train@kia-lstm5-huber && python -m bench.study_eval
 datasets:
   kia:
     drives: [train_01, train_02, train_03, train_04, train_05, test_01, test_02]
