@@ -22,9 +22,9 @@ from pipeline.cli import EXIT_OK, EXIT_USAGE, CliError, build_parser, main
 ROOT = Path(__file__).resolve().parents[1]
 KIA_DIR = ROOT / "dbc" / "kia_soul_ev"
 COMMANDS = ["decode", "inspect", "query", "profile", "vehicle", "dataset", "drive", "dbc", "models", "report",
-            "score", "udacity"]
+            "score", "udacity", "fleet"]
 MODULES = ["common", "decode", "inspect", "query", "profile", "vehicle", "dataset", "dbc", "models", "report",
-           "score", "udacity"]
+           "score", "udacity", "fleet"]
 T0 = 1_700_000_000.0
 N = 50
 
@@ -231,7 +231,7 @@ def test_the_tree_has_the_commands_and_their_actions():
     assert top == COMMANDS
     assert {"profile apply", "profile list", "vehicle check", "dataset add", "dataset list", "dataset sync",
             "drive add", "dbc check", "dbc show", "models list", "models show", "report show",
-            "report diff", "udacity export", "udacity bags"} == {
+            "report diff", "udacity export", "udacity bags", "fleet repro", "fleet plan"} == {
         p for p in TREE if " " in p}
 
 

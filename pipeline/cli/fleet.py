@@ -8,7 +8,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from pipeline.cli.common import EXIT_OK, CliError, examples
+from pipeline.cli.common import EXIT_OK, HELP_FORMAT, CliError, examples
 
 EXIT_FAILED = 1
 
@@ -25,17 +25,20 @@ examples:
 
 def add_subparser(sub, add) -> None:
     """The `fleet` command: `repro` and `plan`."""
+    epilog = examples(EXAMPLES)
     p = add("fleet", "the per-drive stages (decode, timeline, camera frames) in parallel on an engine: "
-            "local processes or Ray", examples(EXAMPLES))
+            "local processes or Ray", epilog)
     acts = p.add_subparsers(dest="action", metavar="ACTION", required=True)
-    r = acts.add_parser("repro", help="run the stale per-drive stages on the engine, then dvc repro")
+    r = acts.add_parser("repro", help="run the stale per-drive stages on the engine, then dvc repro",
+                        epilog=epilog, formatter_class=HELP_FORMAT)
     r.add_argument("--engine", choices=("local", "ray"), help="default: params.yaml engine.kind")
     r.add_argument("--workers", type=int, help="tasks at a time (default: params.yaml engine.workers)")
     r.add_argument("--address", help="Ray cluster address (default: engine.address, else $RAY_ADDRESS)")
     r.add_argument("--drives-only", action="store_true", help="do not run `dvc repro` afterwards")
     r.add_argument("--root", type=Path, default=Path("."), help="the repository (default: here)")
     r.set_defaults(func=cmd_repro)
-    q = acts.add_parser("plan", help="the per-drive stage instances in dependency order")
+    q = acts.add_parser("plan", help="the per-drive stage instances in dependency order", epilog=epilog,
+                        formatter_class=HELP_FORMAT)
     q.add_argument("--root", type=Path, default=Path("."), help="the repository (default: here)")
     q.set_defaults(func=cmd_plan)
 
