@@ -271,7 +271,7 @@ def test_profile_list_of_the_repository(capsys):
     assert "The `paper` profile:" in lines[0]
     # a sentence over two comment lines
     assert lines[2].endswith("(5 x 10 min of training drives, 2 x 5 min of test drives) and epochs for "
-                             "LSTM-5 to converge on 2 CPU cores in under an hour.")
+                             "LSTM-5 to learn more than the mean predictor.")
 
 
 def test_profile_description_is_the_first_sentence_of_the_leading_comment(tmp_path):
