@@ -5,8 +5,10 @@ The repo it builds has n2c's per-drive shape (decode -> timeline, and camera fra
 per drive each, every instance depending on 15 library files, a library folder, its drive's raw folder
 and a params key), but the commands are `cp`, so what is timed is DVC's bookkeeping, not n2c's work:
 add the per-drive work (README, Performance) to get a fleet's wall time. The outputs are made once with
-a shell loop and recorded with `dvc commit`, since a first full `dvc repro` of 3,000 stages would only
-time `cp` 3,000 times.
+a shell loop and recorded in dvc.lock in one pass (`pipeline.fleet.record_stages`, what `n2c fleet`
+does), since a first full `dvc repro` of 3,000 stages would only time `cp` 3,000 times; `--dvc-commit-max`
+drives or fewer also time `dvc commit --force` of all of them (with 1,000 drives it ran over 25 minutes
+and was stopped). A command over `--timeout` seconds is stopped and shown as such.
 
 `python -m bench.dvc_scale_bench [--drives 20 200 1000] [--keep DIR]`
 """
@@ -34,7 +36,7 @@ STAGES = {  # name: (input of the drive, output root)
 }
 
 
-def build_repo(root: Path, n: int) -> None:
+def build_repo(root: Path, n: int, dvc_commit: bool) -> dict:
     """A git + DVC repo with `n` drives in n2c's per-drive stage shape, outputs made and committed."""
     run = lambda *a: subprocess.run(a, cwd=root, check=True, capture_output=True)  # noqa: E731
     root.mkdir(parents=True)
@@ -66,16 +68,31 @@ def build_repo(root: Path, n: int) -> None:
     for src, out in STAGES.values():  # the outputs, as the commands would make them
         for d in drives:
             shutil.copytree(root / src.format(d=d), root / out.format(d=d))
-    run(_dvc(), "commit", "-f", "-q")
+    from pipeline.fleet import record_stages
+
+    out = {}
+    names = [f"{s}@{d}" for s in STAGES for d in drives]
+    if dvc_commit:
+        t0 = time.perf_counter()
+        run(_dvc(), "commit", "-f", "-q")
+        out["dvc_commit_s"] = round(time.perf_counter() - t0, 1)
+        (root / "dvc.lock").unlink()
+    t0 = time.perf_counter()
+    record_stages(root, names)
+    out["record_stages_s"] = round(time.perf_counter() - t0, 1)
     run("git", "add", "-A")
     run("git", "commit", "-q", "-m", "bench repo")
+    return out
 
 
-def timed(root: Path, *cmd: str) -> dict:
-    """Wall seconds and peak resident MiB of one command (GNU time)."""
+def timed(root: Path, *cmd: str, timeout: float = 1800) -> dict:
+    """Wall seconds and peak resident MiB of one command (GNU time); s None when stopped at `timeout`."""
     t0 = time.perf_counter()
-    p = subprocess.run(["/usr/bin/time", "-f", "PEAK_KB %M", *cmd], cwd=root, capture_output=True,
-                       text=True)
+    try:
+        p = subprocess.run(["/usr/bin/time", "-f", "PEAK_KB %M", *cmd], cwd=root, capture_output=True,
+                           text=True, timeout=timeout)
+    except subprocess.TimeoutExpired:
+        return {"s": None, "peak_mib": None, "out": "", "stopped_after_s": timeout}
     wall = time.perf_counter() - t0
     if p.returncode:
         raise RuntimeError(f"{' '.join(cmd)} failed in {root}:\n{p.stdout}\n{p.stderr}")
@@ -84,21 +101,18 @@ def timed(root: Path, *cmd: str) -> dict:
             "out": p.stdout}
 
 
-def measure(n: int, keep: Path | None) -> dict:
+def measure(n: int, keep: Path | None, dvc_commit: bool, timeout: float) -> dict:
     tmp = Path(tempfile.mkdtemp(prefix=f"dvcscale{n}_", dir=keep))
     root = tmp / "repo"
-    t0 = time.perf_counter()
-    build_repo(root, n)
-    built = time.perf_counter() - t0
-    r = {"drives": n, "stages": n * len(STAGES), "build_and_commit_s": round(built, 1)}
-    r["status_noop"] = timed(root, _dvc(), "status")
-    r["repro_noop"] = timed(root, _dvc(), "repro")
+    r = {"drives": n, "stages": n * len(STAGES), **build_repo(root, n, dvc_commit)}
+    r["status_noop"] = timed(root, _dvc(), "status", timeout=timeout)
+    r["repro_noop"] = timed(root, _dvc(), "repro", timeout=timeout)
     (root / "raw" / "d0000" / "can.log").write_bytes(os.urandom(4096))
-    changed = timed(root, _dvc(), "repro")
+    changed = timed(root, _dvc(), "repro", timeout=timeout)
     r["repro_one_changed"] = changed
     ran = changed["out"].count("Running stage")
     r["repro_one_changed"]["stages_run"] = ran
-    r["repro_one_stage"] = timed(root, _dvc(), "repro", "-s", "timeline@d0001", "--force")
+    r["repro_one_stage"] = timed(root, _dvc(), "repro", "-s", "timeline@d0001", "--force", timeout=timeout)
     for k in ("status_noop", "repro_noop", "repro_one_changed", "repro_one_stage"):
         r[k].pop("out")
     if keep is None:
@@ -110,18 +124,29 @@ def main(argv: list[str] | None = None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--drives", type=int, nargs="+", default=[20, 200, 1000])
     ap.add_argument("--keep", type=Path, help="build the repos under DIR and keep them")
+    ap.add_argument("--dvc-commit-max", type=int, default=200, help="time dvc commit up to this many drives")
+    ap.add_argument("--timeout", type=float, default=1800, help="stop a command after this many seconds")
     a = ap.parse_args(argv)
     print(f"DVC bookkeeping with N drives x {len(STAGES)} per-drive stages, {N_LIB + 1} library deps "
           "each (commands are cp)")
-    print(f"{'drives':>7} {'stages':>7} {'status':>9} {'repro no-op':>12} {'1 changed':>10} "
-          f"{'-s 1 stage':>10} {'peak':>8}")
+    print(f"{'drives':>7} {'stages':>7} {'lock, 1 pass':>12} {'dvc commit':>10} {'status':>9} "
+          f"{'repro no-op':>12} {'1 changed':>10} {'-s 1 stage':>10} {'peak':>8}")
     rows = []
+
+    def sec(v: dict | float | None, w: int) -> str:
+        s = v.get("s") if isinstance(v, dict) else v
+        if s is None:
+            stopped = v.get("stopped_after_s") if isinstance(v, dict) else None
+            return (f">{stopped:.0f}s" if stopped else "-").rjust(w)
+        return f"{s:.1f}s".rjust(w)
+
     for n in a.drives:
-        r = measure(n, a.keep)
+        r = measure(n, a.keep, n <= a.dvc_commit_max, a.timeout)
         rows.append(r)
         peak = max(r[k]["peak_mib"] or 0 for k in ("status_noop", "repro_noop", "repro_one_changed"))
-        print(f"{n:7,d} {r['stages']:7,d} {r['status_noop']['s']:8.1f}s {r['repro_noop']['s']:11.1f}s "
-              f"{r['repro_one_changed']['s']:9.1f}s {r['repro_one_stage']['s']:9.1f}s {peak:6,d} MiB"
+        print(f"{n:7,d} {r['stages']:7,d} {sec(r['record_stages_s'], 12)} {sec(r.get('dvc_commit_s'), 10)} "
+              f"{sec(r['status_noop'], 9)} {sec(r['repro_noop'], 12)} {sec(r['repro_one_changed'], 10)} "
+              f"{sec(r['repro_one_stage'], 10)} {peak:6,d} MiB"
               f"   ({r['repro_one_changed']['stages_run']} stages rerun)", flush=True)
     return {"runs": rows}
 

@@ -71,7 +71,7 @@ def _stale(root: Path, names: Sequence[str]) -> list[tuple[str, str, list[str]]]
         return [(n, by[n].cmd, [str(o.fs_path) for o in by[n].outs]) for n in names if by[n].changed()]
 
 
-def _commit(root: Path, names: Sequence[str]) -> None:
+def record_stages(root: Path, names: Sequence[str]) -> None:
     """Record each stage in dvc.lock and cache its outputs, as `dvc repro` does after running it: what
     `dvc commit --force` does per stage, with the index loaded and dvc.lock written once for all of them
     (per-stage `Repo.commit` calls reload both: ~2 s a stage)."""
@@ -153,7 +153,7 @@ def fleet_repro(root: str | Path, *, engine: str = "local", workers: int = 1, ad
                           on_done=_progress_line(len(tasks), log))
         t_run = time.perf_counter() - t0
         ok = [r.name for r in results if r.ok]
-        _commit(root, ok)
+        record_stages(root, ok)
         failed |= {r.name for r in results if not r.ok}
         run.results += results
         log(f"  {len(ok)} recorded in dvc.lock, {len(results) - len(ok)} failed; DVC status {t_check:.1f} s, "
