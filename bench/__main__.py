@@ -10,10 +10,13 @@ from bench import (
     controller_bench,
     dataset_bench,
     decode_bench,
+    dvc_scale_bench,
+    fleet_bench,
     rosbag_bench,
     sim_bench,
     startup_bench,
     timeline_bench,
+    train_bench,
 )
 
 
@@ -26,6 +29,9 @@ def main() -> int:
         "simulate": sim_bench.main(),
         "controller": controller_bench.main([]),
         "rosbag": rosbag_bench.main([]),
+        "train": train_bench.main([]),
+        "fleet": fleet_bench.main([]),
+        "dvc_scale": dvc_scale_bench.main(["--drives", "20", "200"]),  # 1,000: by hand, it takes an hour
     }
     out = Path(__file__).with_name("results.json")
     out.write_text(json.dumps(results, indent=2) + "\n")

@@ -55,7 +55,7 @@ def build(dst: Path, n: int) -> None:
     sync_foreach(doc)
     save_roundtrip(doc, dst / "params.yaml")
     subprocess.run(["git", "init", "-q"], cwd=dst, check=True)
-    subprocess.run([_exe("dvc"), "repro", "-q", "simulate"], cwd=dst, check=True)
+    subprocess.run([_exe("dvc"), "repro", "-q", "simulate"], cwd=dst, check=True, capture_output=True)
 
 
 def _exe(name: str) -> str:
