@@ -189,7 +189,7 @@ def test_fleet_on_a_2_worker_ray_cluster_rebuilds_the_per_drive_data_byte_for_by
     assert proc.returncode == 0, proc.stderr[-3000:]
     drives = yaml.safe_load((repo / "params.yaml").read_text())["dvc_foreach"]
     n = 3 * len(drives["can_drives"]) + 2 * len(drives["udacity_drives"])
-    assert f"fleet: {n} ran, 0 failed" in proc.stderr
+    assert f"fleet: {n} succeeded, 0 failed" in proc.stderr
     for sub in layers:
         assert _files(copy, sub) == _files(repo, sub), sub
     status = subprocess.run([str(Path(sys.executable).parent / "dvc"), "status"], cwd=copy, env=env,

@@ -79,7 +79,7 @@ def cmd_repro(args: argparse.Namespace) -> int:
                           log=lambda m: print(m, file=sys.stderr, flush=True))
     except RuntimeError as exc:
         raise CliError(str(exc)) from exc
-    print(f"fleet: {len(run.results) - len(run.failed)} ran, {len(run.failed)} failed, "
+    print(f"fleet: {len(run.results) - len(run.failed)} succeeded, {len(run.failed)} failed, "
           f"{len(run.skipped)} skipped (upstream failed), {run.up_to_date} up to date", file=sys.stderr)
     if run.failed or run.skipped:
         for r in run.failed:
