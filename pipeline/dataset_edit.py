@@ -68,11 +68,6 @@ def load_params(params: Path):
     return load_roundtrip(params)
 
 
-def _dvc() -> str:
-    exe = Path(sys.executable).with_name("dvc")
-    return str(exe) if exe.exists() else "dvc"
-
-
 def dataset_add(params: Path, name: str, *, vehicle: str, source: str = "candump",
                 test_drives: list[str] | None = None, vision: bool = False) -> dict:
     """Declare dataset `name` (its vehicle folder must pass `n2c vehicle check`); returns the new entry.
@@ -194,7 +189,9 @@ def drive_add(params: Path, dataset: str, paths: list[Path], *, name: str | None
             print(f"{dataset}/{drive}: {'linked' if link else 'copied'} {p} -> {dst}/",
                   file=out or sys.stderr)
         if dvc:
-            proc = subprocess.run([_dvc(), "add", "--quiet", *map(str, added)], capture_output=True,
+            from pipeline.fleet import dvc_executable
+
+            proc = subprocess.run([dvc_executable(), "add", "--quiet", *map(str, added)], capture_output=True,
                                   text=True)
             if proc.returncode != 0:
                 last = (proc.stderr or proc.stdout).strip().splitlines()[-1:]
