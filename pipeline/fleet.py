@@ -11,6 +11,8 @@ drive (e.g. `simulate`) are reproduced first by DVC itself.
 from __future__ import annotations
 
 import contextlib
+import copy
+import os
 import shutil
 import subprocess
 import sys
@@ -42,11 +44,44 @@ def _template(stage_name: str) -> str:
 
 
 @contextlib.contextmanager
+def _params_parsed_once():
+    """Parse each params file once while many stages are checked or recorded. DVC re-reads params.yaml
+    for every params dependency of every stage (three times a stage when recording), and the file grows
+    with the drive list: quadratic, 0.1 s a read at 100 drives. Only local files, keyed by mtime and size."""
+    try:
+        from dvc.dependency import param as dvc_param
+
+        original = dvc_param.load_path
+    except (ImportError, AttributeError):  # another DVC layout: no shortcut, same results
+        yield
+        return
+    cache: dict = {}
+
+    def load_path(path, fs, **kwargs):
+        if type(fs).__name__ != "LocalFileSystem":
+            return original(path, fs, **kwargs)
+        try:
+            st = os.stat(path)
+        except OSError:
+            return original(path, fs, **kwargs)
+        key = (str(path), st.st_mtime_ns, st.st_size, tuple(sorted(kwargs.items())))
+        if key not in cache:
+            cache[key] = original(path, fs, **kwargs)
+        return copy.deepcopy(cache[key])
+
+    dvc_param.load_path = load_path
+    try:
+        yield
+    finally:
+        dvc_param.load_path = original
+
+
+@contextlib.contextmanager
 def _repo(root: Path):
     """DVC's Repo at `root`, with the working directory there (DVC resolves stage paths from the cwd)."""
     from dvc.repo import Repo
 
-    with contextlib.chdir(root), Repo(str(root)) as repo:
+    with contextlib.chdir(root), Repo(str(root)) as repo, _params_parsed_once():
         yield repo
 
 

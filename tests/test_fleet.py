@@ -140,7 +140,9 @@ def test_an_unknown_engine_is_refused():
         eng.run([], engine="spark")
 
 
-def test_ray_local_cluster_runs_the_fleet_and_survives_a_killed_worker(fleet_repo, tmp_path):
+def test_a_killed_ray_worker_fails_its_task_only(tmp_path):
+    """One Ray task whose worker is SIGKILLed: that task fails with no exit code, the other succeeds (the
+    real stages on a 2-worker Ray cluster, byte for byte against dvc repro: tests/test_e2e_repro.py)."""
     pytest.importorskip("ray")
     killer = (sys.executable, "-c", "import os, signal; os.kill(os.getppid(), signal.SIGKILL)")
     tasks = [eng.Task("ok", (sys.executable, "-c", "print('fine')"), str(tmp_path)),
@@ -148,11 +150,3 @@ def test_ray_local_cluster_runs_the_fleet_and_survives_a_killed_worker(fleet_rep
     res = eng.run(tasks, engine="ray", workers=2)
     assert res[0].ok and res[0].where
     assert not res[1].ok and res[1].returncode is None and res[1].error  # the worker died: its task only
-    ref = tmp_path / "ref"
-    subprocess.run(["cp", "-a", str(fleet_repo), str(ref)], check=True)
-    subprocess.run([dvc_executable(), "repro", "-q"], cwd=ref, check=True)
-    run = _fleet(fleet_repo, "ray", 2)
-    assert all(r.ok for r in run.results) and len(run.results) == 8
-    for sub in ("data/decoded", "data/timeline"):
-        assert _tree(fleet_repo, sub) == _tree(ref, sub)
-    assert _stale(fleet_repo) == set()
