@@ -12,7 +12,6 @@ beside the mean and zero predictors and the simulator's noise floor, RMSE per ta
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
@@ -28,16 +27,16 @@ def evaluate(root: Path, dataset: str, model_name: str) -> dict:
     from pipeline import models
     from pipeline.control.n2c_controller import run_sequence
     from pipeline.evaluate import noise_floor
+    from pipeline.features import load_norm_json, window_arrays
     from pipeline.metrics import error_metrics
     from pipeline.predict import predict_controller
 
     m = models.load(root / "models" / dataset / f"{model_name}.pt")
     targets = list(m.meta["targets"])
-    t_norm = json.loads((root / "data/windows" / dataset / "norm.json").read_text())["targets"]
+    t_norm = load_norm_json(root / "data/windows" / dataset / "norm.json")["targets"]
     mean = np.array([t_norm[t]["mean"] for t in targets])
     w = pl.read_parquet(root / "data/windows" / dataset / "test.parquet")
-    X = np.stack([np.asarray(x, np.float32) for x in w["X"].to_list()])
-    Y = np.stack([np.asarray(y, np.float32) for y in w["Y"].to_list()])
+    X, Y = window_arrays(w)
     P = run_sequence(m, X)
     drives = sorted(set(w["drive"]))
     out = {"targets": targets, "test_drives": drives, "test_windows": len(w),

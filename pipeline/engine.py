@@ -14,7 +14,7 @@ import sys
 import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor, as_completed
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 ENGINES = ("local", "ray")
@@ -28,7 +28,6 @@ class Task:
     name: str
     argv: tuple[str, ...]
     cwd: str = "."
-    env: tuple[tuple[str, str], ...] = field(default_factory=tuple)
 
 
 @dataclass(frozen=True)
@@ -50,8 +49,7 @@ def _tail(text: str, lines: int = 6) -> str:
 def run_task(task: Task) -> Result:
     """Run one task in a subprocess; its stdout and stderr are kept only to explain a failure."""
     t0 = time.perf_counter()
-    env = {**os.environ, **dict(task.env)}
-    p = subprocess.run(list(task.argv), cwd=task.cwd, env=env, capture_output=True, text=True)
+    p = subprocess.run(list(task.argv), cwd=task.cwd, capture_output=True, text=True)
     where = os.uname().nodename
     return Result(task.name, p.returncode == 0, p.returncode, round(time.perf_counter() - t0, 3),
                   "" if p.returncode == 0 else _tail(p.stderr or p.stdout), where)

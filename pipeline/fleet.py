@@ -3,9 +3,9 @@ date, run in parallel on an engine (`pipeline.engine`: local processes or Ray), 
 as `dvc repro` would record it, then `dvc repro` for the rest of the graph.
 
 DVC stays the source of truth: it says which stage instances are stale (`Stage.changed`), the engine runs
-exactly their commands, and `dvc commit` records each one that succeeded; a failed drive is reported and
-left stale (its downstream skipped), so a rerun redoes only what failed. Upstream stages that are not per
-drive (e.g. `simulate`) are reproduced first by DVC itself.
+exactly their commands, and each one that succeeded is recorded as `dvc commit` would; a failed drive is
+reported and left stale (its downstream skipped), so a rerun redoes only what failed. Upstream stages that
+are not per drive (e.g. `simulate`) are reproduced first by DVC itself.
 """
 
 from __future__ import annotations
@@ -85,18 +85,26 @@ def _repo(root: Path):
         yield repo
 
 
-def plan(root: str | Path, stages: Sequence[str] = PER_DRIVE_STAGES) -> tuple[list[str], list[list[str]]]:
-    """(upstream stages that are not per drive, per-drive stage names in dependency generations)."""
+def _layout(root: Path, stages: Sequence[str]) -> tuple[list[str], list[list[str]], dict[str, set[str]]]:
+    """(upstream stages that are not per drive, per-drive stage names in dependency generations, and for
+    each per-drive stage the per-drive stages it depends on, directly or not), from one index load."""
     import networkx as nx
 
-    with _repo(Path(root)) as repo:
+    with _repo(root) as repo:
         g = repo.index.graph  # edges: stage -> the stages it depends on
         per = [s for s in g if _template(s.name) in stages]
         per_set = set(per)
         upstream = sorted({u.name for s in per for u in nx.descendants(g, s) if u not in per_set})
         gens = [sorted(s.name for s in gen)
                 for gen in nx.topological_generations(g.subgraph(per).reverse(copy=True))]
-        return upstream, gens
+        needs = {s.name: {u.name for u in nx.descendants(g, s) if u in per_set} for s in per}
+        return upstream, gens, needs
+
+
+def plan(root: str | Path, stages: Sequence[str] = PER_DRIVE_STAGES) -> tuple[list[str], list[list[str]]]:
+    """(upstream stages that are not per drive, per-drive stage names in dependency generations)."""
+    upstream, gens, _ = _layout(Path(root), stages)
+    return upstream, gens
 
 
 def _stale(root: Path, names: Sequence[str]) -> list[tuple[str, str, list[str]]]:
@@ -135,15 +143,6 @@ def _clear_outs(outs: Sequence[str]) -> None:
             p.unlink()
 
 
-def _downstream_of(failed: set[str], root: Path, names: Sequence[str]) -> set[str]:
-    import networkx as nx
-
-    with _repo(root) as repo:
-        g = repo.index.graph
-        by = {s.name: s for s in g}
-        return {n for n in names if any(u.name in failed for u in nx.descendants(g, by[n]))}
-
-
 def _progress_line(n_all: int, log: Callable[[str], None]) -> Callable[[eng.Result], None]:
     """A callback that logs `[k/n] stage: ok in 1.2 s on host` (and the error of a failure) per task."""
     done = 0
@@ -161,7 +160,7 @@ def fleet_repro(root: str | Path, *, engine: str = "local", workers: int = 1, ad
                 stages: Sequence[str] = PER_DRIVE_STAGES, log: Callable[[str], None] = print) -> FleetRun:
     """Bring every per-drive stage instance up to date on `engine`; the upstream stages first via DVC."""
     root = Path(root).resolve()
-    upstream, gens = plan(root, stages)
+    upstream, gens, needs = _layout(root, stages)
     if upstream:
         log(f"dvc repro {' '.join(upstream)} (upstream of the per-drive stages)")
         p = subprocess.run([dvc_executable(), "repro", *upstream], cwd=root)
@@ -170,11 +169,11 @@ def fleet_repro(root: str | Path, *, engine: str = "local", workers: int = 1, ad
     run = FleetRun()
     failed: set[str] = set()
     for gen in gens:
-        blocked = _downstream_of(failed, root, gen) if failed else set()
+        blocked = {n for n in gen if needs[n] & failed}
         run.skipped += sorted(blocked)
-        t_check = time.perf_counter()
+        t_check0 = time.perf_counter()
         todo = _stale(root, [n for n in gen if n not in blocked])
-        t_check = time.perf_counter() - t_check
+        t_check = time.perf_counter() - t_check0
         run.up_to_date += len(gen) - len(blocked) - len(todo)
         if not todo:
             continue
@@ -192,7 +191,7 @@ def fleet_repro(root: str | Path, *, engine: str = "local", workers: int = 1, ad
         failed |= {r.name for r in results if not r.ok}
         run.results += results
         log(f"  {len(ok)} recorded in dvc.lock, {len(results) - len(ok)} failed; DVC status {t_check:.1f} s, "
-            f"run {t_run:.1f} s, dvc commit {time.perf_counter() - t0 - t_run:.1f} s")
+            f"run {t_run:.1f} s, record {time.perf_counter() - t0 - t_run:.1f} s")
     return run
 
 
