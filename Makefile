@@ -23,9 +23,9 @@ repro: $(STAMP)
 	$(if $(PROFILE),$(BIN)/n2c profile apply $(PROFILE))
 	$(BIN)/dvc repro
 
-# two workers, one test file each at a time: the e2e module (tiny `dvc repro`, ~8 min) runs beside the rest
+# two workers, one test file each at a time, in the order tests/conftest.py gives (the e2e files share one build)
 test: $(STAMP)
-	$(BIN)/python -m pytest -q -n 2 --dist loadfile
+	$(BIN)/python -m pytest -q -n 2 --dist loadfile --no-loadscope-reorder
 
 # byte-compile first: the decode bench times whole processes, as an installed n2c runs them
 bench: $(STAMP)

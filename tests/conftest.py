@@ -37,3 +37,14 @@ def one_torch_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(threads)
+
+
+# The end-to-end files share one tiny `dvc repro` build (tests/e2e_repo.py). With `make test`'s two
+# workers (--dist loadfile --no-loadscope-reorder, files handed out in this order) one worker starts
+# the build with the longest file that needs it while the other works through the unit tests, then
+# takes the other e2e files.
+_E2E_ORDER = {"test_e2e_diff.py": 0, "test_e2e_user.py": 2, "test_e2e_repro.py": 3}
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    items.sort(key=lambda item: _E2E_ORDER.get(item.path.name, 1))

@@ -1,7 +1,10 @@
-"""End to end: `dvc repro` on the tiny profile in a temporary copy of the repository.
+"""End to end: `dvc repro` on the tiny profile in a temporary copy of the repository (tests/e2e_repo.py),
+then what it built: every dataset, model, prediction and table, a no-op second run, the same data from
+`n2c fleet repro` on Ray, and every stage's declared sources.
 
 A broken dvc.yaml, a stage that cannot find its inputs or a params key a stage does not know fails
-here, before it can land.
+here, before it can land. tests/test_e2e_user.py and tests/test_e2e_diff.py work on copies of the same
+build.
 """
 
 from __future__ import annotations
@@ -17,32 +20,12 @@ import polars as pl
 import pytest
 import yaml
 
-from pipeline.profiles import apply_profile
-
-ROOT = Path(__file__).resolve().parents[1]
-
-
-def _repo_files() -> list[str]:
-    out = subprocess.run(["git", "ls-files", "--cached", "--others", "--exclude-standard", "-z"], cwd=ROOT,
-                         capture_output=True, check=True).stdout.decode()
-    return [f for f in out.split("\0") if f and (ROOT / f).is_file()]
+from tests.e2e_repo import copy_repo, files, sources_trace, tiny_repo
 
 
 @pytest.fixture(scope="module")
 def repo(tmp_path_factory) -> Path:
-    dst = tmp_path_factory.mktemp("e2e") / "n2c"
-    for f in _repo_files():
-        (dst / f).parent.mkdir(parents=True, exist_ok=True)
-        shutil.copy2(ROOT / f, dst / f)
-    (dst / "dvc.lock").unlink(missing_ok=True)
-    apply_profile(dst / "params.yaml", dst / "profiles/tiny.yaml")  # as `make repro PROFILE=tiny` does
-    env = {**os.environ, "PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}",
-           "N2C_TRACE_SOURCES": str(dst.parent / "sources")}  # stages/_params.py: the code each stage ran
-    subprocess.run(["git", "init", "-q"], cwd=dst, check=True)
-    proc = subprocess.run([str(Path(sys.executable).parent / "dvc"), "repro"], cwd=dst, env=env,
-                          capture_output=True, text=True, timeout=900)
-    assert proc.returncode == 0, f"dvc repro failed:\n{proc.stdout[-4000:]}\n{proc.stderr[-4000:]}"
-    return dst
+    return tiny_repo(tmp_path_factory)
 
 
 def test_repro_builds_every_dataset_artifact(repo):
@@ -167,17 +150,12 @@ def test_repro_again_is_a_no_op(repo):
     assert proc.returncode == 0 and "changed" not in proc.stdout, proc.stdout
 
 
-def _files(root: Path, sub: str) -> dict[str, bytes]:
-    return {str(p.relative_to(root)): p.read_bytes() for p in sorted((root / sub).rglob("*")) if p.is_file()}
-
-
 def test_fleet_on_a_2_worker_ray_cluster_rebuilds_the_per_drive_data_byte_for_byte(repo, tmp_path):
     """engine: ray gives the data `dvc repro` gave: the per-drive outputs deleted in a copy of the repo,
     `n2c fleet repro --engine ray --workers 2` rebuilds them on a local Ray cluster, byte for byte, in the
     same hive layout, and DVC then finds the whole pipeline up to date."""
     pytest.importorskip("ray")
-    copy = tmp_path / "n2c"
-    shutil.copytree(repo, copy, symlinks=True)
+    copy = copy_repo(repo, tmp_path / "n2c")
     layers = ("data/decoded", "data/timeline", "data/frames")
     for sub in layers:
         shutil.rmtree(copy / sub)
@@ -191,7 +169,7 @@ def test_fleet_on_a_2_worker_ray_cluster_rebuilds_the_per_drive_data_byte_for_by
     n = 3 * len(drives["can_drives"]) + 2 * len(drives["udacity_drives"])
     assert f"fleet: {n} succeeded, 0 failed" in proc.stderr
     for sub in layers:
-        assert _files(copy, sub) == _files(repo, sub), sub
+        assert files(copy, sub) == files(repo, sub), sub
     status = subprocess.run([str(Path(sys.executable).parent / "dvc"), "status"], cwd=copy, env=env,
                             capture_output=True, text=True, timeout=120)
     assert status.returncode == 0 and "changed" not in status.stdout, status.stdout
@@ -205,186 +183,19 @@ def test_every_stage_declares_the_source_it_ran(repo):
     for name, st in stages.items():
         body = st.get("do", st)
         by_script[Path(body["cmd"].split()[1]).stem] = (name, [d for d in body["deps"] if "${" not in d])
-    ran: dict[str, set[str]] = {}
-    for f in (repo.parent / "sources").glob("*.json"):
-        ran.setdefault(f.name.split(".")[0], set()).update(json.loads(f.read_text()))
+    ran = sources_trace(repo)
     assert set(ran) == set(by_script), "every stage script should have run and left its trace"
     undeclared, stale = {}, {}
-    for script, files in sorted(ran.items()):
+    for script, imported in sorted(ran.items()):
         name, deps = by_script[script]
-        missing = sorted(f for f in files
+        missing = sorted(f for f in imported
                          if not any(f == d or f.startswith(d.rstrip("/") + "/") for d in deps))
         if missing:
             undeclared[name] = missing
         code = [d for d in deps if d.startswith(("pipeline/", "stages/"))]
         unused = sorted(d for d in code
-                        if not any(f == d or f.startswith(d.rstrip("/") + "/") for f in files))
+                        if not any(f == d or f.startswith(d.rstrip("/") + "/") for f in imported))
         if unused:
             stale[name] = unused
     assert not undeclared, f"stages ran source files dvc.yaml does not list as their deps: {undeclared}"
     assert not stale, f"dvc.yaml lists source deps the stage never imports (stale; remove them): {stale}"
-
-
-# ---- a user's own vehicle and drives (README "Add a vehicle") ----------------------------------------
-
-def _run(repo: Path, *cmd: str, check: bool = True, timeout: int = 900) -> subprocess.CompletedProcess:
-    bindir = Path(sys.executable).parent
-    env = {**os.environ, "PATH": f"{bindir}{os.pathsep}{os.environ['PATH']}"}
-    env.pop("N2C_TRACE_SOURCES", None)
-    exe = str(bindir / cmd[0]) if (bindir / cmd[0]).exists() else cmd[0]
-    proc = subprocess.run([exe, *cmd[1:]], cwd=repo, env=env, capture_output=True, text=True, timeout=timeout)
-    if check:
-        assert proc.returncode == 0, f"{' '.join(cmd)} failed:\n{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}"
-    return proc
-
-
-def _tree_digest(root: Path) -> dict[str, str]:
-    import hashlib
-
-    return {str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
-            for p in sorted(root.rglob("*")) if p.is_file()}
-
-
-def _git_state(repo: Path) -> tuple[str, dict[str, str]]:
-    """`git status` plus the bytes of every git-tracked file: what a failed run must leave unchanged."""
-    import hashlib
-
-    status = _run(repo, "git", "status", "--porcelain").stdout
-    files = _run(repo, "git", "ls-files", "-z").stdout.split("\0")
-    return status, {f: hashlib.sha256((repo / f).read_bytes()).hexdigest()
-                    for f in files if f and (repo / f).is_file()}
-
-
-@pytest.fixture(scope="module")
-def user_repo(repo, tmp_path_factory) -> dict:
-    """A copy of the built repo where a user adds a vehicle (dbc/mycar/), a dataset and two drives of their
-    own with `n2c dataset add` / `n2c drive add`, commits, and runs `dvc repro`."""
-    dst = tmp_path_factory.mktemp("user") / "n2c"
-    shutil.copytree(repo, dst, symlinks=True)
-    shutil.copytree(dst / "dbc/kia_soul_ev", dst / "dbc/mycar")
-    vmap = dst / "dbc/mycar/vehicle.yaml"
-    vmap.write_text(vmap.read_text().replace("name: kia_soul_ev", "name: mycar", 1))
-    drives = tmp_path_factory.mktemp("drives")
-    (drives / "road_01").mkdir()
-    for f in ("can.log", "front.mp4", "front.frames.csv", "gnss.csv"):  # a drive with a camera and GNSS
-        shutil.copy2(dst / "data/sim/kia/train_01" / f, drives / "road_01" / f)
-    shutil.copy2(dst / "data/sim/kia/test_01/can.log", drives / "evening.log")  # a bare log file
-    _run(dst, "git", "add", "-A")
-    _run(dst, "git", "-c", "user.email=e2e@n2c", "-c", "user.name=e2e", "commit", "-qm", "tiny repro")
-    _run(dst, "n2c", "dataset", "add", "mycar", "--vehicle", "dbc/mycar")
-    _run(dst, "n2c", "drive", "add", "mycar", str(drives / "road_01"))
-    _run(dst, "n2c", "drive", "add", "mycar", str(drives / "evening.log"), "--name", "test_01")
-    _run(dst, "git", "add", "-A")
-    _run(dst, "git", "-c", "user.email=e2e@n2c", "-c", "user.name=e2e", "commit", "-qm", "my car")
-    before = _tree_digest(dst / "data/raw")
-    repro = _run(dst, "dvc", "repro")
-    return {"repo": dst, "before": before, "repro": repro, "drives": drives}
-
-
-def test_user_dataset_and_drives_are_listed_and_tracked(user_repo):
-    repo = user_repo["repo"]
-    p = yaml.safe_load((repo / "params.yaml").read_text())
-    assert p["datasets"]["mycar"]["drives"] == ["road_01", "test_01"]
-    assert set(p["dvc_foreach"]["can_drives"]) >= {"mycar-road_01", "mycar-test_01"}
-    for d in ("road_01", "test_01"):
-        assert (repo / f"data/raw/mycar/{d}.dvc").exists()  # tracked with dvc add, committed to git
-    assert "# one entry per dataset" in (repo / "params.yaml").read_text()  # the comments survive the edits
-    src = user_repo["drives"]
-    assert (repo / "data/raw/mycar/test_01/can.log").read_bytes() == (src / "evening.log").read_bytes()
-
-
-def test_user_files_survive_repro_and_a_forced_simulate(user_repo):
-    repo = user_repo["repo"]
-    assert _tree_digest(repo / "data/raw") == user_repo["before"]
-    _run(repo, "dvc", "repro", "--force", "--single-item", "simulate")
-    assert _tree_digest(repo / "data/raw") == user_repo["before"]
-
-
-def test_user_dataset_stages_ran_and_queries_keep_datasets_apart(user_repo):
-    repo = user_repo["repo"]
-    out = user_repo["repro"].stdout
-    for stage in ("decode@mycar-road_01", "timeline@mycar-test_01", "camera_frames@mycar-road_01",
-                  "windows@mycar", "drive_plots@mycar"):
-        assert f"Running stage '{stage}'" in out
-    heights = {}
-    for part in sorted((repo / "data/timeline").glob("*/drive=*/part.parquet")):
-        heights[(part.parents[1].name,
-                 part.parent.name.removeprefix("drive="))] = pl.read_parquet(part).height
-    assert ("mycar", "test_01") in heights and ("kia", "test_01") in heights
-    csv = _run(repo, "n2c", "query", "--format", "csv",
-               "SELECT dataset, drive, count(*) AS n FROM timeline GROUP BY ALL ORDER BY ALL").stdout
-    got = {(r["dataset"], r["drive"]): r["n"] for r in pl.read_csv(csv.encode()).iter_rows(named=True)}
-    assert got == heights
-    summary = json.loads((repo / "reports/quality/summary.json").read_text())
-    assert {"mycar/road_01", "mycar/test_01"} <= set(summary["drives"])
-    assert (repo / "reports/drives/mycar/road_01.png").exists()
-    assert (repo / "reports/drives/mycar/road_01_frame.png").exists()  # the user's camera made it through
-
-
-def test_editing_a_map_outdates_exactly_the_stages_it_feeds(user_repo):
-    repo = user_repo["repo"]
-    vmap = repo / "dbc/mycar/vehicle.yaml"
-    text = vmap.read_text()
-    vmap.write_text(text + "# edited\n")
-    try:
-        status = json.loads(_run(repo, "dvc", "status", "--json").stdout)
-    finally:
-        vmap.write_text(text)
-    assert set(status) == {"decode@mycar-road_01", "decode@mycar-test_01", "timeline@mycar-road_01",
-                           "timeline@mycar-test_01"}
-    assert "changed" not in _run(repo, "dvc", "status").stdout
-
-
-def test_a_drive_without_its_log_fails_clearly_and_changes_nothing(user_repo, tmp_path):
-    repo = user_repo["repo"]
-    bad = tmp_path / "no_log"
-    bad.mkdir()
-    (bad / "gnss.csv").write_text("t_ns,x_m,y_m,heading_rad\n")
-    state = _git_state(repo)
-    proc = _run(repo, "n2c", "drive", "add", "mycar", str(bad), check=False)
-    assert proc.returncode == 2 and "no can.log" in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
-    assert _git_state(repo) == state and not (repo / "data/raw/mycar/no_log").exists()
-    # the same drive listed by hand (bypassing `drive add`): the stage says what is missing, nothing is lost
-    shutil.copytree(bad, repo / "data/raw/mycar/no_log")
-    p = (repo / "params.yaml").read_text()
-    assert p.count("drives: [road_01, test_01]") == 1
-    (repo / "params.yaml").write_text(p.replace("drives: [road_01, test_01]",
-                                                "drives: [road_01, test_01, no_log]"))
-    _run(repo, "n2c", "dataset", "sync")
-    _run(repo, "git", "add", "-A")
-    _run(repo, "git", "-c", "user.email=e2e@n2c", "-c", "user.name=e2e", "commit", "-qm", "bad drive")
-    state = _git_state(repo)
-    proc = _run(repo, "dvc", "repro", check=False)
-    assert proc.returncode != 0
-    assert "data/raw/mycar/no_log/can.log: no CAN log in this drive" in proc.stdout + proc.stderr
-    assert _git_state(repo) == state
-    assert _tree_digest(repo / "data/raw/mycar/road_01") == {
-        k.removeprefix("mycar/road_01/"): v
-        for k, v in user_repo["before"].items() if k.startswith("mycar/road_01/")}
-
-
-
-def test_a_changed_training_param_shows_in_metrics_diff_and_report_diff(repo):
-    """Commit, change a training knob of one net, rerun, commit: `dvc metrics diff` and `n2c report diff`
-    both show the cells that moved and only those (on the tiny repo, last: it changes it)."""
-    ident = ("-c", "user.email=e2e@n2c", "-c", "user.name=e2e")
-    _run(repo, "git", "add", "-A")
-    _run(repo, "git", *ident, "commit", "-qm", "tiny repro")
-    params = repo / "params.yaml"
-    text = params.read_text()
-    old = "      conv: {}                      # 5 causal convolutions"
-    assert old in text
-    params.write_text(text.replace(old, "      conv: {kernel_size: 2}        # 5 causal convolutions"))
-    status = json.loads(_run(repo, "dvc", "status", "--json").stdout)
-    assert {s for s in status if s.startswith("train")} == {  # this net's trainings, no other
-        "train@kia-conv-mse", "train@kia-conv-huber", "train@udacity-conv-mse", "train@udacity-conv-huber"}
-    _run(repo, "dvc", "repro")
-    _run(repo, "git", "add", "-A")
-    _run(repo, "git", *ident, "commit", "-qm", "conv kernel 2")
-    dvc_diff = _run(repo, "dvc", "metrics", "diff", "HEAD~1", "HEAD").stdout
-    assert "reports/metrics/table1.json" in dvc_diff and "conv.human.rmse.mean" in dvc_diff
-    assert "lstm5.human.rmse.mean" not in dvc_diff  # the other nets' cells did not move
-    ours = _run(repo, "n2c", "report", "diff", "HEAD~1", "HEAD", "--table", "table1").stdout
-    assert "table1:" in ours and "conv.human.rmse.mean" in ours and "lstm5.human" not in ours
-    md = _run(repo, "n2c", "report", "diff", "HEAD~1", "HEAD", "--format", "markdown").stdout
-    assert "| `conv.human.rmse.mean` |" in md
