@@ -261,12 +261,15 @@ stages:
       - pipeline/sequence_batches.py
       - pipeline/splits.py
       - pipeline/train.py
+      - pipeline/train_parallel.py
       - pipeline/train_jobs.py
       - data/windows/${item.dataset}
     params:
       - train.seed
       - train.threads
       - train.device
+      - train.workers
+      - train.parallel
       - train.controller.epochs
       - train.controller.patience
       - train.controller.batch_size
@@ -308,6 +311,7 @@ stages:
       - pipeline/image_data.py
       - pipeline/splits.py
       - pipeline/train.py
+      - pipeline/train_parallel.py
       - pipeline/train_jobs.py
       - data/timeline/${item.dataset}
       - data/frames/${item.dataset}
@@ -359,6 +363,7 @@ stages:
         - pipeline/image_data.py
         - pipeline/splits.py
         - pipeline/train.py
+        - pipeline/train_parallel.py
         - pipeline/train_jobs.py
         - data/windows/${key}
         - data/timeline/${key}

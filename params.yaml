@@ -90,6 +90,8 @@ train:                              # the models (stages train@, train_image@, b
   seed: 0                           # seeds init, shuffling, augmentation and dropout (same commit -> same weights)
   threads: 2                        # torch CPU threads (part of what makes CPU training bit-identical)
   device: auto                      # auto (CUDA when present, else CPU) | cpu | cuda
+  workers: 1                        # controllers: data-parallel workers, each a share of every batch (1: one process)
+  parallel: torch                   # workers > 1: torch (torchrun on this machine) | ray (Ray Train; engine.address)
   controller:                       # N2C and its kin: windows of (speed, steering angle) -> (throttle, brake, torque)
     nets: [lstm5, conv_lstm, conv]  # nets to train (pipeline.models registry), each with every loss
     losses: [mse, huber]            # mse | huber (smooth-L1)

@@ -17,6 +17,7 @@ from bench import (
     startup_bench,
     timeline_bench,
     train_bench,
+    train_parallel_bench,
 )
 
 
@@ -30,6 +31,7 @@ def main() -> int:
         "controller": controller_bench.main([]),
         "rosbag": rosbag_bench.main([]),
         "train": train_bench.main([]),
+        "train_parallel": train_parallel_bench.main([]),
         "fleet": fleet_bench.main([]),
         "dvc_scale": dvc_scale_bench.main(["--drives", "20", "200"]),  # 1,000: by hand, it takes an hour
     }

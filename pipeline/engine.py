@@ -8,14 +8,16 @@ task (non-zero exit, a killed worker) is reported with its error and leaves the 
 
 from __future__ import annotations
 
+import contextlib
 import os
 import subprocess
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import ThreadPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 ENGINES = ("local", "ray")
 RAY_EXTRA = "pip install -e '.[ray]'"
@@ -83,18 +85,29 @@ def import_ray():
     return ray
 
 
-def run_ray(tasks: Sequence[Task], workers: int = 2, address: str | None = None,
-            on_done: Callable[[Result], None] | None = None) -> list[Result]:
-    """One Ray task per drive on the cluster at `address` (else $RAY_ADDRESS), or on a local cluster of
-    `workers` CPUs started for the run. The repo and its data must sit at the same path on every node
-    (a shared filesystem); a killed worker fails its task only (no retry, so a rerun shows it)."""
+@contextlib.contextmanager
+def ray_session(workers: int, address: str | None = None, log_to_driver: bool = False) -> Iterator[Any]:
+    """Ray connected to the cluster at `address` (else $RAY_ADDRESS), or to a local cluster of `workers`
+    CPUs started here and stopped on exit (an already connected Ray is used as it is)."""
     ray = import_ray()
     address = address or os.environ.get("RAY_ADDRESS") or None
     started = not ray.is_initialized()
     if started:
         kw = {"address": address} if address else {"num_cpus": workers, "include_dashboard": False}
-        ray.init(**kw, log_to_driver=False, configure_logging=False)
+        ray.init(**kw, log_to_driver=log_to_driver, configure_logging=False)
     try:
+        yield ray
+    finally:
+        if started:
+            ray.shutdown()
+
+
+def run_ray(tasks: Sequence[Task], workers: int = 2, address: str | None = None,
+            on_done: Callable[[Result], None] | None = None) -> list[Result]:
+    """One Ray task per drive on the cluster at `address` (else $RAY_ADDRESS), or on a local cluster of
+    `workers` CPUs started for the run. The repo and its data must sit at the same path on every node
+    (a shared filesystem); a killed worker fails its task only (no retry, so a rerun shows it)."""
+    with ray_session(workers, address, log_to_driver=False) as ray:
         remote = ray.remote(num_cpus=1, max_retries=0)(run_task)
         pending = {remote.remote(t): t for t in tasks}
         results: dict[str, Result] = {}
@@ -110,9 +123,6 @@ def run_ray(tasks: Sequence[Task], workers: int = 2, address: str | None = None,
             if on_done:
                 on_done(r)
         return [results[t.name] for t in tasks]
-    finally:
-        if started:
-            ray.shutdown()
 
 
 def run(tasks: Sequence[Task], engine: str = "local", workers: int = 1, address: str | None = None,

@@ -27,6 +27,7 @@ from typing import Any
 import torch
 
 from pipeline.atomic import write_atomic
+from pipeline.train_parallel import Shard
 
 CHECKPOINT_FORMAT = "n2c-checkpoint"
 CHECKPOINT_VERSION = 1
@@ -80,9 +81,11 @@ def set_determinism(threads: int | None) -> None:
         torch.set_num_threads(int(threads))
 
 
-def epoch_seed(seed: int, epoch: int) -> int:
-    """The torch seed of one epoch (dropout): a pure function of (seed, epoch), so a resume replays it."""
-    return int.from_bytes(hashlib.sha256(f"{seed}:{epoch}".encode()).digest()[:7], "little")
+def epoch_seed(seed: int, epoch: int, rank: int = 0) -> int:
+    """The torch seed of one epoch (dropout): a pure function of (seed, epoch), so a resume replays it;
+    data-parallel workers after the first draw their own masks (rank)."""
+    key = f"{seed}:{epoch}" if rank == 0 else f"{seed}:{epoch}:{rank}"
+    return int.from_bytes(hashlib.sha256(key.encode()).digest()[:7], "little")
 
 
 def fingerprint(*parts: Any) -> str:
@@ -146,16 +149,30 @@ def _forward(module: torch.nn.Module, x: torch.Tensor) -> torch.Tensor:
     return out[0] if isinstance(out, tuple) else out  # sequence nets return (y, state)
 
 
+def _step_loss(module: torch.nn.Module, x: torch.Tensor, y: torch.Tensor,
+               loss_fn: Callable[[torch.Tensor, torch.Tensor], torch.Tensor], weight: float) -> torch.Tensor:
+    """Forward and backward of one (share of a) batch, the gradient scaled by `weight`; the mean loss."""
+    loss = loss_fn(_forward(module, x), y)
+    (loss if weight == 1.0 else loss * weight).backward()
+    return loss.detach()
+
+
 def evaluate(module: torch.nn.Module, batches: Iterable[tuple[torch.Tensor, torch.Tensor]],
-             loss_fn: Callable[[torch.Tensor, torch.Tensor], torch.Tensor], device: torch.device) -> float:
-    """Mean loss over batches, weighted by batch size, in eval mode without gradients."""
+             loss_fn: Callable[[torch.Tensor, torch.Tensor], torch.Tensor], device: torch.device,
+             shard: Shard | None = None) -> float:
+    """Mean loss over batches, weighted by batch size, in eval mode without gradients (with `shard`,
+    each data-parallel worker takes every world-th batch and the sums are added up)."""
     module.eval()
     total, n = 0.0, 0
     with torch.no_grad():
-        for x, y in batches:
+        for i, (x, y) in enumerate(batches):
+            if shard is not None and i % shard.world != shard.rank:
+                continue
             x, y = x.to(device), y.to(device)
             total += float(loss_fn(_forward(module, x), y)) * len(x)
             n += len(x)
+    if shard is not None:
+        total, n = shard.all_sum([total, n])
     return total / n if n else math.nan
 
 
@@ -175,6 +192,7 @@ def fit(
     log: Callable[[str], None] | None = None,
     on_epoch: Callable[[int], None] | None = None,
     after_epoch: Callable[[torch.nn.Module, int], None] | None = None,
+    shard: Shard | None = None,
 ) -> FitResult:
     """Train `module` for `optim.epochs` epochs (or until `optim.patience` epochs bring no better
     validation loss), keep the best-validation weights in `module`, log to dvclive in `live_dir`.
@@ -184,8 +202,13 @@ def fit(
     as the best weights and checkpointed, so it must be deterministic given the weights and `epoch` for
     a resumed run to end as an uninterrupted one. `on_epoch(epoch)` runs after the checkpoint.
 
-    The checkpoint is written after every epoch (atomically) and removed once training has finished."""
-    log = log or (lambda m: print(m, file=sys.stderr))
+    The checkpoint is written after every epoch (atomically) and removed once training has finished.
+
+    With `shard` (pipeline.train_parallel), this is one of several data-parallel workers: each batch is
+    split among them, the gradients summed (every worker takes the same step), and only rank 0 logs,
+    checkpoints and shows progress."""
+    main = shard is None or shard.is_main
+    log = (log or (lambda m: print(m, file=sys.stderr))) if main else (lambda m: None)
     device = device or torch.device("cpu")
     module.to(device)
     ckpt_path = Path(checkpoint)
@@ -203,39 +226,49 @@ def fit(
         best_state, history = ck["best_model"], list(ck["history"])
         resumed = start
         log(f"{desc}: resuming after epoch {start} from {ckpt_path}")
-    live = _open_live(live_dir, history)
+    live = _open_live(live_dir, history) if main else None
     elapsed = float(ck.get("elapsed_s", 0.0)) if ck is not None else 0.0
     stopped = False
     epoch = start - 1
+    trained = 0  # windows trained on in this run (all workers), for throughput figures
     for epoch in range(start, optim.epochs):
         if optim.patience is not None and bad >= optim.patience:
             stopped = True
             break
         t0 = time.perf_counter()
-        torch.manual_seed(epoch_seed(optim.seed, epoch))
+        torch.manual_seed(epoch_seed(optim.seed, epoch, shard.rank if shard else 0))
         module.train()
-        bar = _Progress(n_train, f"{desc} epoch {epoch + 1}/{optim.epochs}")
+        bar = _Progress(n_train if main else 0, f"{desc} epoch {epoch + 1}/{optim.epochs}")
         total, seen = 0.0, 0
         for x, y in train_epoch(epoch):
-            x, y = x.to(device, non_blocking=True), y.to(device, non_blocking=True)
             for g in opt.param_groups:
                 g["lr"] = optim.lr_at(iteration)
             opt.zero_grad(set_to_none=True)
-            loss = loss_fn(_forward(module, x), y)
-            if not torch.isfinite(loss):
-                raise FloatingPointError(f"{desc}: loss became {float(loss)} in epoch {epoch + 1} "
+            if shard is None:
+                x, y = x.to(device, non_blocking=True), y.to(device, non_blocking=True)
+                loss = float(_step_loss(module, x, y, loss_fn, 1.0))
+                n = len(x)
+            else:  # this worker's share, weighted so that the summed gradient is the whole batch's
+                part = shard.part(len(x))
+                xs, ys = x[part].to(device, non_blocking=True), y[part].to(device, non_blocking=True)
+                share = len(xs) / len(x)
+                mine = float(_step_loss(module, xs, ys, loss_fn, share)) if len(xs) else 0.0
+                loss_sum, n = shard.reduce_step(module, mine * len(xs), len(xs))
+                loss = loss_sum / n
+            if not math.isfinite(loss):
+                raise FloatingPointError(f"{desc}: loss became {loss} in epoch {epoch + 1} "
                                          f"(iteration {iteration}); lower train lr?")
-            loss.backward()
             opt.step()
             iteration += 1
-            total += float(loss.detach()) * len(x)
-            seen += len(x)
-            bar.update(len(x), total / seen, seen / max(time.perf_counter() - t0, 1e-9))
+            total += loss * n
+            seen += n
+            bar.update(n, total / seen, seen / max(time.perf_counter() - t0, 1e-9))
         bar.close()
         train_loss = total / seen if seen else math.nan
+        trained += seen
         if after_epoch is not None:
             after_epoch(module, epoch)
-        val_loss = evaluate(module, val_batches(), loss_fn, device)
+        val_loss = evaluate(module, val_batches(), loss_fn, device, shard)
         dt = time.perf_counter() - t0
         elapsed += dt
         row = {"epoch": epoch + 1, "loss": train_loss, "val_loss": val_loss,
@@ -251,12 +284,13 @@ def fit(
             f"{' (best)' if improved else ''}, {seen / dt:,.0f} windows/s")
         if live is not None:
             _log_live(live, row)
-        _save_checkpoint(ckpt_path, {
-            "format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION, "fingerprint": fingerprint,
-            "epoch": epoch, "iteration": iteration, "model": module.state_dict(),
-            "optimizer": opt.state_dict(), "best_val": best_val, "best_epoch": best_epoch,
-            "bad_epochs": bad, "best_model": best_state, "history": history, "elapsed_s": elapsed})
-        if on_epoch is not None:
+        if main:
+            _save_checkpoint(ckpt_path, {
+                "format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION, "fingerprint": fingerprint,
+                "epoch": epoch, "iteration": iteration, "model": module.state_dict(),
+                "optimizer": opt.state_dict(), "best_val": best_val, "best_epoch": best_epoch,
+                "bad_epochs": bad, "best_model": best_state, "history": history, "elapsed_s": elapsed})
+        if on_epoch is not None and main:
             on_epoch(epoch)
     if best_state is None:
         raise ValueError(f"{desc}: no epoch was trained (train.epochs = {optim.epochs})")
@@ -265,10 +299,11 @@ def fit(
         live.summary.update({"best_val_loss": best_val, "best_epoch": best_epoch + 1,
                              "epochs_run": len(history)})
         live.end()
-    ckpt_path.unlink(missing_ok=True)
+    if main:
+        ckpt_path.unlink(missing_ok=True)
     return FitResult(history=history, best_epoch=best_epoch + 1, best_val_loss=best_val,
                      epochs_run=len(history), stopped_early=stopped, resumed_from=resumed,
-                     train_time_s=elapsed)
+                     train_time_s=elapsed, extra={"windows_trained": trained})
 
 
 def _open_live(live_dir: str | Path | None, history: list[Mapping[str, float]]):

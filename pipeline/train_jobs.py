@@ -22,6 +22,7 @@ from pipeline import models
 from pipeline.features import load_norm_json
 from pipeline.splits import time_block_split
 from pipeline.train import FitResult, OptimConfig, fingerprint, fit, select_device, set_determinism
+from pipeline.train_parallel import Shard
 
 LOSSES = ("mse", "huber")
 FORMAT_TAG = "n2c-train-1"  # part of every checkpoint fingerprint: bump when the loop's meaning changes
@@ -179,17 +180,37 @@ def controller_split(ds, val: Mapping[str, Any]) -> tuple[np.ndarray, np.ndarray
 
 def train_controller(windows_dir: str | Path, out: str | Path, *, dataset: str, net: str, loss: str,
                      params: Mapping[str, Any], live_dir: str | Path | None, checkpoint: str | Path,
-                     on_epoch=None, timing_log: str | Path | None = None) -> FitResult:
+                     on_epoch=None, timing_log: str | Path | None = None,
+                     shard: Shard | None = None, address: str | None = None) -> FitResult:
     """Train controller `net` with `loss` on `windows_dir`'s train windows; write the model file `out`
     (and the run's wall time to `timing_log`, see _save_trained).
 
-    `params` is params.yaml's `train` group (seed, threads, device, controller: {...})."""
+    `params` is params.yaml's `train` group (seed, threads, device, workers, parallel, controller: {...});
+    `workers` > 1 trains data-parallel (pipeline.train_parallel; `address`: the Ray cluster for
+    `parallel: ray`); `shard` is set inside such a worker."""
     from pipeline.sequence_batches import SequenceAugment, SequenceBatches
 
     windows_dir, c = Path(windows_dir), params["controller"]
-    seed = int(params["seed"])
-    set_determinism(params.get("threads"))
+    seed, workers = int(params["seed"]), int(params.get("workers") or 1)
     device = select_device(params.get("device", "auto"))
+    if workers > 1 and shard is None:
+        from pipeline import train_parallel
+
+        kwargs = {"windows_dir": windows_dir, "out": out, "dataset": dataset, "net": net, "loss": loss,
+                  "params": params, "live_dir": live_dir, "checkpoint": checkpoint, "on_epoch": on_epoch,
+                  "timing_log": timing_log}
+        launcher = str(params.get("parallel") or "torch")
+        print(f"{dataset}/{net}-{loss}: data-parallel on {workers} workers ({launcher})", file=sys.stderr)
+        return train_parallel.launch(train_controller, kwargs, workers=workers, launcher=launcher,
+                                     device=device, address=address, workdir=Path(checkpoint).parent)
+    if shard is not None:
+        from pipeline.train_parallel import worker_threads
+
+        if device.type == "cuda":
+            device = torch.device("cuda", torch.cuda.current_device())
+        set_determinism(worker_threads(params.get("threads"), shard.world))
+    else:
+        set_determinism(params.get("threads"))
     ds, norm = load_training_windows(windows_dir)
     train_idx, val_idx = controller_split(ds, c["validation"])
     config = {"n_in": len(ds.inputs), "n_out": len(ds.targets), **(c.get("net", {}).get(net) or {})}
@@ -207,14 +228,18 @@ def train_controller(windows_dir: str | Path, out: str | Path, *, dataset: str, 
                             shuffle=True, augment=aug, **common)
     val = SequenceBatches(X, Y, norm, val_idx, batch_size=256, shuffle=False, **common)
     name = f"{net}-{loss}"
-    print(f"{dataset}/{name}: {models.count_parameters(module):,} parameters, {len(train_idx):,} training "
-          f"and {len(val_idx):,} validation windows (of {len(ds):,}), on {device}", file=sys.stderr)
+    if shard is None or shard.is_main:
+        print(f"{dataset}/{name}: {models.count_parameters(module):,} parameters, {len(train_idx):,} "
+              f"training and {len(val_idx):,} validation windows (of {len(ds):,}), on {device}"
+              f"{f' x {shard.world} workers' if shard else ''}", file=sys.stderr)
     result = fit(module, train_epoch=train.epoch, n_train=len(train), val_batches=lambda: val.epoch(0),
                  loss_fn=loss_function(loss, float(c.get("huber_delta", 1.0))), optim=_optim(c, seed),
                  checkpoint=checkpoint, live_dir=live_dir, device=device, desc=f"{dataset}/{name}",
-                 fingerprint=fingerprint(FORMAT_TAG, name, config, dict(c), seed,
+                 fingerprint=fingerprint(FORMAT_TAG, name, config, dict(c), seed, workers,
                                          windows_dir / "train.parquet", windows_dir / "norm.json"),
-                 on_epoch=on_epoch)
+                 on_epoch=on_epoch, shard=shard)
+    if shard is not None and not shard.is_main:
+        return result
     _save_trained(out, module, net, config, params, result, device, dataset=dataset, model=name, loss=loss,
                   kind="controller", inputs=ds.inputs, targets=ds.targets, norm=norm,
                   train_drives=sorted(set(ds.drive)), train_windows=len(train_idx), val_windows=len(val_idx),

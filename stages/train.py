@@ -13,6 +13,7 @@ r = train_controller(ROOT / "data/windows" / spec.name, ROOT / "models" / spec.n
                      dataset=spec.name, net=net, loss=loss, params=params()["train"],
                      live_dir=ROOT / "reports/train" / spec.name / name,
                      checkpoint=ROOT / "data/checkpoints" / spec.name / f"{name}.ckpt",
-                     timing_log=ROOT / "data/logs/train" / spec.name / f"{name}.json")
+                     timing_log=ROOT / "data/logs/train" / spec.name / f"{name}.json",
+                     address=params()["engine"].get("address"))  # a Ray cluster for train.parallel: ray
 print(f"{spec.name}/{name}: best validation loss {r.best_val_loss:.5g} at epoch {r.best_epoch} of "
       f"{r.epochs_run}, {r.train_time_s:.1f} s", file=sys.stderr)

@@ -38,14 +38,19 @@ def _timeline(seed: int, seconds: float) -> pl.DataFrame:
                          "throttle": throttle, "brake": brake, "torque": torque})
 
 
-@pytest.fixture(scope="module")
-def windows_dir(tmp_path_factory) -> Path:
-    out = tmp_path_factory.mktemp("windows")
-    tl = {"a": _timeline(1, 90), "b": _timeline(2, 60), "c": _timeline(3, 30)}
+def write_test_windows(out: Path, seconds: tuple[float, float, float] = (90, 60, 30)) -> Path:
+    """Windows of three analytic drives (a, b for training, c for test) with their statistics, in `out`
+    (also the training benches' data: bench/train_parallel_bench.py)."""
+    tl = {d: _timeline(i + 1, s) for i, (d, s) in enumerate(zip("abc", seconds, strict=True))}
     w = build_windows(tl, length=50, stride=10)
     train, test = w.filter(pl.col("drive") != "c"), w.filter(pl.col("drive") == "c")
     write_windows(train, test, fit_norm(train), out, meta={"length": 50, "stride": 10, "rate_hz": RATE})
     return out
+
+
+@pytest.fixture(scope="module")
+def windows_dir(tmp_path_factory) -> Path:
+    return write_test_windows(tmp_path_factory.mktemp("windows"))
 
 
 def _params(epochs: int = 3, **controller) -> dict:
