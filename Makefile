@@ -18,10 +18,11 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m compileall -q pipeline stages bench
 	touch $(STAMP)
 
-# `make repro PROFILE=paper` applies profiles/paper.yaml to params.yaml first (`n2c profile apply smoke` to undo)
+# `make repro PROFILE=paper` applies profiles/paper.yaml to params.yaml first (`n2c profile apply smoke` to undo);
+# `make repro ENGINE=ray` (or local) runs the per-drive stages on that engine (n2c fleet repro), then dvc repro
 repro: $(STAMP)
 	$(if $(PROFILE),$(BIN)/n2c profile apply $(PROFILE))
-	$(BIN)/dvc repro
+	$(if $(ENGINE),$(BIN)/n2c fleet repro --engine $(ENGINE),$(BIN)/dvc repro)
 
 # two workers, one test file each at a time, in the order tests/conftest.py gives (the e2e files share one build)
 test: $(STAMP)

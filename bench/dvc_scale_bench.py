@@ -10,7 +10,7 @@ does), since a first full `dvc repro` of 3,000 stages would only time `cp` 3,000
 drives or fewer also time `dvc commit --force` of all of them (with 1,000 drives it ran over 25 minutes
 and was stopped). A command over `--timeout` seconds is stopped and shown as such.
 
-`python -m bench.dvc_scale_bench [--drives 20 200 1000] [--keep DIR]`
+`python -m bench.dvc_scale_bench [--drives 20 200 1000] [--drives-in params|vars] [--keep DIR]`
 """
 
 from __future__ import annotations
@@ -36,8 +36,9 @@ STAGES = {  # name: (input of the drive, output root)
 }
 
 
-def build_repo(root: Path, n: int, dvc_commit: bool) -> dict:
-    """A git + DVC repo with `n` drives in n2c's per-drive stage shape, outputs made and committed."""
+def build_repo(root: Path, n: int, dvc_commit: bool, drives_in: str = "params") -> dict:
+    """A git + DVC repo with `n` drives in n2c's per-drive stage shape, outputs made and committed; the
+    drive list in params.yaml (as n2c has it) or, `drives_in="vars"`, in a vars file of its own."""
     run = lambda *a: subprocess.run(a, cwd=root, check=True, capture_output=True)  # noqa: E731
     root.mkdir(parents=True)
     run("git", "init", "-q")
@@ -55,8 +56,12 @@ def build_repo(root: Path, n: int, dvc_commit: bool) -> dict:
     for d in drives:
         (root / "raw" / d).mkdir(parents=True)
         (root / "raw" / d / "can.log").write_bytes(os.urandom(4096))
-    (root / "params.yaml").write_text(yaml.safe_dump(
-        {"timeline": {"rate_hz": 50}, "drives": {d: {"drive": d} for d in drives}}))
+    listing = {"drives": {d: {"drive": d} for d in drives}}
+    if drives_in == "vars":
+        (root / "params.yaml").write_text(yaml.safe_dump({"timeline": {"rate_hz": 50}}))
+        (root / "drives.yaml").write_text(yaml.safe_dump(listing))
+    else:
+        (root / "params.yaml").write_text(yaml.safe_dump({"timeline": {"rate_hz": 50}, **listing}))
     deps = [f"lib/mod{i:02d}.py" for i in range(N_LIB)] + ["lib/pkg"]
     stages = {}
     for name, (src, out) in STAGES.items():
@@ -64,7 +69,8 @@ def build_repo(root: Path, n: int, dvc_commit: bool) -> dict:
         stages[name] = {"foreach": "${drives}", "do": {
             "cmd": f"mkdir -p {o} && cp -r {s}/. {o}/", "deps": deps + [s],
             "params": ["timeline.rate_hz"], "outs": [o]}}
-    (root / "dvc.yaml").write_text(yaml.safe_dump({"stages": stages}, sort_keys=False))
+    top = {"vars": ["drives.yaml"]} if drives_in == "vars" else {}
+    (root / "dvc.yaml").write_text(yaml.safe_dump({**top, "stages": stages}, sort_keys=False))
     for src, out in STAGES.values():  # the outputs, as the commands would make them
         for d in drives:
             shutil.copytree(root / src.format(d=d), root / out.format(d=d))
@@ -101,10 +107,11 @@ def timed(root: Path, *cmd: str, timeout: float = 1800) -> dict:
             "out": p.stdout}
 
 
-def measure(n: int, keep: Path | None, dvc_commit: bool, timeout: float) -> dict:
+def measure(n: int, keep: Path | None, dvc_commit: bool, timeout: float, drives_in: str = "params") -> dict:
     tmp = Path(tempfile.mkdtemp(prefix=f"dvcscale{n}_", dir=keep))
     root = tmp / "repo"
-    r = {"drives": n, "stages": n * len(STAGES), **build_repo(root, n, dvc_commit)}
+    r = {"drives": n, "stages": n * len(STAGES), "drives_in": drives_in,
+         **build_repo(root, n, dvc_commit, drives_in)}
     r["status_noop"] = timed(root, _dvc(), "status", timeout=timeout)
     r["repro_noop"] = timed(root, _dvc(), "repro", timeout=timeout)
     (root / "raw" / "d0000" / "can.log").write_bytes(os.urandom(4096))
@@ -126,9 +133,12 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--keep", type=Path, help="build the repos under DIR and keep them")
     ap.add_argument("--dvc-commit-max", type=int, default=200, help="time dvc commit up to this many drives")
     ap.add_argument("--timeout", type=float, default=1800, help="stop a command after this many seconds")
+    ap.add_argument("--drives-in", choices=["params", "vars"], default="params",
+                    help="where the drive list lives: params.yaml (as in n2c) or a vars file of its own")
     a = ap.parse_args(argv)
+    where = "params.yaml" if a.drives_in == "params" else "a vars file"
     print(f"DVC bookkeeping with N drives x {len(STAGES)} per-drive stages, {N_LIB + 1} library deps "
-          "each (commands are cp)")
+          f"each (commands are cp), the drive list in {where}")
     print(f"{'drives':>7} {'stages':>7} {'lock, 1 pass':>12} {'dvc commit':>10} {'status':>9} "
           f"{'repro no-op':>12} {'1 changed':>10} {'-s 1 stage':>10} {'peak':>8}")
     rows = []
@@ -141,7 +151,7 @@ def main(argv: list[str] | None = None) -> dict:
         return f"{s:.1f}s".rjust(w)
 
     for n in a.drives:
-        r = measure(n, a.keep, n <= a.dvc_commit_max, a.timeout)
+        r = measure(n, a.keep, n <= a.dvc_commit_max, a.timeout, a.drives_in)
         rows.append(r)
         peak = max(r[k]["peak_mib"] or 0 for k in ("status_noop", "repro_noop", "repro_one_changed"))
         print(f"{n:7,d} {r['stages']:7,d} {sec(r['record_stages_s'], 12)} {sec(r.get('dvc_commit_s'), 10)} "
