@@ -3,7 +3,8 @@ beside the mean and zero predictors and the simulator's noise floor, RMSE per ta
 
 - windows: each test window (data/windows/<dataset>/test.parquet) run from the zero state, as in training;
   the error of its last step (every step also printed).
-- causal run: one run over each whole usable stretch of a test drive, carrying the state, which is what
+- causal run over each whole usable stretch of a test drive: with one state carried over all of it, and
+  with the bounded context of the training window (two staggered states, pipeline.control), which is what
   the predict stage writes to data/predictions/ and the tables report.
 
 `python -m bench.study_eval [--dataset kia] [--model lstm5-huber]` (after `dvc repro train@kia-lstm5-huber`)
@@ -37,17 +38,20 @@ def evaluate(root: Path, dataset: str, model_name: str) -> dict:
     mean = np.array([t_norm[t]["mean"] for t in targets])
     w = pl.read_parquet(root / "data/windows" / dataset / "test.parquet")
     X, Y = window_arrays(w)
-    P = run_sequence(m, X)
+    P = run_sequence(m, X, context=None)  # windows of the training length: the context is the window
     drives = sorted(set(w["drive"]))
     out = {"targets": targets, "test_drives": drives, "test_windows": len(w),
            "best_epoch": m.meta["best_epoch"], "best_val_loss": m.meta["best_val_loss"],
            "epochs_run": len(m.meta["history"]),
            "windows_last_step": _rmse(P[:, -1:] - Y[:, -1:]), "windows_every_step": _rmse(P - Y),
            "mean_predictor": _rmse(mean - Y[:, -1:]), "zero_predictor": _rmse(-Y[:, -1:])}
-    runs = [predict_controller(m, pl.read_parquet(root / f"data/timeline/{dataset}/drive={d}/part.parquet"),
-                               where=d) for d in drives]
-    causal = error_metrics(pl.concat(runs, how="diagonal_relaxed"), targets)
-    out["causal_run"] = np.array([causal[t]["rmse"] for t in targets])
+    context = int(m.meta.get("context_steps") or X.shape[1])  # older model files: the window length
+    timelines = {d: pl.read_parquet(root / f"data/timeline/{dataset}/drive={d}/part.parquet") for d in drives}
+    for key, ctx in (("causal_run", None), ("bounded_run", context)):
+        runs = [predict_controller(m, tl, where=d, context=ctx) for d, tl in timelines.items()]
+        causal = error_metrics(pl.concat(runs, how="diagonal_relaxed"), targets)
+        out[key] = np.array([causal[t]["rmse"] for t in targets])
+    out["context_steps"] = context
     floor = noise_floor(root / "data/sim" / dataset, drives, targets)
     out["noise_floor"] = np.array([floor[f"noise_floor.human.rmse.{t}"] for t in targets]) if floor else None
     return out
@@ -65,7 +69,8 @@ def main(argv: list[str] | None = None) -> dict:
     print(f"  {'RMSE':38s}" + "".join(f"{t:>10s}" for t in r["targets"]) + f"{'mean':>10s}")
     rows = [("model, test windows (last step)", "windows_last_step"),
             ("model, test windows (every step)", "windows_every_step"),
-            ("model, causal run over each drive", "causal_run"),
+            ("model, run over each drive, one state", "causal_run"),
+            ("model, run over each drive, bounded", "bounded_run"),
             ("mean predictor (training targets)", "mean_predictor"),
             ("zero predictor", "zero_predictor"), ("simulator noise floor", "noise_floor")]
     for label, key in rows:

@@ -2,9 +2,11 @@
 model and drive (`data/predictions/<dataset>/<model>/drive=<d>/part.parquet`), the evaluation's input.
 
 Warm-up convention (controllers): each run of usable timeline rows (one segment, consecutive grid
-steps, finite inputs) is fed to the net as one causal sequence from the zero state, exactly as
-`N2CController` drives it live; every row is predicted once. `t_run_s` (seconds since the run's first
-row) lets an evaluation leave out the first window's worth of warm-up if it wants to.
+steps, finite inputs) is fed to the net causally from the zero state, with the bounded context of its
+training window (pipeline.control.n2c_controller: two staggered states, so no output depends on more
+than one window of inputs), exactly as `N2CController` drives it live; every row is predicted once.
+`t_run_s` (seconds since the run's first row) lets an evaluation leave out the first window's worth of
+warm-up if it wants to.
 Image models predict every timeline row that carries a camera frame, from that frame alone (the
 timeline's 50 Hz rows outnumber a 20 Hz camera's frames, so neighbouring rows share a frame and its
 prediction; each frame is run once).
@@ -36,8 +38,10 @@ def _timeline_columns(timeline: pl.DataFrame, names, where: str) -> None:
 
 
 def run_controller(model, timeline: pl.DataFrame, *, where: str = "timeline",
-                   inputs: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(rows, t_run_s, predictions) of one causal run per usable stretch of `timeline`.
+                   inputs: np.ndarray | None = None,
+                   context: int | str | None = "model") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(rows, t_run_s, predictions) of one causal run per usable stretch of `timeline`, with the bounded
+    `context` of pipeline.control.n2c_controller.run_sequence (the model's training window by default).
 
     `inputs` [rows, n_in] or a batch [B, rows, n_in] (physical units, the model's input order) replaces
     the recorded inputs on the same rows and runs: the noise study and the unified framework feed the
@@ -58,7 +62,7 @@ def run_controller(model, timeline: pl.DataFrame, *, where: str = "timeline",
     pred = np.empty((*X.shape[:-2], len(rows), len(model.meta["targets"])), np.float32)
     pos = 0
     for s, n in zip(starts.tolist(), lengths.tolist(), strict=True):  # a handful of runs per drive
-        pred[..., pos:pos + n, :] = run_sequence(model, X[..., s:s + n, :])
+        pred[..., pos:pos + n, :] = run_sequence(model, X[..., s:s + n, :], context=context)
         pos += n
     t = timeline["t_ns"].to_numpy()
     t_run = np.concatenate([(t[s:s + n] - t[s]) / 1e9 for s, n in zip(starts, lengths, strict=True)]
@@ -81,10 +85,10 @@ def controller_frame(timeline: pl.DataFrame, rows: np.ndarray, t_run: np.ndarray
 
 
 def predict_controller(model, timeline: pl.DataFrame, *, where: str = "timeline",
-                       inputs: np.ndarray | None = None) -> pl.DataFrame:
+                       inputs: np.ndarray | None = None, context: int | str | None = "model") -> pl.DataFrame:
     """One causal run per usable stretch of `timeline` -> t_ns, segment, t_run_s, targets, *_pred
-    (`inputs`: see run_controller)."""
-    rows, t_run, pred = run_controller(model, timeline, where=where, inputs=inputs)
+    (`inputs`, `context`: see run_controller)."""
+    rows, t_run, pred = run_controller(model, timeline, where=where, inputs=inputs, context=context)
     return controller_frame(timeline, rows, t_run, pred, list(model.meta["targets"]))
 
 

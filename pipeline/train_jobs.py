@@ -242,6 +242,7 @@ def train_controller(windows_dir: str | Path, out: str | Path, *, dataset: str, 
         return result
     _save_trained(out, module, net, config, params, result, device, dataset=dataset, model=name, loss=loss,
                   kind="controller", inputs=ds.inputs, targets=ds.targets, norm=norm,
+                  context_steps=int(ds.meta["timesteps"]),  # run with the window it trained on
                   train_drives=sorted(set(ds.drive)), train_windows=len(train_idx), val_windows=len(val_idx),
                   timing_log=timing_log)
     return result

@@ -97,3 +97,53 @@ def test_controller_refuses_bad_use(tmp_path):
         N2CController(LoadedModel(build("pilotnet"), "pilotnet", {}, META))
     with pytest.raises(ValueError, match="no statistics"):
         run_sequence(LoadedModel(model.module, "conv", {}, {**META, "inputs": ["a", "b"]}), _drive(5))
+
+
+def _reference_bounded(model: LoadedModel, X: np.ndarray, context: int) -> np.ndarray:
+    """The bounded-context rule by brute force: the output at t is the last of one whole run from the zero
+    state over X[s:t+1], s = max(t // h - 1, 0) * h, h = context // 2."""
+    h = context // 2
+    return np.stack([run_sequence(model, X[max(t // h - 1, 0) * h:t + 1], context=None)[-1]
+                     for t in range(len(X))])
+
+
+@pytest.mark.parametrize("name", CONTROLLER_NETS)
+def test_bounded_context_is_the_staggered_rule_in_batch_and_streaming(tmp_path, name):
+    model = _saved(tmp_path, name, {**META, "context_steps": 20})
+    X = _drive(130)
+    want = _reference_bounded(model, X, 20)
+    Y = run_sequence(model, X)  # the model's own context by default
+    np.testing.assert_allclose(Y, want, atol=1e-5, rtol=0)
+    np.testing.assert_allclose(run_sequence(model, np.stack([X, X[::-1]]))[1],
+                               _reference_bounded(model, X[::-1], 20), atol=1e-5, rtol=0)
+    ctrl = N2CController(model)
+    np.testing.assert_allclose(np.array([ctrl.step(*x) for x in X]), want, atol=1e-5, rtol=0)
+    ctrl.reset()
+    np.testing.assert_allclose(ctrl.step(*X[0]), want[0], atol=1e-5, rtol=0)
+
+
+@pytest.mark.parametrize("name", CONTROLLER_NETS)
+def test_bounded_context_forgets_what_came_before_it(tmp_path, name):
+    """An output depends on at most `context` inputs: rewriting everything earlier leaves it alone (with
+    one state over the whole drive, a recurrent net's outputs move)."""
+    model = _saved(tmp_path, name, {**META, "context_steps": 20})
+    X = _drive(200)
+    X2 = X.copy()
+    X2[:100] = _drive(100, seed=9)
+    Y, Y2 = run_sequence(model, X), run_sequence(model, X2)
+    np.testing.assert_allclose(Y2[120:], Y[120:], atol=1e-6, rtol=0)  # 120 - 20 >= 100: beyond reach
+    assert np.abs(Y2[100:110] - Y[100:110]).max() > 1e-3  # within reach, the rewrite is seen
+    whole, whole2 = run_sequence(model, X, context=None), run_sequence(model, X2, context=None)
+    if name == "conv":  # a receptive field of 11 steps: bounded anyway, and equal to the bounded run
+        np.testing.assert_allclose(whole, Y, atol=1e-5, rtol=0)
+    else:
+        assert np.abs(whole2[150:] - whole[150:]).max() > 1e-6
+
+
+def test_a_model_file_without_context_runs_one_state_and_bad_contexts_are_refused(tmp_path):
+    model = _saved(tmp_path, "lstm5")
+    X = _drive(100)
+    np.testing.assert_array_equal(run_sequence(model, X), run_sequence(model, X, context=None))
+    for bad in (1, 2.5, "window", True):
+        with pytest.raises(ValueError, match="context must be an int >= 2"):
+            run_sequence(model, X, context=bad)

@@ -5,6 +5,15 @@ torque out, clipped to their ranges.
 `N2CController.step` runs one time step at a time, carrying the net's recurrent/convolution state between
 calls; its outputs equal run_sequence's over the same inputs. Both standardise inputs with the model's
 norm statistics (pipeline.features.apply_norm) in the input order of `meta["inputs"]`.
+
+Bounded context: a recurrent net trained on windows of T steps from the zero state never saw its state
+after thousands of steps, and carried over a whole drive it drifts (the study run: worse than the mean
+predictor). So both run it with a context of at most `context` steps (by default the model's training
+window, `meta["context_steps"]`): two runs from the zero state, staggered by h = context // 2 steps, each
+restarted every 2h steps; the output at step t comes from the run that started h to 2h - 1 steps before
+(the only run in the first 2h steps). Every output then depends on at most 2h inputs, all within what
+training showed the net; it costs two net steps per step. `context=None` carries one state over the whole
+sequence (the files of models trained before `context_steps` existed run this way).
 """
 
 from __future__ import annotations
@@ -59,18 +68,70 @@ def _check_sequence_net(model: LoadedModel) -> torch.nn.Module:
     return module
 
 
-def run_sequence(model: LoadedModel, X: np.ndarray, *, batch_size: int = 1024) -> np.ndarray:
+Context = int | str | None
+MODEL_CONTEXT = "model"  # the context the model was trained for (meta["context_steps"])
+
+
+def model_context(model: LoadedModel, context: Context = MODEL_CONTEXT) -> int | None:
+    """The context (steps) to run `model` with: `context` itself, or for "model" its training window
+    (`meta["context_steps"]`, None in older files: unbounded). A net without recurrent layers (conv) has
+    its receptive field as its memory, bounded already: None, one run, the same outputs at half the cost."""
+    if context == MODEL_CONTEXT:
+        recurrent = any(isinstance(m, torch.nn.RNNBase) for m in model.module.modules())
+        context = model.meta.get("context_steps") if recurrent else None
+    if context is None:
+        return None
+    if isinstance(context, bool) or not isinstance(context, int) or context < 2:
+        raise ValueError(f"{model.path}: context must be an int >= 2 steps, 'model' or None, got {context!r}")
+    return context
+
+
+def run_sequence(model: LoadedModel, X: np.ndarray, *, batch_size: int = 1024,
+                 context: Context = MODEL_CONTEXT) -> np.ndarray:
     """Predict every time step of X ([T, n_in] or [B, T, n_in], physical units, meta["inputs"] order).
 
-    Each sequence starts from the zero state; outputs ([T, n_out] / [B, T, n_out], float32) are clipped
-    to TARGET_RANGES by meta["targets"] name. Sequences are run `batch_size` at a time.
+    Each sequence starts from the zero state, with a bounded `context` (module docstring; None: one state
+    over the whole sequence); outputs ([T, n_out] / [B, T, n_out], float32) are clipped to TARGET_RANGES
+    by meta["targets"] name. Sequences (or their staggered runs) are run `batch_size` at a time.
     """
+    ctx = model_context(model, context)
+    X = np.asarray(X)
+    T = X.shape[-2] if X.ndim >= 2 else 0
+    if ctx is not None and T > 2 * (ctx // 2):
+        return _run_bounded(model, X, ctx // 2, batch_size)
+    return _run_whole(model, X, batch_size)
+
+
+def staggered_runs(T: int, h: int) -> tuple[np.ndarray, np.ndarray]:
+    """(starts [K], offsets [T]): the bounded-context runs over T steps, each 2h steps from its start, and
+    for every step t the offset of its output in run k = t // h (runs 0 and 1 both start at 0)."""
+    k = np.arange(-(-T // h))
+    starts = np.maximum(k - 1, 0) * h
+    t = np.arange(T)
+    return starts, t - starts[t // h]
+
+
+def _run_bounded(model: LoadedModel, X: np.ndarray, h: int, batch_size: int) -> np.ndarray:
+    """run_sequence with a context of 2h: every staggered run as one batch of windows."""
+    single = X.ndim == 2
+    Xb = X[None] if single else X
+    T = Xb.shape[1]
+    starts, offsets = staggered_runs(T, h)
+    idx = np.minimum(starts[:, None] + np.arange(2 * h)[None, :], T - 1)  # past the end: causal, unused
+    windows = Xb[:, idx]  # [B, K, 2h, n_in]
+    B, K = windows.shape[:2]
+    Y = _run_whole(model, windows.reshape(B * K, 2 * h, -1), batch_size).reshape(B, K, 2 * h, -1)
+    t = np.arange(T)
+    out = Y[:, t // h, offsets]  # [B, T, n_out]
+    return out[0] if single else out
+
+
+def _run_whole(model: LoadedModel, X: np.ndarray, batch_size: int) -> np.ndarray:
     from pipeline.features import apply_norm  # polars comes with it: import only when used
 
     module = _check_sequence_net(model)
     norm = _input_norm(model)
     lo, hi = _target_bounds(model, module.n_out)
-    X = np.asarray(X)
     single = X.ndim == 2
     if single:
         X = X[None]
@@ -93,14 +154,16 @@ class N2CController:
 
     Generic in the inputs: step(*inputs) takes one physical value per name of meta["inputs"] (by default
     speed_mps, steer_rad), positionally or by name; it returns one float per meta["targets"] name. The
-    net's state is carried between calls; reset() starts a new drive (the zero state). Runs on CPU unless
+    net's state is carried between calls, within a bounded `context` (module docstring: by default the
+    model's training window, two staggered states); reset() starts a new drive. Runs on CPU unless
     `device` names another (e.g. "cuda"; a LoadedModel given is moved there). Per step it only fills
     preallocated buffers. A step is a chain
     of tiny tensor ops: run it with one intra-op thread (torch.set_num_threads(1)); more threads only add
     synchronisation (several ms per step on a busy machine).
     """
 
-    def __init__(self, model: LoadedModel | str | Path, device: str | None = None):
+    def __init__(self, model: LoadedModel | str | Path, device: str | None = None,
+                 context: Context = MODEL_CONTEXT):
         from pipeline.features import apply_norm
 
         if not isinstance(model, LoadedModel):
@@ -121,11 +184,15 @@ class N2CController:
         self._x_cpu = torch.zeros((1, 1, n), dtype=torch.float32)
         self._x_np = self._x_cpu.numpy()  # shares memory with _x_cpu
         self._x = self._x_cpu if self.device.type == "cpu" else torch.zeros((1, 1, n), device=self.device)
-        self._state: tuple[torch.Tensor, ...] | None = None
+        ctx = model_context(model, context)
+        self._h = None if ctx is None else ctx // 2
+        self._states: list[tuple[torch.Tensor, ...] | None] = [None, None]
+        self._t = 0
 
     def reset(self) -> None:
         """Forget the carried state: the next step is the first of a new drive."""
-        self._state = None
+        self._states = [None, None]
+        self._t = 0
 
     def step(self, *inputs: float, **named: float) -> tuple[float, ...]:
         """One time step: inputs in meta["inputs"] order (speed_mps, steer_rad by default), physical units.
@@ -152,6 +219,29 @@ class N2CController:
         with torch.inference_mode():
             if self._x is not self._x_cpu:
                 self._x.copy_(self._x_cpu, non_blocking=False)
-            y, self._state = self.module(self._x, self._state)
+            y = self._advance()
             out = y.reshape(-1).tolist()
         return tuple(min(max(v, lo), hi) for v, (lo, hi) in zip(out, self._bounds, strict=True))
+
+    def _advance(self) -> torch.Tensor:
+        """One net step of every live run; the output of the run that answers this step.
+
+        Unbounded: one run. Bounded (h): run k starts at max(k - 1, 0) h (as staggered_runs), so at
+        t = m h (m >= 2) the run that started at (m - 2) h ends and a new one starts in its slot; the
+        answer comes from the run started at (m - 1) h, which is slot (m - 1) % 2, and before 2h steps
+        from the run started at 0 (slot 0; slot 1 then starts at h and answers from 2h on)."""
+        t, h = self._t, self._h
+        self._t += 1
+        if h is None:
+            y, self._states[0] = self.module(self._x, self._states[0])
+            return y
+        m = t // h
+        if t % h == 0 and m >= 1:
+            self._states[m % 2] = None  # the run of this slot starts here
+        answer = 0 if m < 2 else (m - 1) % 2
+        y = None
+        for slot in ((0,) if m < 1 else (0, 1)):
+            y_s, self._states[slot] = self.module(self._x, self._states[slot])
+            if slot == answer:
+                y = y_s
+        return y
