@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import contextlib
 import copy
+import logging
 import os
 import shutil
 import subprocess
@@ -128,9 +129,16 @@ def record_stages(root: Path, names: Sequence[str]) -> None:
         for s in stages:
             s.save()
             s.commit()
-        for _, group in groupby(sorted(stages, key=lambda s: s.dvcfile.path), key=lambda s: s.dvcfile.path):
-            group = list(group)
-            group[0].dvcfile.dump_stages(group, update_pipeline=False)
+        dvc_log = logging.getLogger("dvc")
+        level = dvc_log.level
+        dvc_log.setLevel(logging.WARNING)  # DVC's "Updating lock file" per pass: the fleet log says it
+        try:
+            for _, group in groupby(sorted(stages, key=lambda s: s.dvcfile.path),
+                                    key=lambda s: s.dvcfile.path):
+                group = list(group)
+                group[0].dvcfile.dump_stages(group, update_pipeline=False)
+        finally:
+            dvc_log.setLevel(level)
 
 
 def _clear_outs(outs: Sequence[str]) -> None:

@@ -84,11 +84,14 @@ def test_plan_orders_the_per_drive_stages_by_dependency(fleet_repo):
     assert gens == [[f"decode@d{i}" for i in range(4)], [f"timeline@d{i}" for i in range(4)]]
 
 
-def test_fleet_output_equals_dvc_repro_and_dvc_records_it(fleet_repo, tmp_path):
+def test_fleet_output_equals_dvc_repro_and_dvc_records_it(fleet_repo, tmp_path, capfd):
     ref = tmp_path / "ref"
     subprocess.run(["cp", "-a", str(fleet_repo), str(ref)], check=True)
     subprocess.run([dvc_executable(), "repro", "-q"], cwd=ref, check=True)
+    capfd.readouterr()
     run = _fleet(fleet_repo, "local", 2)
+    said = capfd.readouterr()
+    assert "lock file" not in said.out + said.err  # DVC's own chatter stays out of the fleet's log
     assert [r.ok for r in run.results] == [True] * 8 and not run.skipped
     for sub in ("data/decoded", "data/timeline"):
         assert _tree(fleet_repo, sub) == _tree(ref, sub)

@@ -4,6 +4,7 @@ weights, and a failing worker's error reaches the caller. The windows are tests/
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -94,3 +95,10 @@ def test_a_failing_worker_names_its_error(windows_dir, tmp_path):
 def test_an_unknown_launcher_is_refused(windows_dir, tmp_path):
     with pytest.raises(ValueError, match="train.parallel is 'mpi'; known: torch, ray"):
         _train(windows_dir, tmp_path / "x", "lstm5", 2, parallel="mpi")
+
+
+def test_ray_train_without_ray_names_the_extra(windows_dir, tmp_path, monkeypatch):
+    monkeypatch.setitem(sys.modules, "ray", None)  # as if Ray were not installed
+    with pytest.raises(RuntimeError, match=r"optional extra: pip install -e '\.\[ray\]'"):
+        _train(windows_dir, tmp_path / "noray", "lstm5", 2, parallel="ray")
+    assert not (tmp_path / "noray" / "m.pt").exists()
