@@ -10,6 +10,8 @@ does), since a first full `dvc repro` of 3,000 stages would only time `cp` 3,000
 drives or fewer also time `dvc commit --force` of all of them (with 1,000 drives it ran over 25 minutes
 and was stopped). A command over `--timeout` seconds is stopped and shown as such.
 
+`fleet no-op` is `n2c fleet repro` with nothing to do: its one check pass over every per-drive instance.
+
 `python -m bench.dvc_scale_bench [--drives 20 200 1000] [--drives-in params|vars] [--keep DIR]`
 """
 
@@ -113,6 +115,9 @@ def measure(n: int, keep: Path | None, dvc_commit: bool, timeout: float, drives_
     r = {"drives": n, "stages": n * len(STAGES), "drives_in": drives_in,
          **build_repo(root, n, dvc_commit, drives_in)}
     r["status_noop"] = timed(root, _dvc(), "status", timeout=timeout)
+    fleet = ("from pipeline.fleet import fleet_repro; "
+             f"fleet_repro('.', stages={list(STAGES)!r}, log=lambda m: None)")
+    r["fleet_noop"] = timed(root, sys.executable, "-c", fleet, timeout=timeout)  # n2c fleet's check pass
     r["repro_noop"] = timed(root, _dvc(), "repro", timeout=timeout)
     (root / "raw" / "d0000" / "can.log").write_bytes(os.urandom(4096))
     changed = timed(root, _dvc(), "repro", timeout=timeout)
@@ -120,7 +125,7 @@ def measure(n: int, keep: Path | None, dvc_commit: bool, timeout: float, drives_
     ran = changed["out"].count("Running stage")
     r["repro_one_changed"]["stages_run"] = ran
     r["repro_one_stage"] = timed(root, _dvc(), "repro", "-s", "timeline@d0001", "--force", timeout=timeout)
-    for k in ("status_noop", "repro_noop", "repro_one_changed", "repro_one_stage"):
+    for k in ("status_noop", "fleet_noop", "repro_noop", "repro_one_changed", "repro_one_stage"):
         r[k].pop("out")
     if keep is None:
         shutil.rmtree(tmp, ignore_errors=True)
@@ -140,7 +145,7 @@ def main(argv: list[str] | None = None) -> dict:
     print(f"DVC bookkeeping with N drives x {len(STAGES)} per-drive stages, {N_LIB + 1} library deps "
           f"each (commands are cp), the drive list in {where}")
     print(f"{'drives':>7} {'stages':>7} {'lock, 1 pass':>12} {'dvc commit':>10} {'status':>9} "
-          f"{'repro no-op':>12} {'1 changed':>10} {'-s 1 stage':>10} {'peak':>8}")
+          f"{'fleet no-op':>11} {'repro no-op':>12} {'1 changed':>10} {'-s 1 stage':>10} {'peak':>8}")
     rows = []
 
     def sec(v: dict | float | None, w: int) -> str:
@@ -155,7 +160,8 @@ def main(argv: list[str] | None = None) -> dict:
         rows.append(r)
         peak = max(r[k]["peak_mib"] or 0 for k in ("status_noop", "repro_noop", "repro_one_changed"))
         print(f"{n:7,d} {r['stages']:7,d} {sec(r['record_stages_s'], 12)} {sec(r.get('dvc_commit_s'), 10)} "
-              f"{sec(r['status_noop'], 9)} {sec(r['repro_noop'], 12)} {sec(r['repro_one_changed'], 10)} "
+              f"{sec(r['status_noop'], 9)} {sec(r['fleet_noop'], 11)} {sec(r['repro_noop'], 12)} "
+              f"{sec(r['repro_one_changed'], 10)} "
               f"{sec(r['repro_one_stage'], 10)} {peak:6,d} MiB"
               f"   ({r['repro_one_changed']['stages_run']} stages rerun)", flush=True)
     return {"runs": rows}
