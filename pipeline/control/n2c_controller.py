@@ -180,18 +180,20 @@ class N2CController:
         self._bounds = list(zip(lo.tolist(), hi.tolist(), strict=True))
         self._apply_norm = apply_norm
         n = len(self.inputs)
-        self._raw = np.zeros((1, 1, n), dtype=np.float64)  # physical inputs, normalised in place
-        self._x_cpu = torch.zeros((1, 1, n), dtype=torch.float32)
-        self._x_np = self._x_cpu.numpy()  # shares memory with _x_cpu
-        self._x = self._x_cpu if self.device.type == "cpu" else torch.zeros((1, 1, n), device=self.device)
         ctx = model_context(model, context)
         self._h = None if ctx is None else ctx // 2
-        self._states: list[tuple[torch.Tensor, ...] | None] = [None, None]
+        runs = 1 if ctx is None else 2  # the staggered runs step together, as a batch of two
+        self._raw = np.zeros((1, 1, n), dtype=np.float64)  # physical inputs, normalised in place
+        self._x_cpu = torch.zeros((runs, 1, n), dtype=torch.float32)
+        self._x_np = self._x_cpu.numpy()  # shares memory with _x_cpu (each run gets the same input)
+        self._x = self._x_cpu if self.device.type == "cpu" else torch.zeros((runs, 1, n), device=self.device)
+        self._batch_dims = _state_batch_dims(self.module, n, self.device) if runs == 2 else ()
+        self._state: tuple[torch.Tensor, ...] | None = None
         self._t = 0
 
     def reset(self) -> None:
         """Forget the carried state: the next step is the first of a new drive."""
-        self._states = [None, None]
+        self._state = None
         self._t = 0
 
     def step(self, *inputs: float, **named: float) -> tuple[float, ...]:
@@ -226,22 +228,33 @@ class N2CController:
     def _advance(self) -> torch.Tensor:
         """One net step of every live run; the output of the run that answers this step.
 
-        Unbounded: one run. Bounded (h): run k starts at max(k - 1, 0) h (as staggered_runs), so at
-        t = m h (m >= 2) the run that started at (m - 2) h ends and a new one starts in its slot; the
-        answer comes from the run started at (m - 1) h, which is slot (m - 1) % 2, and before 2h steps
-        from the run started at 0 (slot 0; slot 1 then starts at h and answers from 2h on)."""
+        Unbounded: one run. Bounded (h): run k starts at max(k - 1, 0) h (as staggered_runs); the two
+        runs are rows 0 and 1 of one batch, the run started at j h in row j % 2. At t = m h (m >= 1) row
+        m % 2 restarts from the zero state (before 2h steps it only duplicated row 0); the answer comes
+        from the run started at (m - 1) h, row (m - 1) % 2, and before h steps from row 0."""
         t, h = self._t, self._h
         self._t += 1
         if h is None:
-            y, self._states[0] = self.module(self._x, self._states[0])
+            y, self._state = self.module(self._x, self._state)
             return y
         m = t // h
-        if t % h == 0 and m >= 1:
-            self._states[m % 2] = None  # the run of this slot starts here
-        answer = 0 if m < 2 else (m - 1) % 2
-        y = None
-        for slot in ((0,) if m < 1 else (0, 1)):
-            y_s, self._states[slot] = self.module(self._x, self._states[slot])
-            if slot == answer:
-                y = y_s
-        return y
+        if t % h == 0 and m >= 1 and self._state is not None:
+            for tensor, dim in zip(self._state, self._batch_dims, strict=True):
+                tensor.select(dim, m % 2).zero_()  # the zero state is every net's initial state
+        y, self._state = self.module(self._x, self._state)
+        return y[0 if m < 1 else (m - 1) % 2]
+
+
+def _state_batch_dims(module: torch.nn.Module, n_in: int, device: torch.device) -> tuple[int, ...]:
+    """The batch dimension of each tensor of `module`'s streaming state (they differ: [1, B, units] for
+    an LSTM's (h, c), [B, C, k] for a causal convolution's), found from one step at two batch sizes."""
+    with torch.inference_mode():
+        _, s2 = module(torch.zeros(2, 1, n_in, device=device), None)
+        _, s3 = module(torch.zeros(3, 1, n_in, device=device), None)
+    dims = []
+    for a, b in zip(s2, s3, strict=True):
+        diff = [d for d in range(a.dim()) if a.shape[d] != b.shape[d]]
+        if len(diff) != 1:
+            raise ValueError(f"cannot tell the batch dimension of a state tensor {list(a.shape)}")
+        dims.append(diff[0])
+    return tuple(dims)
