@@ -18,6 +18,7 @@ camera_frames:
   height: 16
 train:
   controller:
+    nets: [lstm5, conv]             # a recurrent and a convolutional net (conv_lstm: unit tests only)
     epochs: 1                       # one epoch of every controller: the stages run, not the learning
     validation: {block_s: 4.0, val_every: 3, gap_windows: 1}
   vision:
