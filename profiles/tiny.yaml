@@ -1,4 +1,4 @@
-# The `tiny` profile: seconds of driving and tiny images, for the end-to-end test (tests/test_e2e_repro.py).
+# The `tiny` profile: seconds of driving and tiny images, for the end-to-end tests (tests/e2e_repo.py).
 # Overrides on top of params.yaml (the smoke profile), so a broken dvc.yaml cannot land.
 simulate:
   kia:
