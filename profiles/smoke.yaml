@@ -23,6 +23,7 @@ camera_frames:
   height: 66
 train:
   controller:
+    nets: [lstm5, conv_lstm, conv]
     epochs: 8
     patience: 4
     validation: {block_s: 20.0, val_every: 5, gap_windows: 1}
