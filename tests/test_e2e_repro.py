@@ -10,17 +10,14 @@ build.
 from __future__ import annotations
 
 import json
-import os
 import shutil
-import subprocess
-import sys
 from pathlib import Path
 
 import polars as pl
 import pytest
 import yaml
 
-from tests.e2e_repo import copy_repo, files, sources_trace, tiny_repo
+from tests.e2e_repo import copy_repo, files, run, sources_trace, tiny_repo
 
 
 @pytest.fixture(scope="module")
@@ -79,10 +76,7 @@ def test_every_model_is_trained_and_predicts_every_test_row(repo):
     got = run_query("SELECT dataset, model, count(*) AS n FROM predictions GROUP BY ALL ORDER BY ALL",
                     root=repo / "data", dataset="predictions")
     assert got.height == 2 * (len(nets) * len(losses) + len(p["train"]["vision"]["nets"]) + 4)
-    env = {**os.environ, "PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}"}
-    proc = subprocess.run([str(Path(sys.executable).parent / "dvc"), "plots", "show", "--json"], cwd=repo,
-                          env=env, capture_output=True, text=True, timeout=300)
-    assert proc.returncode == 0, proc.stderr
+    proc = run(repo, "dvc", "plots", "show", "--json", timeout=300)
     assert "reports/train/kia/lstm5-huber/plots/metrics/val_loss.tsv" in proc.stdout
 
 
@@ -144,10 +138,8 @@ def test_timeline_is_queryable_across_drives(repo):
 
 
 def test_repro_again_is_a_no_op(repo):
-    env = {**os.environ, "PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}"}
-    proc = subprocess.run([str(Path(sys.executable).parent / "dvc"), "status"], cwd=repo, env=env,
-                          capture_output=True, text=True, timeout=120)
-    assert proc.returncode == 0 and "changed" not in proc.stdout, proc.stdout
+    proc = run(repo, "dvc", "status", timeout=120)
+    assert "changed" not in proc.stdout, proc.stdout
 
 
 def test_fleet_on_a_2_worker_ray_cluster_rebuilds_the_per_drive_data_byte_for_byte(repo, tmp_path):
@@ -159,20 +151,15 @@ def test_fleet_on_a_2_worker_ray_cluster_rebuilds_the_per_drive_data_byte_for_by
     layers = ("data/decoded", "data/timeline", "data/frames")
     for sub in layers:
         shutil.rmtree(copy / sub)
-    env = {**os.environ, "PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}"}
-    env.pop("N2C_TRACE_SOURCES", None)
-    proc = subprocess.run([str(Path(sys.executable).parent / "n2c"), "fleet", "repro", "--engine", "ray",
-                           "--workers", "2", "--drives-only"], cwd=copy, env=env, capture_output=True,
-                          text=True, timeout=600)
-    assert proc.returncode == 0, proc.stderr[-3000:]
+    proc = run(copy, "n2c", "fleet", "repro", "--engine", "ray", "--workers", "2", "--drives-only",
+               timeout=600)
     drives = yaml.safe_load((repo / "params.yaml").read_text())["dvc_foreach"]
     n = 3 * len(drives["can_drives"]) + 2 * len(drives["udacity_drives"])
     assert f"fleet: {n} succeeded, 0 failed" in proc.stderr
     for sub in layers:
         assert files(copy, sub) == files(repo, sub), sub
-    status = subprocess.run([str(Path(sys.executable).parent / "dvc"), "status"], cwd=copy, env=env,
-                            capture_output=True, text=True, timeout=120)
-    assert status.returncode == 0 and "changed" not in status.stdout, status.stdout
+    status = run(copy, "dvc", "status", timeout=120)
+    assert "changed" not in status.stdout, status.stdout
 
 
 def test_every_stage_declares_the_source_it_ran(repo):

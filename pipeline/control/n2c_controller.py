@@ -12,8 +12,9 @@ predictor). So both run it with a context of at most `context` steps (by default
 window, `meta["context_steps"]`): two runs from the zero state, staggered by h = context // 2 steps, each
 restarted every 2h steps; the output at step t comes from the run that started h to 2h - 1 steps before
 (the only run in the first 2h steps). Every output then depends on at most 2h inputs, all within what
-training showed the net; it costs two net steps per step. `context=None` carries one state over the whole
-sequence (the files of models trained before `context_steps` existed run this way).
+training showed the net; streaming, the two runs step as one batch of two, and in batch prediction all
+runs are one batch of 2h-step windows. `context=None` carries one state over the whole sequence (the
+files of models trained before `context_steps` existed run this way).
 """
 
 from __future__ import annotations
