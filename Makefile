@@ -6,14 +6,21 @@ STAMP := $(VENV)/.installed
 # stages run `python ...`: make it the venv's
 export PATH := $(CURDIR)/$(BIN):$(PATH)
 
-.PHONY: repro test bench lint clean-venv
+# The application's dependencies: requirements.lock pins every package by version and hash (Python 3.11,
+# Linux x86-64, torch's CPU wheel, the dev, ray and mf4 extras). pyproject.toml keeps ranges for library users.
+LOCK := requirements.lock
+UV_VERSION := 0.13.15
+# torch==2.13.0+cpu is not on PyPI: pip takes it from a local wheel folder ($$PIP_FIND_LINKS) when that holds
+# it, else from PyTorch's CPU index (TORCH_INDEX=... to use a mirror).
+TORCH_INDEX ?= $(if $(wildcard $(PIP_FIND_LINKS)/torch-2.13.0+cpu-*.whl),,https://download.pytorch.org/whl/cpu)
 
-$(STAMP): pyproject.toml
+.PHONY: repro test bench lint lock clean-venv
+
+$(STAMP): $(LOCK) pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV) || python3 -m venv $(VENV)
-	$(BIN)/python -m pip install --quiet --upgrade pip
-	# torch first, by exact version, so pip takes the CPU wheel and never a CUDA build
-	$(BIN)/python -m pip install --quiet torch==2.13.0
-	$(BIN)/python -m pip install --quiet -e '.[dev]'
+	$(BIN)/python -m pip install --quiet --require-hashes --no-deps $(if $(TORCH_INDEX),--extra-index-url $(TORCH_INDEX)) -r $(LOCK)
+	$(BIN)/python -m pip install --quiet --no-deps --no-build-isolation -e .
+	$(BIN)/python -m pip check
 	# byte-compile the editable package as pip does for installed ones (start-up of every n2c command)
 	$(BIN)/python -m compileall -q pipeline stages bench
 	touch $(STAMP)
@@ -32,6 +39,15 @@ test: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/python -m compileall -q pipeline stages bench
 	$(BIN)/python -m bench
+
+# refresh requirements.lock from pyproject.toml's ranges (newest versions the registries serve), then reinstall
+lock:
+	test -x $(BIN)/python || $(PY) -m venv $(VENV) || python3 -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet uv==$(UV_VERSION)
+	$(BIN)/uv pip compile pyproject.toml --extra dev --extra ray --extra mf4 --generate-hashes \
+	  --python-version 3.11 --python-platform x86_64-unknown-linux-gnu --override lock/overrides.txt \
+	  $(if $(TORCH_INDEX),--extra-index-url $(TORCH_INDEX),--find-links $(PIP_FIND_LINKS)) \
+	  --no-emit-index-url --no-emit-find-links --custom-compile-command 'make lock' -o $(LOCK)
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
