@@ -12,9 +12,9 @@ stages:
       - stages/simulate.py
       - stages/_params.py
       - pipeline/__init__.py
-      - pipeline/_startup.py
-      - pipeline/arrow_capsule.py
-      - pipeline/atomic.py
+      - pipeline/core/startup.py
+      - pipeline/core/arrow_capsule.py
+      - pipeline/core/atomic.py
       - pipeline/dataset_config.py
       - pipeline/dbc
       - pipeline/features.py
@@ -42,9 +42,9 @@ stages:
         - stages/decode.py
         - stages/_params.py
         - pipeline/__init__.py
-        - pipeline/_startup.py
-        - pipeline/arrow_capsule.py
-        - pipeline/atomic.py
+        - pipeline/core/startup.py
+        - pipeline/core/arrow_capsule.py
+        - pipeline/core/atomic.py
         - pipeline/dataset.py
         - pipeline/dataset_config.py
         - pipeline/dbc
@@ -69,8 +69,8 @@ stages:
         - stages/timeline.py
         - stages/_params.py
         - pipeline/__init__.py
-        - pipeline/_startup.py
-        - pipeline/atomic.py
+        - pipeline/core/startup.py
+        - pipeline/core/atomic.py
         - pipeline/dataset.py
         - pipeline/dataset_config.py
         - pipeline/features.py
@@ -94,8 +94,8 @@ stages:
         - stages/camera_frames.py
         - stages/_params.py
         - pipeline/__init__.py
-        - pipeline/_startup.py
-        - pipeline/atomic.py
+        - pipeline/core/startup.py
+        - pipeline/core/atomic.py
         - pipeline/dataset.py
         - pipeline/dataset_config.py
         - pipeline/frame_store.py
@@ -115,8 +115,8 @@ stages:
         - stages/udacity_timeline.py
         - stages/_params.py
         - pipeline/__init__.py
-        - pipeline/_startup.py
-        - pipeline/atomic.py
+        - pipeline/core/startup.py
+        - pipeline/core/atomic.py
         - pipeline/dataset.py
         - pipeline/dataset_config.py
         - pipeline/features.py
@@ -145,8 +145,8 @@ stages:
         - stages/udacity_camera_frames.py
         - stages/_params.py
         - pipeline/__init__.py
-        - pipeline/_startup.py
-        - pipeline/atomic.py
+        - pipeline/core/startup.py
+        - pipeline/core/atomic.py
         - pipeline/dataset.py
         - pipeline/dataset_config.py
         - pipeline/features.py
@@ -172,8 +172,8 @@ stages:
         - stages/windows.py
         - stages/_params.py
         - pipeline/__init__.py
-        - pipeline/_startup.py
-        - pipeline/atomic.py
+        - pipeline/core/startup.py
+        - pipeline/core/atomic.py
         - pipeline/dataset.py
         - pipeline/dataset_config.py
         - pipeline/features.py
@@ -195,8 +195,8 @@ stages:
       - stages/quality.py
       - stages/_params.py
       - pipeline/__init__.py
-      - pipeline/_startup.py
-      - pipeline/atomic.py
+      - pipeline/core/startup.py
+      - pipeline/core/atomic.py
       - pipeline/dataset.py
       - pipeline/dataset_config.py
       - pipeline/features.py
@@ -224,8 +224,8 @@ stages:
         - stages/drive_plots.py
         - stages/_params.py
         - pipeline/__init__.py
-        - pipeline/_startup.py
-        - pipeline/atomic.py
+        - pipeline/core/startup.py
+        - pipeline/core/atomic.py
         - pipeline/dataset_config.py
         - pipeline/frame_store.py
         - pipeline/plots.py
@@ -250,8 +250,8 @@ stages:
       - stages/train.py
       - stages/_params.py
       - pipeline/__init__.py
-      - pipeline/_startup.py
-      - pipeline/atomic.py
+      - pipeline/core/startup.py
+      - pipeline/core/atomic.py
       - pipeline/dataset_config.py
       - pipeline/features.py
       - pipeline/models
@@ -299,8 +299,8 @@ stages:
       - stages/train_image.py
       - stages/_params.py
       - pipeline/__init__.py
-      - pipeline/_startup.py
-      - pipeline/atomic.py
+      - pipeline/core/startup.py
+      - pipeline/core/atomic.py
       - pipeline/dataset_config.py
       - pipeline/features.py
       - pipeline/models
@@ -351,8 +351,8 @@ stages:
         - stages/baselines.py
         - stages/_params.py
         - pipeline/__init__.py
-        - pipeline/_startup.py
-        - pipeline/atomic.py
+        - pipeline/core/startup.py
+        - pipeline/core/atomic.py
         - pipeline/dataset_config.py
         - pipeline/features.py
         - pipeline/models
@@ -382,8 +382,8 @@ stages:
         - stages/predict.py
         - stages/_params.py
         - pipeline/__init__.py
-        - pipeline/_startup.py
-        - pipeline/atomic.py
+        - pipeline/core/startup.py
+        - pipeline/core/atomic.py
         - pipeline/dataset_config.py
         - pipeline/features.py
         - pipeline/models
@@ -413,8 +413,8 @@ stages:
         - stages/evaluate.py
         - stages/_params.py
         - pipeline/__init__.py
-        - pipeline/_startup.py
-        - pipeline/atomic.py
+        - pipeline/core/startup.py
+        - pipeline/core/atomic.py
         - pipeline/control
         - pipeline/dataset_config.py
         - pipeline/evaluate.py
@@ -450,8 +450,8 @@ stages:
         - stages/closed_loop.py
         - stages/_params.py
         - pipeline/__init__.py
-        - pipeline/_startup.py
-        - pipeline/atomic.py
+        - pipeline/core/startup.py
+        - pipeline/core/atomic.py
         - pipeline/closed_loop.py
         - pipeline/closed_loop_stage.py
         - pipeline/control
@@ -481,8 +481,8 @@ stages:
       - stages/report.py
       - stages/_params.py
       - pipeline/__init__.py
-      - pipeline/_startup.py
-      - pipeline/atomic.py
+      - pipeline/core/startup.py
+      - pipeline/core/atomic.py
       - pipeline/dataset_config.py
       - pipeline/paper_tables.py
       - pipeline/report_build.py

@@ -48,7 +48,7 @@ def generate(work: Path) -> int:
 
 def run_stages(work: str) -> None:
     """The child process: the decode, timeline and windows stages' functions, timed."""
-    from pipeline._startup import preload_can_without_mf4
+    from pipeline.core.startup import preload_can_without_mf4
 
     preload_can_without_mf4()
     from pipeline.dataset import decode_drive, timeline_drive, windows_dataset

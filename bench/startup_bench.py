@@ -1,7 +1,7 @@
 """Stage start-up: the seconds each DVC stage process spends importing before its first line of work.
 
 Every stage script imports `stages/_params.py` first, which installs n2c's start-up hooks
-(`pipeline._startup.hide_mf4_until_needed`): cantools then comes without python-can, and python-can
+(`pipeline.core.startup.hide_mf4_until_needed`): cantools then comes without python-can, and python-can
 without asammdf (and with it pandas and sympy). Target (issue 13): under half a second per stage.
 
 Each stage runs as itself (`runpy` as `__main__`, its folder first on sys.path, as `python stages/<x>.py`)
@@ -12,7 +12,7 @@ runs is reported, with any of python-can, asammdf, pandas, sympy that got loaded
 Beside it, the floor: the best of `--repeat` fresh interpreters that import only the third-party
 libraries of LIBS the stage had loaded by then (numpy and yaml, for every stage today), i.e. what the
 stage cannot start faster than. polars, pyarrow, OpenCV, scipy and matplotlib are imported where a stage
-first uses them (`pipeline._startup.lazy_import`, function-level imports), so they are not in start-up:
+first uses them (`pipeline.core.startup.lazy_import`, function-level imports), so they are not in start-up:
 a stage that uses them pays for them later, in its work.
 """
 

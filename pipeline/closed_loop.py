@@ -634,13 +634,13 @@ def plot_paths(results: Mapping[str, ClosedLoopResult], route: Route,
                path_png: str | os.PathLike[str]) -> Path:
     """The driven paths over the human's reference (top; lane edges where the route has a road) and each
     run's cross-track error along the route (bottom); failures marked with an x where they happened.
-    Written atomically (pipeline.atomic.write_atomic)."""
+    Written atomically (pipeline.core.atomic.write_atomic)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from pipeline.atomic import write_atomic
+    from pipeline.core.atomic import write_atomic
 
     fig, (ax_p, ax_e) = plt.subplots(2, 1, figsize=(10.0, 7.5), gridspec_kw={"height_ratios": [2, 1]})
     ax_p.plot(route.x_m, route.y_m, color="0.6", lw=4.0, alpha=0.6, label="human (reference)", zorder=1)

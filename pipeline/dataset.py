@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from pipeline._startup import lazy_import
+from pipeline.core.startup import lazy_import
 from pipeline.vehicles import Vehicle
 
 pl = lazy_import("polars")  # on first use: a stage process imports this module before its work
@@ -27,7 +27,7 @@ CAN_QUALITY = "can_quality.json"  # the CAN section of the data-quality report, 
 
 def write_json(obj: Any, path: Path) -> None:
     """Write JSON atomically (temp file, then rename), keys in insertion order, floats as written."""
-    from pipeline.atomic import write_text_atomic
+    from pipeline.core.atomic import write_text_atomic
 
     write_text_atomic(json.dumps(obj, indent=2, default=_json_default) + "\n", path)
 

@@ -134,7 +134,7 @@ def _check_drive_source(path: Path, spec) -> None:
 
 def _copy_in(src: Path, dst: Path, log_name: str | None, link: bool) -> None:
     """Copy (or hard-link) a drive into dst, atomically: a temp directory beside it, then one rename."""
-    from pipeline.atomic import replace_dir_atomic
+    from pipeline.core.atomic import replace_dir_atomic
 
     def copy(a, b):  # hard links where asked and the file system allows, else a copy
         if link:

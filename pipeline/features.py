@@ -33,7 +33,7 @@ from typing import Any
 
 import numpy as np
 
-from pipeline._startup import lazy_import
+from pipeline.core.startup import lazy_import
 from pipeline.vehicles import VEHICLE_SPEED_CHANNEL, WHEEL_CHANNELS
 
 pl = lazy_import("polars")  # on first use: a stage process imports this module before its work
@@ -226,7 +226,7 @@ def invert_norm(values: np.ndarray, norm: Mapping[str, Any], part: str = "target
 
 def save_norm_json(norm: Mapping[str, Any], path: str | Path) -> Path:
     """Write normalisation statistics as JSON atomically (stable, byte-identical for equal input)."""
-    from pipeline.atomic import write_text_atomic
+    from pipeline.core.atomic import write_text_atomic
 
     _check_norm(norm, str(path))
     return write_text_atomic(json.dumps(norm, indent=2) + "\n", path)

@@ -22,8 +22,8 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline._startup import lazy_import
-from pipeline.atomic import move_into_place, temp_path, write_atomic
+from pipeline.core.atomic import move_into_place, temp_path, write_atomic
+from pipeline.core.startup import lazy_import
 
 pl = lazy_import("polars")  # on first use: a stage process imports this module before its work
 pq = lazy_import("pyarrow.parquet")

@@ -7,7 +7,7 @@ from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
     from pipeline.dbc.load import BusDbcs
-from pipeline._startup import lazy_import
+from pipeline.core.startup import lazy_import
 
 pl = lazy_import("polars")  # on first use: a stage process imports this module before its work
 

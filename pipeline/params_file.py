@@ -39,7 +39,7 @@ def dumps_roundtrip(doc: Any) -> str:
 
 def save_roundtrip(doc: Any, path: str | Path) -> None:
     """Write the document atomically (temp file beside it, then rename), comments and layout kept."""
-    from pipeline.atomic import write_text_atomic
+    from pipeline.core.atomic import write_text_atomic
 
     write_text_atomic(dumps_roundtrip(doc), Path(path))
 

@@ -130,7 +130,7 @@ def file_sha256(path: str | Path) -> str:
 
 def write_predictions(df: pl.DataFrame, path: str | Path, meta: Mapping[str, Any]) -> Path:
     """Write one predictions file atomically, with its provenance in the schema metadata."""
-    from pipeline.atomic import write_table_atomic
+    from pipeline.core.atomic import write_table_atomic
 
     table = df.to_arrow()
     table = table.replace_schema_metadata({PREDICTIONS_META_KEY: json.dumps(dict(meta), sort_keys=True)})

@@ -285,7 +285,7 @@ def apply_profile(params_path: str | Path, profile_path: str | Path) -> dict[str
     """Rewrite params_path in place (atomically, comments kept) as the smoke defaults merged with the profile;
     returns the new params as plain data. The profile params.yaml held before is undone first, from
     smoke.yaml beside `profile_path`, so profiles never stack."""
-    from pipeline.atomic import write_text_atomic
+    from pipeline.core.atomic import write_text_atomic
     from pipeline.params_file import dumps_roundtrip
 
     params_path, profile_path = Path(params_path), Path(profile_path)

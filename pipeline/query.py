@@ -28,8 +28,8 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, Literal
 
-from pipeline._startup import lazy_import
-from pipeline.atomic import write_atomic
+from pipeline.core.atomic import write_atomic
+from pipeline.core.startup import lazy_import
 
 pl = lazy_import("polars")  # on first use: decoding a candump log to Parquet needs no polars
 

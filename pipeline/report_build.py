@@ -13,7 +13,7 @@ from typing import Any
 
 import polars as pl
 
-from pipeline.atomic import replace_dir_atomic
+from pipeline.core.atomic import replace_dir_atomic
 from pipeline.paper_tables import build_tables
 
 README_HEADER = """# n2c results

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import polars as pl
 
-from pipeline.atomic import write_atomic
+from pipeline.core.atomic import write_atomic
 from pipeline.paper_tables import NETS, PAIRS, PID_PAIRS
 
 OUTPUTS = ("throttle", "brake", "torque")

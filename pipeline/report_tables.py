@@ -313,7 +313,7 @@ def write_reports_readme(specs: Iterable[TableSpec], metrics_dir: str | Path, pl
     """Write reports/README.md (atomically): `header`, every spec's table rendered from
     `<metrics_dir>/<name>.json` ("not computed yet" where that file is missing), metrics files no spec
     covers, and every PNG under plots_dir embedded with a link relative to the README."""
-    from pipeline.atomic import write_text_atomic
+    from pipeline.core.atomic import write_text_atomic
 
     metrics_dir, plots_dir, out_path = Path(metrics_dir), Path(plots_dir), Path(out_path)
     base = out_path.parent

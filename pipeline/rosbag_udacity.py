@@ -43,8 +43,8 @@ from typing import Any
 
 import numpy as np
 
-from pipeline._startup import lazy_import
-from pipeline.atomic import replace_dir_atomic
+from pipeline.core.atomic import replace_dir_atomic
+from pipeline.core.startup import lazy_import
 from pipeline.udacity import (
     NS_PER_S,
     UDACITY_COLUMNS,

@@ -35,8 +35,8 @@ from typing import Any
 
 import numpy as np
 
-from pipeline._startup import lazy_import
-from pipeline.atomic import replace_dir_atomic
+from pipeline.core.atomic import replace_dir_atomic
+from pipeline.core.startup import lazy_import
 from pipeline.rosbag_udacity import CAMERA_DIRS, DEFAULT_CAMERA_TOPICS, DEFAULT_TOPICS, RAW_JPEG_QUALITY
 from pipeline.udacity import NS_PER_S, UdacityFormatError, decode_jpeg_bytes, read_udacity_csv
 

@@ -26,7 +26,7 @@ from typing import Any
 
 import torch
 
-from pipeline.atomic import write_atomic
+from pipeline.core.atomic import write_atomic
 from pipeline.train_parallel import Shard
 
 CHECKPOINT_FORMAT = "n2c-checkpoint"

@@ -259,7 +259,7 @@ def _save_trained(out: str | Path, module: torch.nn.Module, net: str, config: Ma
                  "n_parameters": models.count_parameters(module), "device": str(device)})
     path = models.save(out, module.cpu(), name=net, config=config, meta=meta)
     if timing_log is not None:
-        from pipeline.atomic import write_text_atomic
+        from pipeline.core.atomic import write_text_atomic
 
         log = {"model": str(out), "train_time_s": round(result.train_time_s, 3),
                "epochs_run": result.epochs_run, "resumed_from": result.resumed_from, "device": str(device)}

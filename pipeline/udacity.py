@@ -52,7 +52,7 @@ from typing import Any, Literal
 
 import numpy as np
 
-from pipeline._startup import lazy_import
+from pipeline.core.startup import lazy_import
 from pipeline.frame_store import ShardIndex, write_frame_shards
 from pipeline.timeline import TimelineReport, build_timeline
 from pipeline.udacity_format import CAMERA_FRAME_IDS as CAMERA_FRAME_IDS

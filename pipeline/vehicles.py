@@ -25,7 +25,7 @@ from typing import TYPE_CHECKING, Any, TypeVar
 import numpy as np
 import yaml
 
-from pipeline._startup import lazy_import
+from pipeline.core.startup import lazy_import
 
 if TYPE_CHECKING:  # cantools (with python-can, asammdf, pandas) is loaded only where a DBC is parsed
     import cantools

@@ -25,8 +25,8 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline._startup import lazy_import
-from pipeline.atomic import move_into_place, temp_path, write_atomic
+from pipeline.core.atomic import move_into_place, temp_path, write_atomic
+from pipeline.core.startup import lazy_import
 from pipeline.frame_store import (
     FrameShards,
     ShardIndex,

@@ -31,8 +31,8 @@ from typing import Any
 import numpy as np
 
 from pipeline import features
-from pipeline._startup import lazy_import
-from pipeline.atomic import move_into_place, temp_path
+from pipeline.core.atomic import move_into_place, temp_path
+from pipeline.core.startup import lazy_import
 from pipeline.features import DEFAULT_INPUTS, DEFAULT_TARGETS
 from pipeline.timeline import encode_metadata, parquet_metadata, run_lengths
 

@@ -25,7 +25,7 @@ os.environ.setdefault("NPY_DISABLE_CPU_FEATURES", "X86_V4 AVX512_ICL AVX512_SPR 
 # sympy) only for an MF4 file, and the garbage collector is tuned for a batch process. Called after those
 # imports, the hook could change nothing: ~1 s more of imports per stage process. It imports nothing heavy.
 # tests/test_startup_stage.py checks it in real stage processes; `python -m bench.startup_bench` times them.
-from pipeline._startup import hide_mf4_until_needed  # noqa: E402
+from pipeline.core.startup import hide_mf4_until_needed  # noqa: E402
 
 hide_mf4_until_needed()
 

@@ -6,8 +6,8 @@ import sys
 import yaml
 from _params import ROOT, dataset
 
-from pipeline._startup import lazy_import
-from pipeline.atomic import replace_dir_atomic
+from pipeline.core.atomic import replace_dir_atomic
+from pipeline.core.startup import lazy_import
 from pipeline.plots import plot_drive, save_frame_png
 from pipeline.video import read_video
 

@@ -7,7 +7,7 @@ import sys
 
 from _params import ROOT, dataset, params
 
-from pipeline.atomic import write_text_atomic
+from pipeline.core.atomic import write_text_atomic
 from pipeline.evaluate import evaluate_dataset
 from pipeline.windows import split_by_drive
 

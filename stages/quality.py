@@ -8,8 +8,8 @@ import sys
 
 from _params import ROOT, params
 
-from pipeline._startup import lazy_import
-from pipeline.atomic import replace_dir_atomic
+from pipeline.core.atomic import replace_dir_atomic
+from pipeline.core.startup import lazy_import
 from pipeline.dataset import CAN_QUALITY
 from pipeline.dataset_config import dataset_specs
 from pipeline.quality import drive_quality, timeline_quality, video_quality

@@ -1,6 +1,6 @@
 """Datasets as params entries (pipeline.dataset_config), `n2c dataset` / `n2c drive` (pipeline.dataset_edit,
 pipeline/cli/dataset.py), and the atomic directory swap the report stages rely on
-(pipeline.atomic.replace_dir_atomic)."""
+(pipeline.core.atomic.replace_dir_atomic)."""
 
 from __future__ import annotations
 
@@ -9,8 +9,8 @@ from pathlib import Path
 import pytest
 import yaml
 
-from pipeline.atomic import replace_dir_atomic
 from pipeline.cli import main
+from pipeline.core.atomic import replace_dir_atomic
 from pipeline.dataset_config import DatasetError, check_in_step, dataset_spec, derive_foreach
 
 ROOT = Path(__file__).resolve().parents[1]

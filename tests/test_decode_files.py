@@ -135,7 +135,7 @@ def _files(out: Path) -> dict[str, tuple[pl.DataFrame, dict, dict]]:
     got = {}
     for p in sorted(out.iterdir()):
         assert p.suffix == ".parquet" and not p.name.startswith("."), p  # no temporary files left
-        assert p.stat().st_mode & 0o777 == 0o644, oct(p.stat().st_mode)  # readable, like pipeline.atomic's
+        assert p.stat().st_mode & 0o777 == 0o644, oct(p.stat().st_mode)  # readable, like core.atomic's
         schema = pq.read_schema(p)
         fields = {f.name: dict(f.metadata or {}) for f in schema}
         got[p.name] = (pl.read_parquet(p), dict(schema.metadata), fields)
@@ -341,7 +341,7 @@ def test_process_start_up_defers_python_can_pandas_and_asammdf():
 
     code = """
 import gc, sys
-from pipeline._startup import polars_from_numpy, preload_can_without_mf4
+from pipeline.core.startup import polars_from_numpy, preload_can_without_mf4
 preload_can_without_mf4()
 assert "cantools" in sys.modules and "can" not in sys.modules
 import numpy as np

@@ -22,7 +22,7 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 STAGES = sorted(p for p in (ROOT / "stages").glob("*.py") if not p.name.startswith("_"))
 KEPT_OUT = ("can", "asammdf", "pandas", "sympy", "cantools.tester")
-# imported on first use (pipeline._startup.lazy_import, function-level imports), never at a data stage's start
+# imported on first use (pipeline.core.startup.lazy_import, function-level imports), never at a stage start
 LAZY_LIBS = ("polars", "pyarrow", "cv2", "scipy", "matplotlib")
 DATA_STAGES = ("camera_frames", "decode", "drive_plots", "quality", "simulate", "timeline",
                "udacity_camera_frames", "udacity_timeline", "windows")
@@ -46,7 +46,7 @@ def test_stage_process_starts_without_python_can_asammdf_pandas(script, tmp_path
     assert run.returncode == 1 and any(f"n2c stage {script.stem}" in e and str(absent) in e
                                        for e in errors), errors
     imported = _imported(run.stderr)
-    assert "pipeline._startup" in imported and "yaml" in imported
+    assert "pipeline.core.startup" in imported and "yaml" in imported
     assert not [m for m in KEPT_OUT if m in imported], (
         f"{script.name} imported {[m for m in KEPT_OUT if m in imported]}")
     if script.stem in DATA_STAGES:
@@ -94,9 +94,9 @@ def test_the_hook_is_called_once_in_params_and_by_no_stage():
 
 
 def test_arrow_helpers_moved_out_of_startup():
-    """pipeline.arrow_capsule holds the Arrow -> polars helpers; their old names in _startup still resolve."""
-    import pipeline._startup as startup
-    from pipeline import arrow_capsule
+    """pipeline.core.arrow_capsule holds the Arrow -> polars helpers; their old startup names resolve."""
+    import pipeline.core.startup as startup
+    from pipeline.core import arrow_capsule
 
     for name in ("arrow_from_numpy", "polars_from_arrow", "polars_from_arrow_table", "polars_from_numpy"):
         assert name not in vars(startup)

@@ -294,7 +294,7 @@ def test_damage_mid_stream_shows_as_a_gap_at_the_right_place(frames, tmp_path):
 
 def test_video_re_exports_the_frame_store_and_leaves_no_temp_files(frames, tmp_path):
     """The frame store moved to pipeline.frame_store; pipeline.video still offers it. Writes through
-    pipeline.atomic leave only the final files, readable by everyone (mode 644)."""
+    pipeline.core.atomic leave only the final files, readable by everyone (mode 644)."""
     import pipeline.frame_store as store
 
     for name in store.__all__:

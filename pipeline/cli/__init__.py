@@ -102,9 +102,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the `n2c` console script."""
-    from pipeline._startup import hide_mf4_until_needed
+    from pipeline.core.startup import hide_mf4_until_needed
 
-    hide_mf4_until_needed()  # MF4 support is restored on demand (pipeline._startup.mf4_module)
+    hide_mf4_until_needed()  # MF4 support is restored on demand (pipeline.core.startup.mf4_module)
     parser = build_parser()
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):

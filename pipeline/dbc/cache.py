@@ -132,7 +132,7 @@ def store(key: str, entry: CachedDbc) -> bool:
     if root is None:
         return False
     try:
-        from pipeline.atomic import write_bytes_atomic
+        from pipeline.core.atomic import write_bytes_atomic
 
         write_bytes_atomic(pickle.dumps(entry, protocol=pickle.HIGHEST_PROTOCOL), root / f"{key}.pickle")
     except OSError:

@@ -33,7 +33,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
 
-from pipeline._startup import arrow_from_numpy, lazy_import, polars_from_arrow_table
+from pipeline.core.startup import arrow_from_numpy, lazy_import, polars_from_arrow_table
 from pipeline.dbc.load import EXT_FLAG, BusDbcs, DbcMessage, LoadedDbc, MessageLookup, as_bus_dbcs
 from pipeline.dbc.plan import (
     DECIMAL_DIGITS,

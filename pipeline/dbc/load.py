@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from pipeline._startup import lazy_import
+from pipeline.core.startup import lazy_import
 from pipeline.dbc import cache
 from pipeline.dbc.dialects import Normalised, normalise_dbc
 from pipeline.dbc.errors import DbcError

@@ -28,8 +28,8 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
-from pipeline._startup import lazy_import
-from pipeline.atomic import move_into_place, temp_path, write_atomic
+from pipeline.core.atomic import move_into_place, temp_path, write_atomic
+from pipeline.core.startup import lazy_import
 from pipeline.dbc.decode import DecodeResult, DecodeTotals, MessageCounts, MessageTable, MessageTotal
 from pipeline.dbc.plan import MessagePlan
 
@@ -273,7 +273,7 @@ def _resort_by_time(src: Path, dst: Path, options: dict[str, Any]) -> None:
     """Rewrite a message file stable-sorted by t_ns (needs that one message's table in memory)."""
     import numpy as np
 
-    from pipeline._startup import arrow_from_numpy
+    from pipeline.core.startup import arrow_from_numpy
 
     table = pq.read_table(src)
     order = np.argsort(table.column("t_ns").to_numpy(), kind="stable")

@@ -48,7 +48,7 @@ from typing import Any, BinaryIO
 import numpy as np
 import pyarrow as pa
 
-from pipeline._startup import lazy_import, polars_from_arrow, polars_from_numpy
+from pipeline.core.startup import lazy_import, polars_from_arrow, polars_from_numpy
 from pipeline.frames.candump_common import (
     _DROPCOUNT_RE,
     _NS,

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pipeline._startup import lazy_import
+from pipeline.core.startup import lazy_import
 from pipeline.frames.schema import FrameReadError, ParseReport
 
 pl = lazy_import("polars")  # on first use: decoding a candump log to Parquet needs no polars

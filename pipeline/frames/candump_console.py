@@ -13,7 +13,7 @@ from zoneinfo import ZoneInfo, ZoneInfoNotFoundError
 
 import numpy as np
 
-from pipeline._startup import lazy_import
+from pipeline.core.startup import lazy_import
 from pipeline.frames.candump_common import (
     _DROPCOUNT_RE,
     _MAX_SEC,

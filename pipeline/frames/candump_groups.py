@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 import pyarrow as pa
 
-from pipeline._startup import lazy_import
+from pipeline.core.startup import lazy_import
 from pipeline.frames.candump_fast import _U64, _Parsed
 
 pl = lazy_import("polars")  # on first use: decoding a candump log to Parquet needs no polars

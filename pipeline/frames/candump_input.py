@@ -18,7 +18,7 @@ from typing import BinaryIO
 import numpy as np
 import pyarrow as pa
 
-from pipeline._startup import lazy_import, polars_from_arrow, polars_from_numpy
+from pipeline.core.startup import lazy_import, polars_from_arrow, polars_from_numpy
 from pipeline.frames.candump_common import _example
 from pipeline.frames.common import InputState, Source, open_input
 from pipeline.frames.schema import ParseReport

@@ -28,7 +28,7 @@ from pathlib import Path
 from typing import BinaryIO
 from zoneinfo import ZoneInfo, ZoneInfoNotFoundError
 
-from pipeline._startup import lazy_import
+from pipeline.core.startup import lazy_import
 from pipeline.frames.schema import FrameReadError, ParseReport, conform, frames_schema
 
 pl = lazy_import("polars")  # on first use: decoding a candump log to Parquet needs no polars

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from pipeline._startup import lazy_import
+from pipeline.core.startup import lazy_import
 from pipeline.frames.common import fail_if_nothing_parsed, finish_frames, load_source
 from pipeline.frames.schema import MAX_BAD_SHOWN, FrameReadError, ParseReport
 

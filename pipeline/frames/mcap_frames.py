@@ -32,7 +32,7 @@ from mcap.writer import CompressionType, Writer
 from mcap_ros2.decoder import DecoderFactory
 
 from pipeline import __version__
-from pipeline.atomic import write_atomic
+from pipeline.core.atomic import write_atomic
 from pipeline.frames.common import columns_table, fail_if_nothing_parsed, finish_frames, load_source
 from pipeline.frames.schema import FrameReadError, ParseReport, conform
 

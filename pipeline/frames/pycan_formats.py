@@ -473,7 +473,7 @@ def read_mf4(
         raise FrameReadError(
             f"{label}: reading MF4 needs the asammdf package: pip install 'n2c[mf4]'"
         ) from None
-    from pipeline._startup import mf4_module
+    from pipeline.core.startup import mf4_module
 
     reader = _open_binary(
         mf4_module().MF4Reader, raw_bytes, label, b"MDF ", "MDF file (no 'MDF' identification block)"

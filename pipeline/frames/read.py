@@ -14,7 +14,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from pipeline._startup import lazy_import
+from pipeline.core.startup import lazy_import
 from pipeline.frames.common import read_head, sort_by_time
 from pipeline.frames.schema import FrameReadError, ParseReport, conform
 

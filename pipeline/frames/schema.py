@@ -15,7 +15,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from pipeline._startup import lazy_import
+from pipeline.core.startup import lazy_import
 
 pl = lazy_import("polars")  # on first use: decoding a candump log to Parquet needs no polars
 

@@ -18,7 +18,7 @@ from typing import Any
 import torch
 from torch import nn
 
-from pipeline.atomic import write_atomic
+from pipeline.core.atomic import write_atomic
 from pipeline.models import baselines
 from pipeline.models.conv import ConvNet
 from pipeline.models.conv_lstm import ConvLSTM

@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from pipeline._startup import lazy_import
+from pipeline.core.startup import lazy_import
 from pipeline.frames.schema import ParseReport
 from pipeline.inspect import frame_stats
 from pipeline.quality.common import MAX_LISTED, jsonable

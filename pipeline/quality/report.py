@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from pipeline.atomic import write_atomic
+from pipeline.core.atomic import write_atomic
 from pipeline.quality.common import MAX_LISTED, jsonable
 
 MAX_UNKNOWN_SHOWN = 20  # unknown IDs drawn in the plot / rows in summary.md (the JSON keeps all)

@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from pipeline._startup import lazy_import
+from pipeline.core.startup import lazy_import
 from pipeline.quality.common import MAX_LISTED, jsonable
 
 pl = lazy_import("polars")  # on first use: a stage process imports this module before its work

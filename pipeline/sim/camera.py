@@ -25,7 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pipeline._startup import lazy_import
+from pipeline.core.startup import lazy_import
 
 cv2 = lazy_import("cv2")  # on first use (drawing): importing the camera model needs no OpenCV
 

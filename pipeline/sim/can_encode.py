@@ -25,8 +25,8 @@ from typing import Any
 
 import numpy as np
 
-from pipeline._startup import lazy_import
-from pipeline.atomic import write_atomic
+from pipeline.core.atomic import write_atomic
+from pipeline.core.startup import lazy_import
 from pipeline.dbc.rules import (
     BUS_ATTRIBUTE,
     CHECKSUMS,

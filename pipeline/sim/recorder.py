@@ -22,8 +22,8 @@ import numpy as np
 import yaml
 
 from pipeline import __version__
-from pipeline._startup import lazy_import
-from pipeline.atomic import replace_dir_atomic, write_bytes_atomic
+from pipeline.core.atomic import replace_dir_atomic, write_bytes_atomic
+from pipeline.core.startup import lazy_import
 from pipeline.dbc.rules import message_roles
 from pipeline.sim.camera import CameraParams, Lighting
 from pipeline.sim.can_encode import (

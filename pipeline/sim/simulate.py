@@ -30,7 +30,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pipeline._startup import lazy_import
+from pipeline.core.startup import lazy_import
 from pipeline.sim.driver import Driver, DriverStyle, gauss_markov_noise, speed_profile
 from pipeline.sim.road import Road, RoadTracker, wrap_angle
 from pipeline.sim.vehicle import SimVehicle, VehicleParams, wheel_speeds

@@ -42,8 +42,8 @@ from typing import Any
 
 import numpy as np
 
-from pipeline._startup import lazy_import
-from pipeline.atomic import replace_dir_atomic
+from pipeline.core.atomic import replace_dir_atomic
+from pipeline.core.startup import lazy_import
 from pipeline.sim.camera import CameraParams, Lighting, RoadScene
 from pipeline.sim.driver import gauss_markov_noise
 from pipeline.sim.simulate import SimResult

@@ -9,7 +9,7 @@ BLF/ASC/TRC/MF4 file pays for neither (`preload_can_without_mf4()` does that and
 It also tunes CPython's garbage collector for a batch process (`tune_gc_for_batch`). Library users who
 import `pipeline` are not affected.
 
-The Arrow -> polars helpers that lived here are in `pipeline.arrow_capsule` (still importable from this
+The Arrow -> polars helpers that lived here are in `pipeline.core.arrow_capsule` (still importable from this
 module by their old names, loaded on first use).
 
 `lazy_import("polars")` is a module object that imports polars on first attribute access (the
@@ -176,9 +176,9 @@ _MOVED_TO_ARROW_CAPSULE = frozenset({"arrow_from_numpy", "polars_from_arrow", "p
 
 
 def __getattr__(name: str) -> Any:
-    """Arrow helpers' old home: `from pipeline._startup import polars_from_arrow` still works (PEP 562)."""
+    """Arrow helpers' old home: `from pipeline.core.startup import polars_from_arrow` works (PEP 562)."""
     if name in _MOVED_TO_ARROW_CAPSULE:
-        from pipeline import arrow_capsule
+        from pipeline.core import arrow_capsule
 
         return getattr(arrow_capsule, name)
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -11,7 +11,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import TypeVar
 
-from pipeline._startup import lazy_import
+from pipeline.core.startup import lazy_import
 
 pa = lazy_import("pyarrow")
 pq = lazy_import("pyarrow.parquet")  # on first use: `n2c --help` (whose parser imports this) needs no pyarrow
