@@ -5,7 +5,7 @@ The repo it builds has n2c's per-drive shape (decode -> timeline, and camera fra
 per drive each, every instance depending on 15 library files, a library folder, its drive's raw folder
 and a params key), but the commands are `cp`, so what is timed is DVC's bookkeeping, not n2c's work:
 add the per-drive work (README, Performance) to get a fleet's wall time. The outputs are made once with
-a shell loop and recorded in dvc.lock in one pass (`pipeline.fleet.record_stages`, what `n2c fleet`
+a shell loop and recorded in dvc.lock in one pass (`pipeline.scale.fleet.record_stages`, what `n2c fleet`
 does), since a first full `dvc repro` of 3,000 stages would only time `cp` 3,000 times; `--dvc-commit-max`
 drives or fewer also time `dvc commit --force` of all of them (with 1,000 drives it ran over 25 minutes
 and was stopped). A command over `--timeout` seconds is stopped and shown as such.
@@ -28,7 +28,7 @@ from pathlib import Path
 
 import yaml
 
-from pipeline.fleet import dvc_executable as _dvc
+from pipeline.scale.fleet import dvc_executable as _dvc
 
 N_LIB = 15  # per-drive stages in dvc.yaml list ~15 library files each
 STAGES = {  # name: (input of the drive, output root)
@@ -76,7 +76,7 @@ def build_repo(root: Path, n: int, dvc_commit: bool, drives_in: str = "params") 
     for src, out in STAGES.values():  # the outputs, as the commands would make them
         for d in drives:
             shutil.copytree(root / src.format(d=d), root / out.format(d=d))
-    from pipeline.fleet import record_stages
+    from pipeline.scale.fleet import record_stages
 
     out = {}
     names = [f"{s}@{d}" for s in STAGES for d in drives]
@@ -115,7 +115,7 @@ def measure(n: int, keep: Path | None, dvc_commit: bool, timeout: float, drives_
     r = {"drives": n, "stages": n * len(STAGES), "drives_in": drives_in,
          **build_repo(root, n, dvc_commit, drives_in)}
     r["status_noop"] = timed(root, _dvc(), "status", timeout=timeout)
-    fleet = ("from pipeline.fleet import fleet_repro; "
+    fleet = ("from pipeline.scale.fleet import fleet_repro; "
              f"fleet_repro('.', stages={list(STAGES)!r}, log=lambda m: None)")
     r["fleet_noop"] = timed(root, sys.executable, "-c", fleet, timeout=timeout)  # n2c fleet's check pass
     r["repro_noop"] = timed(root, _dvc(), "repro", timeout=timeout)

@@ -82,7 +82,7 @@ def _tree_rss(pid: int) -> int:
 def timed_run(repo: Path, engine: str, workers: int) -> tuple[float, int, str]:
     """Wall seconds, peak resident bytes of the process tree, stderr of one `n2c fleet repro` (or, for
     engine "dvc", of `dvc repro` of the per-drive stages)."""
-    from pipeline.fleet import PER_DRIVE_STAGES
+    from pipeline.scale.fleet import PER_DRIVE_STAGES
 
     cmd = ([_exe("dvc"), "repro", *PER_DRIVE_STAGES] if engine == "dvc" else  # the peer: DVC itself, serial
            [_exe("n2c"), "fleet", "repro", "--engine", engine, "--workers", str(workers), "--drives-only"])

@@ -189,7 +189,7 @@ def drive_add(params: Path, dataset: str, paths: list[Path], *, name: str | None
             print(f"{dataset}/{drive}: {'linked' if link else 'copied'} {p} -> {dst}/",
                   file=out or sys.stderr)
         if dvc:
-            from pipeline.fleet import dvc_executable
+            from pipeline.scale.fleet import dvc_executable
 
             proc = subprocess.run([dvc_executable(), "add", "--quiet", *map(str, added)], capture_output=True,
                                   text=True)

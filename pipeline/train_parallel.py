@@ -125,7 +125,7 @@ def _run_torchrun(job: Path, workers: int) -> None:
 
 
 def _run_ray_train(job: Path, workers: int, cuda: bool, address: str | None) -> None:
-    from pipeline.engine import ray_session
+    from pipeline.scale.engine import ray_session
 
     with ray_session(workers, address, log_to_driver=True):
         from ray.train import RunConfig, ScalingConfig

@@ -12,8 +12,8 @@ from pathlib import Path
 import pytest
 import yaml
 
-from pipeline import engine as eng
-from pipeline.fleet import dvc_executable, fleet_repro, plan
+from pipeline.scale import engine as eng
+from pipeline.scale.fleet import dvc_executable, fleet_repro, plan
 
 DECODE = """import sys, pathlib
 raw = pathlib.Path('raw', sys.argv[1], 'can.log').read_text()

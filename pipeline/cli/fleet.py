@@ -1,5 +1,5 @@
 """`n2c fleet repro`: the per-drive DVC stages that are out of date, in parallel on an engine (local
-processes or a Ray cluster), recorded in dvc.lock, then `dvc repro` for the rest (pipeline.fleet)."""
+processes or a Ray cluster), recorded in dvc.lock, then `dvc repro` for the rest (pipeline.scale.fleet)."""
 
 from __future__ import annotations
 
@@ -53,7 +53,7 @@ def _engine_params(root: Path) -> dict:
 
 
 def cmd_plan(args: argparse.Namespace) -> int:
-    from pipeline.fleet import PER_DRIVE_STAGES, plan
+    from pipeline.scale.fleet import PER_DRIVE_STAGES, plan
 
     stages = _engine_params(args.root).get("stages") or PER_DRIVE_STAGES
     upstream, gens = plan(args.root, stages)
@@ -64,8 +64,8 @@ def cmd_plan(args: argparse.Namespace) -> int:
 
 
 def cmd_repro(args: argparse.Namespace) -> int:
-    from pipeline.engine import ENGINES
-    from pipeline.fleet import PER_DRIVE_STAGES, fleet_repro
+    from pipeline.scale.engine import ENGINES
+    from pipeline.scale.fleet import PER_DRIVE_STAGES, fleet_repro
 
     p = _engine_params(args.root)
     engine = args.engine or p.get("kind", "local")
@@ -91,6 +91,6 @@ def cmd_repro(args: argparse.Namespace) -> int:
         return EXIT_FAILED
     if args.drives_only:
         return EXIT_OK
-    from pipeline.fleet import dvc_executable
+    from pipeline.scale.fleet import dvc_executable
 
     return subprocess.run([dvc_executable(), "repro"], cwd=args.root).returncode

@@ -1,5 +1,5 @@
 """`n2c fleet repro`: the per-drive DVC stages (decode, timeline, camera frames, ...) that DVC finds out of
-date, run in parallel on an engine (`pipeline.engine`: local processes or Ray), each recorded in dvc.lock
+date, run in parallel on an engine (`scale.engine`: local processes or Ray), each recorded in dvc.lock
 as `dvc repro` would record it, then `dvc repro` for the rest of the graph.
 
 DVC stays the source of truth: it says which stage instances are stale (`Stage.changed`), the engine runs
@@ -22,7 +22,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from pipeline import engine as eng
+from pipeline.scale import engine as eng
 
 PER_DRIVE_STAGES = ("decode", "timeline", "camera_frames", "udacity_timeline", "udacity_camera_frames")
 
