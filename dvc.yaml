@@ -25,7 +25,7 @@ stages:
       - pipeline/timeline.py
       - pipeline/udacity.py
       - pipeline/udacity_format.py
-      - pipeline/vehicles.py
+      - pipeline/vehicle/signal_map.py
       - pipeline/video.py
       - ${simulate.kia_vehicle}
       - ${simulate.udacity_vehicle}
@@ -52,7 +52,7 @@ stages:
         - pipeline/frames
         - pipeline/inspect.py
         - pipeline/quality
-        - pipeline/vehicles.py
+        - pipeline/vehicle/signal_map.py
         - ${item.vehicle}
         - ${item.raw}
       params:
@@ -76,7 +76,7 @@ stages:
         - pipeline/features.py
         - pipeline/frame_store.py
         - pipeline/timeline.py
-        - pipeline/vehicles.py
+        - pipeline/vehicle/signal_map.py
         - ${item.vehicle}
         - ${item.raw}
         - data/decoded/${item.dataset}/drive=${item.drive}
@@ -99,7 +99,7 @@ stages:
         - pipeline/dataset.py
         - pipeline/dataset_config.py
         - pipeline/frame_store.py
-        - pipeline/vehicles.py
+        - pipeline/vehicle/signal_map.py
         - pipeline/video.py
         - ${item.raw}
       params:
@@ -125,7 +125,7 @@ stages:
         - pipeline/timeline.py
         - pipeline/udacity.py
         - pipeline/udacity_format.py
-        - pipeline/vehicles.py
+        - pipeline/vehicle/signal_map.py
         - ${item.vehicle}
         - ${item.raw}
       params:
@@ -155,7 +155,7 @@ stages:
         - pipeline/timeline.py
         - pipeline/udacity.py
         - pipeline/udacity_format.py
-        - pipeline/vehicles.py
+        - pipeline/vehicle/signal_map.py
         - ${item.raw}
       params:
         - camera_frames
@@ -178,7 +178,7 @@ stages:
         - pipeline/dataset_config.py
         - pipeline/features.py
         - pipeline/timeline.py
-        - pipeline/vehicles.py
+        - pipeline/vehicle/signal_map.py
         - pipeline/windows.py
         - data/timeline/${key}
       params:
@@ -205,7 +205,7 @@ stages:
       - pipeline/inspect.py
       - pipeline/quality
       - pipeline/timeline.py
-      - pipeline/vehicles.py
+      - pipeline/vehicle/signal_map.py
       - data/decoded
       - data/timeline
       - data/frames
@@ -256,7 +256,7 @@ stages:
       - pipeline/features.py
       - pipeline/models
       - pipeline/timeline.py
-      - pipeline/vehicles.py
+      - pipeline/vehicle/signal_map.py
       - pipeline/windows.py
       - pipeline/sequence_batches.py
       - pipeline/splits.py
@@ -305,7 +305,7 @@ stages:
       - pipeline/features.py
       - pipeline/models
       - pipeline/timeline.py
-      - pipeline/vehicles.py
+      - pipeline/vehicle/signal_map.py
       - pipeline/windows.py
       - pipeline/frame_store.py
       - pipeline/image_data.py
@@ -357,7 +357,7 @@ stages:
         - pipeline/features.py
         - pipeline/models
         - pipeline/timeline.py
-        - pipeline/vehicles.py
+        - pipeline/vehicle/signal_map.py
         - pipeline/windows.py
         - pipeline/frame_store.py
         - pipeline/image_data.py
@@ -388,7 +388,7 @@ stages:
         - pipeline/features.py
         - pipeline/models
         - pipeline/timeline.py
-        - pipeline/vehicles.py
+        - pipeline/vehicle/signal_map.py
         - pipeline/windows.py
         - pipeline/control
         - pipeline/frame_store.py
@@ -426,7 +426,7 @@ stages:
         - pipeline/predict.py
         - pipeline/splits.py
         - pipeline/timeline.py
-        - pipeline/vehicles.py
+        - pipeline/vehicle/signal_map.py
         - pipeline/windows.py
         - models/${key}
         - data/predictions/${key}
@@ -460,7 +460,7 @@ stages:
         - pipeline/models
         - pipeline/sim
         - pipeline/timeline.py
-        - pipeline/vehicles.py
+        - pipeline/vehicle/signal_map.py
         - pipeline/windows.py
         - models/${item}
         - data/timeline/${item}

@@ -26,7 +26,7 @@ def generate(work: Path) -> int:
     from pipeline.sim.road import generate_road
     from pipeline.sim.simulate import simulate_drive
     from pipeline.sim.vehicle import VehicleParams
-    from pipeline.vehicles import load_vehicle
+    from pipeline.vehicle.signal_map import load_vehicle
 
     vehicle = load_vehicle(ROOT / "dbc/kia_soul_ev/vehicle.yaml")
     rec = RecordingParams()
@@ -52,7 +52,7 @@ def run_stages(work: str) -> None:
 
     preload_can_without_mf4()
     from pipeline.dataset import decode_drive, timeline_drive, windows_dataset
-    from pipeline.vehicles import load_vehicle
+    from pipeline.vehicle.signal_map import load_vehicle
 
     w = Path(work)
     vehicle = load_vehicle(ROOT / "dbc/kia_soul_ev/vehicle.yaml")

@@ -39,7 +39,7 @@ def generate(work: Path, gb: float) -> dict:
     from pipeline.sim.simulate import simulate_drive
     from pipeline.sim.udacity_export import write_udacity_drive
     from pipeline.sim.vehicle import VehicleParams
-    from pipeline.vehicles import load_vehicle
+    from pipeline.vehicle.signal_map import load_vehicle
 
     frames = max(20, round(gb * 1e9 / RAW_FRAME_BYTES))
     duration = frames / CAMERA_HZ

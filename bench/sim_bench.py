@@ -25,7 +25,7 @@ def main(duration_s: float = 300.0) -> dict:
     from pipeline.sim.road import generate_road
     from pipeline.sim.simulate import simulate_drive
     from pipeline.sim.vehicle import VehicleParams
-    from pipeline.vehicles import load_vehicle
+    from pipeline.vehicle.signal_map import load_vehicle
 
     vehicle = load_vehicle(ROOT / "dbc/kia_soul_ev/vehicle.yaml")
     rec = RecordingParams()

@@ -53,7 +53,7 @@ def child(args) -> dict:
     import torch  # noqa: F401  (imported before timing: load_windows imports it lazily)
 
     from pipeline import features, timeline, windows
-    from pipeline.vehicles import load_vehicle
+    from pipeline.vehicle.signal_map import load_vehicle
 
     veh = load_vehicle(YAML)
     chans = dict(veh.channels)

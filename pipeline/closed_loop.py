@@ -84,7 +84,7 @@ class ActuatorScale:
     @classmethod
     def from_vehicle_map(cls, vehicle_map: str | os.PathLike[str] = DEFAULT_VEHICLE_MAP) -> ActuatorScale:
         """From a vehicle map folder or file (its throttle, brake and steering_torque channels)."""
-        from pipeline.vehicles import load_vehicle
+        from pipeline.vehicle.signal_map import load_vehicle
 
         ch = load_vehicle(vehicle_map).channels
         return cls(ch["throttle"], ch["brake"], ch["steering_torque"])
@@ -226,7 +226,7 @@ def reference_route(sim_drive_dir: str | os.PathLike[str], *, dt_s: float = 0.02
     meta = yaml.safe_load((d / "meta.yaml").read_text(encoding="utf-8"))
     vmap = (Path(vehicle_map) if vehicle_map is not None
             else ROOT / "dbc" / str(meta.get("vehicle", "kia_soul_ev")))
-    from pipeline.vehicles import load_vehicle
+    from pipeline.vehicle.signal_map import load_vehicle
 
     veh_map = load_vehicle(vmap)
     params = VehicleParams.from_dict(veh_map.constants, ignore_unknown=True)

@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from pipeline.core.startup import lazy_import
-from pipeline.vehicles import Vehicle
+from pipeline.vehicle.signal_map import Vehicle
 
 pl = lazy_import("polars")  # on first use: a stage process imports this module before its work
 

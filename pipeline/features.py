@@ -14,7 +14,7 @@ Features of the timeline (all on the uniform grid, NaN where unknown):
   brake       brake pressure in [0,1]      (normalise: unit over `range`)
   torque      steering column torque in [-1,1] (normalise: symmetric, 0 stays 0)
 Every channel is clipped to its `range` first (Channel.clip); the number of clipped (non-null) values
-is counted. Normalisation is Channel.normalise of pipeline.vehicles (unit: [lo,hi] -> [0,1];
+is counted. Normalisation is Channel.normalise of pipeline.vehicle.signal_map (unit: [lo,hi] -> [0,1];
 symmetric: x / max(|lo|,|hi|)); a map whose range/mode cannot land in the contract range is refused.
 
 Normalisation statistics: mean and population std (ddof=0) per input feature and per target over
@@ -34,7 +34,7 @@ from typing import Any
 import numpy as np
 
 from pipeline.core.startup import lazy_import
-from pipeline.vehicles import VEHICLE_SPEED_CHANNEL, WHEEL_CHANNELS
+from pipeline.vehicle.signal_map import VEHICLE_SPEED_CHANNEL, WHEEL_CHANNELS
 
 pl = lazy_import("polars")  # on first use: a stage process imports this module before its work
 

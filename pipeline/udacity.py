@@ -64,7 +64,7 @@ pl = lazy_import("polars")
 
 # --------------------------------------------------------------------------------------------- format
 
-# the export's layout lives in pipeline.udacity_format (shared with pipeline.vehicles); re-exported here
+# the export's layout lives in pipeline.udacity_format (shared with vehicle.signal_map); re-exported here
 
 NAVSAT_STATUS_NO_FIX = -1  # sensor_msgs/NavSatStatus: -1 no fix, 0 fix, 1 SBAS, 2 GBAS
 NS_PER_S = 1_000_000_000

@@ -6,7 +6,7 @@ import sys
 from _params import ROOT, drive
 
 from pipeline.dataset import can_quality_drive, decode_drive
-from pipeline.vehicles import load_vehicle
+from pipeline.vehicle.signal_map import load_vehicle
 
 dataset, name = sys.argv[1], sys.argv[2]
 spec = drive(dataset, name)

@@ -8,7 +8,7 @@ from _params import ROOT, params
 
 from pipeline.dataset_config import SIM_ROOT
 from pipeline.sim.recorder import DriveSpec, RecordingParams, simulate_and_record, simulate_udacity
-from pipeline.vehicles import load_vehicle, vehicle_map_path
+from pipeline.vehicle.signal_map import load_vehicle, vehicle_map_path
 
 
 def main() -> None:

@@ -7,7 +7,7 @@ import sys
 from _params import ROOT, drive, params
 
 from pipeline.dataset import timeline_drive
-from pipeline.vehicles import load_vehicle
+from pipeline.vehicle.signal_map import load_vehicle
 
 dataset, name = sys.argv[1], sys.argv[2]
 spec, t = drive(dataset, name), params()["timeline"]

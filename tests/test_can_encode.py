@@ -413,7 +413,7 @@ def test_writer_is_deterministic_and_chunking_invisible(db, tmp_path, monkeypatc
 
 def test_si_round_trip_through_vehicle_map(db):
     """Simulator path: SI channel values -> Channel.from_si -> encode -> cantools decode -> Channel.to_si."""
-    from pipeline.vehicles import load_vehicle
+    from pipeline.vehicle.signal_map import load_vehicle
 
     veh = load_vehicle(ROOT / "dbc" / "kia_soul_ev" / "vehicle.yaml")
     rng = np.random.default_rng(9)

@@ -32,7 +32,7 @@ from pipeline.control.pid import PIDGains
 from pipeline.sim.road import generate_road
 from pipeline.sim.simulate import simulate_drive
 from pipeline.sim.vehicle import VehicleParams
-from pipeline.vehicles import load_vehicle
+from pipeline.vehicle.signal_map import load_vehicle
 
 ROOT = Path(__file__).resolve().parents[1]
 KIA_TEST = ROOT / "data/sim/kia/test_01"

@@ -12,7 +12,7 @@ import pytest
 from pipeline.dataset import decode_drive, timeline_drive
 from pipeline.frames.read import read_frames
 from pipeline.sim.recorder import DriveSpec, RecordingParams, simulate_and_record
-from pipeline.vehicles import load_vehicle
+from pipeline.vehicle.signal_map import load_vehicle
 from pipeline.video import extract_frames
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -292,7 +292,7 @@ BO_ 291 M: 8 A
 
 
 def test_stale_from_vehicle():
-    from pipeline.vehicles import load_vehicle
+    from pipeline.vehicle.signal_map import load_vehicle
 
     stale = stale_s_from_vehicle(load_vehicle(ROOT / "dbc" / "kia_soul_ev" / "vehicle.yaml"))
     assert (
@@ -379,7 +379,7 @@ def test_timeline_section_from_report_dict():
 def test_timeline_spans_exact_and_reconstructed_agree():
     """A real build_timeline run: segment spans from the table equal those rebuilt from the report's gaps."""
     from pipeline.timeline import build_timeline
-    from pipeline.vehicles import load_vehicle
+    from pipeline.vehicle.signal_map import load_vehicle
 
     vehicle = load_vehicle(ROOT / "dbc" / "kia_soul_ev" / "vehicle.yaml")
     t = T0 + np.arange(0, 1000, dtype=np.int64) * 10 * MS  # 10 s at 100 Hz

@@ -139,7 +139,7 @@ def export(one_bag, tmp_path_factory) -> tuple[Path, dict]:
 
 @pytest.fixture(scope="module")
 def vehicle():
-    from pipeline.vehicles import load_vehicle
+    from pipeline.vehicle.signal_map import load_vehicle
 
     return load_vehicle(REPO / "dbc" / "lincoln_mkz" / "vehicle.yaml")
 

@@ -30,7 +30,7 @@ STREAMS = ("steering.csv", "throttle.csv", "brake.csv", "gear.csv", "imu.csv", "
 
 @pytest.fixture(scope="module")
 def vehicle():
-    from pipeline.vehicles import load_vehicle
+    from pipeline.vehicle.signal_map import load_vehicle
 
     return load_vehicle(REPO / "dbc" / "lincoln_mkz" / "vehicle.yaml")
 

@@ -19,7 +19,7 @@ import yaml
 from pipeline.dataset import decode_drive, timeline_drive, windows_dataset
 from pipeline.frames.read import read_frames
 from pipeline.sim.recorder import CanOutage, DriveSpec, RecordingParams, simulate_and_record, simulate_udacity
-from pipeline.vehicles import load_vehicle
+from pipeline.vehicle.signal_map import load_vehicle
 
 ROOT = Path(__file__).resolve().parents[1]
 VEHICLE = load_vehicle(ROOT / "dbc/kia_soul_ev")

@@ -21,7 +21,7 @@ from pipeline.dbc import decode_frames
 from pipeline.frames.read import read_frames
 from pipeline.inspect import frame_stats
 from pipeline.sim.recorder import DriveSpec, RecordingParams, simulate_and_record
-from pipeline.vehicles import load_vehicle
+from pipeline.vehicle.signal_map import load_vehicle
 from pipeline.video import read_frame_index, read_video
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -63,7 +63,7 @@ def test_a_stage_process_that_parses_a_dbc_still_loads_no_python_can(tmp_path):
     """A stage process (stages/_params.py first, as every stage starts) that then parses a DBC with cantools,
     as decode@ does on a DBC-cache miss: the hook keeps python-can, asammdf, pandas and sympy out."""
     code = ("import sys; sys.path.insert(0, 'stages'); import _params; "
-            "from pipeline.vehicles import load_vehicle; "
+            "from pipeline.vehicle.signal_map import load_vehicle; "
             "load_vehicle('dbc/kia_soul_ev').databases()")
     env = {**os.environ, "N2C_CACHE_DIR": ""}  # the cache off: cantools must parse the file
     run = subprocess.run([sys.executable, "-X", "importtime", "-c", code], cwd=ROOT, env=env,

@@ -27,7 +27,7 @@ from pipeline.sim.udacity_export import (
 )
 from pipeline.sim.vehicle import VehicleParams
 from pipeline.udacity import py2_float_str
-from pipeline.vehicles import load_vehicle
+from pipeline.vehicle.signal_map import load_vehicle
 
 REPO = Path(__file__).resolve().parents[1]
 FIXTURE = Path(__file__).resolve().parents[2] / "shared" / "fixtures" / "udacity" / "steering.csv"

@@ -42,7 +42,7 @@ from pipeline.udacity import (
     udacity_frames,
     udacity_timeline,
 )
-from pipeline.vehicles import load_vehicle
+from pipeline.vehicle.signal_map import load_vehicle
 from pipeline.video import open_frame_shards
 
 REPO = Path(__file__).resolve().parents[1]

@@ -17,7 +17,7 @@ import cantools
 import pytest
 
 from pipeline.cli import main
-from pipeline.vehicles import check_vehicle, load_vehicle
+from pipeline.vehicle.signal_map import check_vehicle, load_vehicle
 
 ROOT = Path(__file__).resolve().parents[1]
 KIA_DIR = ROOT / "dbc" / "kia_soul_ev"

@@ -1,4 +1,4 @@
-"""Vehicle map (dbc/kia_soul_ev/vehicle.yaml + pipeline/vehicles.py): load, check, convert, normalise.
+"""Vehicle map (dbc/kia_soul_ev/vehicle.yaml + vehicle/signal_map.py): load, check, convert, normalise.
 
 Truth is independent of the code under test: cantools encodes/decodes the frames, conversions are checked
 against analytic values (36 km/h = 10 m/s, 90 deg = pi/2 rad, 1 bar = 1e5 Pa), and every check_vehicle
@@ -18,7 +18,7 @@ import pytest
 import yaml
 
 from pipeline.cli.vehicle import vehicle_check
-from pipeline.vehicles import (
+from pipeline.vehicle.signal_map import (
     CANONICAL_CHANNELS,
     CORE_CHANNELS,
     VehicleMapError,

@@ -1,6 +1,6 @@
 """`n2c vehicle check`: a vehicle folder's signal map (vehicle.yaml) against its DBC(s) or export format.
 
-The check itself is library (pipeline.vehicles: load_vehicle, check_vehicle, format_check_report); this
+The check itself is library (vehicle.signal_map: load_vehicle, check_vehicle, format_check_report); this
 prints its report on stdout and exits 0 when the map is valid, 2 when it has problems.
 """
 
@@ -31,7 +31,7 @@ def add_subparser(sub, add) -> None:
 
 def vehicle_check(path: str | Path) -> int:
     """Load and check a vehicle map, print the report; return 0 when valid, 2 when there are problems."""
-    from pipeline.vehicles import VehicleMapError, check_vehicle, format_check_report, load_vehicle
+    from pipeline.vehicle.signal_map import VehicleMapError, check_vehicle, format_check_report, load_vehicle
 
     try:
         vehicle = load_vehicle(path)

@@ -30,7 +30,7 @@ class VehicleGeometry:
 
     @classmethod
     def from_vehicle(cls, vehicle: Any) -> VehicleGeometry:
-        """From a pipeline.vehicles.Vehicle (its `constants`); lock from max_steering_wheel_angle_rad / ratio
+        """From a vehicle.signal_map.Vehicle (its `constants`); lock from max_steering_wheel_angle_rad / ratio
         where max_road_wheel_angle_rad is absent, lag defaulting to 0.1 s."""
         c = vehicle.constants
         ratio = float(c["steering_ratio"])
@@ -43,8 +43,8 @@ class VehicleGeometry:
 
     @classmethod
     def load(cls, vehicle_map: str = "dbc/kia_soul_ev") -> VehicleGeometry:
-        """From a vehicle map folder or file (pipeline.vehicles.load_vehicle)."""
-        from pipeline.vehicles import load_vehicle
+        """From a vehicle map folder or file (pipeline.vehicle.signal_map.load_vehicle)."""
+        from pipeline.vehicle.signal_map import load_vehicle
 
         return cls.from_vehicle(load_vehicle(vehicle_map))
 

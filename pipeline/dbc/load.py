@@ -1,7 +1,7 @@
 """Load DBC files with cantools (strict first, lenient on failure) and map CAN buses to their DBCs.
 
 This is the one DBC loading policy of n2c: `n2c decode`, `n2c inspect`, the vehicle maps
-(pipeline.vehicles), `n2c dbc check|show` and the dataset stages all load DBCs with `load_dbc`.
+(pipeline.vehicle.signal_map), `n2c dbc check|show` and the dataset stages all load DBCs with `load_dbc`.
 
 Real-world DBCs are often imperfect (overlapping signals, signals past the DLC, duplicate ids). We try
 ``strict=True`` first; if cantools rejects the file we reload it with ``strict=False`` and keep the strict
