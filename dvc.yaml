@@ -48,9 +48,9 @@ stages:
         - pipeline/dataset.py
         - pipeline/dataset_config.py
         - pipeline/dbc
-        - pipeline/decode_files.py
+        - pipeline/ingest/decode_files.py
         - pipeline/frames
-        - pipeline/inspect.py
+        - pipeline/ingest/inspect.py
         - pipeline/quality
         - pipeline/vehicle/signal_map.py
         - ${item.vehicle}
@@ -202,7 +202,7 @@ stages:
       - pipeline/features.py
       - pipeline/frames/__init__.py
       - pipeline/frames/schema.py
-      - pipeline/inspect.py
+      - pipeline/ingest/inspect.py
       - pipeline/quality
       - pipeline/timeline.py
       - pipeline/vehicle/signal_map.py

@@ -51,7 +51,7 @@ def vehicle_dbcs(vehicle: Vehicle):
 
 def decode_drive(raw_dir: Path, vehicle: Vehicle, out_dir: Path, *, log_name: str = "can.log") -> dict:
     """Decode `raw_dir/can.log` by the vehicle's DBCs to `out_dir/<MESSAGE>.parquet` + decode_report.json."""
-    from pipeline.decode_files import decode_files
+    from pipeline.ingest.decode_files import decode_files
 
     log = Path(raw_dir) / log_name
     if not log.exists():

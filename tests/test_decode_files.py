@@ -23,8 +23,8 @@ from cantools.database.can import Database, Message, Signal
 from cantools.database.conversion import BaseConversion
 
 from pipeline.dbc import decode_frames, load_dbcs, summary_dict, write_messages
-from pipeline.decode_files import decode_files, read_inputs
 from pipeline.frames import candump
+from pipeline.ingest.decode_files import decode_files, read_inputs
 
 T0 = 1_700_000_000.0
 JUNK = ["this is not a frame", "(1700000000.000001) can0 12G#00", "(1700000000.000001) can0 123#0"]

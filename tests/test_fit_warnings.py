@@ -20,9 +20,9 @@ from cantools.database.can import Database, Message, Signal
 
 from pipeline.cli import main
 from pipeline.dbc import BusDbcs, LoadedDbc, load_dbcs
-from pipeline.decode_files import FrameCounts, decode_files, fit_warnings, read_inputs
 from pipeline.frames import candump
-from pipeline.inspect import dbc_fit_warnings
+from pipeline.ingest.decode_files import FrameCounts, decode_files, fit_warnings, read_inputs
+from pipeline.ingest.inspect import dbc_fit_warnings
 
 KIA = "dbc/kia_soul_ev/kia_soul_ev.dbc"
 T0 = 1_700_000_000.0

@@ -19,7 +19,7 @@ import pytest
 from pipeline.dataset import decode_drive, timeline_drive
 from pipeline.dbc import decode_frames
 from pipeline.frames.read import read_frames
-from pipeline.inspect import frame_stats
+from pipeline.ingest.inspect import frame_stats
 from pipeline.sim.recorder import DriveSpec, RecordingParams, simulate_and_record
 from pipeline.vehicle.signal_map import load_vehicle
 from pipeline.video import read_frame_index, read_video

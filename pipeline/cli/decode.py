@@ -43,7 +43,7 @@ def add_subparser(sub, add) -> None:
 
 
 def cmd_decode(args: argparse.Namespace) -> int:
-    from pipeline.decode_files import decode_files
+    from pipeline.ingest.decode_files import decode_files
 
     paths = check_inputs(args.inputs)
     big = sum(p.stat().st_size for p in paths) > 64 * 2**20

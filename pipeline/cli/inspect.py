@@ -33,13 +33,13 @@ def add_subparser(sub, add) -> None:
 
 
 def cmd_inspect(args: argparse.Namespace) -> int:
-    from pipeline.inspect import format_stats, frame_stats
+    from pipeline.ingest.inspect import format_stats, frame_stats
 
     names = None
     if args.dbc:
         dbcs = load_dbcs(args.dbc)
         names = dbcs.names_for
-    from pipeline.decode_files import read_inputs
+    from pipeline.ingest.decode_files import read_inputs
 
     try:
         frames, reports = read_inputs(check_inputs([args.input]), fmt=args.format, period_s=args.period,
@@ -61,7 +61,7 @@ def cmd_inspect(args: argparse.Namespace) -> int:
         f"{span:.3f} s; remote {rep.remote}, error frames {rep.error_frames}, bad lines {rep.bad}"
     )
     if args.dbc:  # where the DBCs and the log do not fit, below the table
-        from pipeline.inspect import dbc_fit_warnings
+        from pipeline.ingest.inspect import dbc_fit_warnings
 
         for w in dbc_fit_warnings(frames, dbcs, source=args.input):
             print(f"warning: {w}")

@@ -31,7 +31,7 @@ import numpy as np
 
 from pipeline.core.startup import lazy_import
 from pipeline.frames.schema import ParseReport
-from pipeline.inspect import frame_stats
+from pipeline.ingest.inspect import frame_stats
 from pipeline.quality.common import MAX_LISTED, jsonable
 
 pl = lazy_import("polars")  # on first use: a stage process imports this module before its work

@@ -68,8 +68,8 @@ def format_stats(stats: pl.DataFrame) -> str:
 
 
 def dbc_fit_warnings(frames: pl.DataFrame, dbcs: BusDbcs, *, source: str, j1939: bool = False) -> list[str]:
-    """Where the DBCs and a frames table do not fit: `pipeline.decode_files.fit_warnings` over its counts."""
-    from pipeline.decode_files import FrameCounts, fit_warnings
+    """Where the DBCs and a frames table do not fit: `ingest.decode_files.fit_warnings` over its counts."""
+    from pipeline.ingest.decode_files import FrameCounts, fit_warnings
 
     counts = FrameCounts()
     counts.add_frames(frames)
