@@ -18,7 +18,7 @@ stages:
       - pipeline/dataset_config.py
       - pipeline/dbc
       - pipeline/features.py
-      - pipeline/frame_store.py
+      - pipeline/video/frame_store.py
       - pipeline/frames/__init__.py
       - pipeline/frames/schema.py
       - pipeline/sim
@@ -26,7 +26,7 @@ stages:
       - pipeline/udacity.py
       - pipeline/udacity_format.py
       - pipeline/vehicle/signal_map.py
-      - pipeline/video.py
+      - pipeline/video/codec.py
       - ${simulate.kia_vehicle}
       - ${simulate.udacity_vehicle}
     params:
@@ -74,7 +74,7 @@ stages:
         - pipeline/dataset.py
         - pipeline/dataset_config.py
         - pipeline/features.py
-        - pipeline/frame_store.py
+        - pipeline/video/frame_store.py
         - pipeline/timeline.py
         - pipeline/vehicle/signal_map.py
         - ${item.vehicle}
@@ -98,9 +98,9 @@ stages:
         - pipeline/core/atomic.py
         - pipeline/dataset.py
         - pipeline/dataset_config.py
-        - pipeline/frame_store.py
+        - pipeline/video/frame_store.py
         - pipeline/vehicle/signal_map.py
-        - pipeline/video.py
+        - pipeline/video/codec.py
         - ${item.raw}
       params:
         - camera_frames
@@ -120,7 +120,7 @@ stages:
         - pipeline/dataset.py
         - pipeline/dataset_config.py
         - pipeline/features.py
-        - pipeline/frame_store.py
+        - pipeline/video/frame_store.py
         - pipeline/rosbag_udacity.py
         - pipeline/timeline.py
         - pipeline/udacity.py
@@ -150,7 +150,7 @@ stages:
         - pipeline/dataset.py
         - pipeline/dataset_config.py
         - pipeline/features.py
-        - pipeline/frame_store.py
+        - pipeline/video/frame_store.py
         - pipeline/rosbag_udacity.py
         - pipeline/timeline.py
         - pipeline/udacity.py
@@ -227,9 +227,9 @@ stages:
         - pipeline/core/startup.py
         - pipeline/core/atomic.py
         - pipeline/dataset_config.py
-        - pipeline/frame_store.py
+        - pipeline/video/frame_store.py
         - pipeline/plots.py
-        - pipeline/video.py
+        - pipeline/video/codec.py
         - ${item.raw}
         - data/timeline/${key}
       params:
@@ -307,7 +307,7 @@ stages:
       - pipeline/timeline.py
       - pipeline/vehicle/signal_map.py
       - pipeline/windows.py
-      - pipeline/frame_store.py
+      - pipeline/video/frame_store.py
       - pipeline/image_data.py
       - pipeline/splits.py
       - pipeline/train.py
@@ -359,7 +359,7 @@ stages:
         - pipeline/timeline.py
         - pipeline/vehicle/signal_map.py
         - pipeline/windows.py
-        - pipeline/frame_store.py
+        - pipeline/video/frame_store.py
         - pipeline/image_data.py
         - pipeline/splits.py
         - pipeline/train.py
@@ -391,7 +391,7 @@ stages:
         - pipeline/vehicle/signal_map.py
         - pipeline/windows.py
         - pipeline/control
-        - pipeline/frame_store.py
+        - pipeline/video/frame_store.py
         - pipeline/image_data.py
         - pipeline/predict.py
         - pipeline/splits.py
@@ -419,7 +419,7 @@ stages:
         - pipeline/dataset_config.py
         - pipeline/evaluate.py
         - pipeline/features.py
-        - pipeline/frame_store.py
+        - pipeline/video/frame_store.py
         - pipeline/image_data.py
         - pipeline/metrics.py
         - pipeline/models

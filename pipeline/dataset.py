@@ -125,8 +125,8 @@ def read_pose(gnss_csv: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.nd
 def timeline_drive(decoded_dir: Path, raw_dir: Path, vehicle: Vehicle, out_dir: Path, *, rate_hz: float,
                    frame_tol_s: float, pose_stale_s: float, drive: str) -> dict:
     """Decoded messages + camera frame times + GNSS -> out_dir/part.parquet on a uniform clock (+ report)."""
-    from pipeline.frame_store import read_frame_index
     from pipeline.timeline import build_timeline, write_timeline
+    from pipeline.video.frame_store import read_frame_index
 
     channels, missing = read_channels(decoded_dir, vehicle)
     required_missing = [n for n in missing if vehicle.channels[n].required]

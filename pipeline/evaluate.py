@@ -129,9 +129,9 @@ def evaluate_dataset(
     written here under out_root/{noise,unified}/<model>/.../drive=<d>/part.parquet.
 
     `pairs(model_or_None, timeline, drive) -> {pair: DataFrame}` adds the path-tracker pairs (None: none)."""
-    from pipeline.frame_store import open_frame_shards
     from pipeline.models import load
     from pipeline.predict import controller_frame, predict_image, run_controller
+    from pipeline.video.frame_store import open_frame_shards
 
     metrics: dict[str, float] = {}
     drives = sorted(test_drives)

@@ -31,8 +31,8 @@ import torch
 import torch.nn.functional as F
 
 from pipeline import features
-from pipeline.frame_store import INDEX_NAME, FrameShards, open_frame_shards
 from pipeline.splits import time_block_split  # noqa: F401  (re-exported)
+from pipeline.video.frame_store import INDEX_NAME, FrameShards, open_frame_shards
 
 NS_PER_S = 1_000_000_000
 STEER_TARGET = "steer_rad"

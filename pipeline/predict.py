@@ -145,8 +145,8 @@ def predict_dataset(models_dir: str | Path, timeline_root: str | Path, frames_ro
     out_root/<model>/drive=<d>/part.parquet. Returns one row per (model, drive) with the row count."""
     import torch
 
-    from pipeline.frame_store import open_frame_shards
     from pipeline.models import load
+    from pipeline.video.frame_store import open_frame_shards
 
     if threads:
         torch.set_num_threads(int(threads))

@@ -727,8 +727,8 @@ def bag_udacity_frames(
     """pipeline.udacity.udacity_frames for a drive folder of bags: the `camera` images -> frame shards +
     a video report with the same keys (frame number = camera.csv row of the export); an image that fails
     to decode is a dropped frame, counted and listed with its reason."""
-    from pipeline.frame_store import write_frame_shards
     from pipeline.udacity import MAX_DROPPED_SHOWN, _index_ranges
+    from pipeline.video.frame_store import write_frame_shards
 
     it, st = bag_frames(drive_dir, camera, options, size=size)
     report: dict[str, Any] = {"path": ", ".join(str(p) for p in st["bags"]), "opened": True, "camera": camera}

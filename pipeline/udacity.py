@@ -35,7 +35,7 @@ field count, non-integer timestamp, non-numeric value, empty line) is skipped an
 number (`bad_rows="skip"`, the default) or raises naming file and line (`bad_rows="error"`).
 
 Camera frames (`udacity_frames`): the JPEGs of one camera, in camera.csv row order, decoded with cv2 and
-stored as frame shards (pipeline.video) under the same frame index as the timeline's `frame` column; a
+stored as frame shards (pipeline.video.codec) under the same frame index as the timeline's `frame` column; a
 missing or undecodable JPEG is a dropped frame, counted in a video-report-like summary.
 """
 
@@ -53,11 +53,11 @@ from typing import Any, Literal
 import numpy as np
 
 from pipeline.core.startup import lazy_import
-from pipeline.frame_store import ShardIndex, write_frame_shards
 from pipeline.timeline import TimelineReport, build_timeline
 from pipeline.udacity_format import CAMERA_FRAME_IDS as CAMERA_FRAME_IDS
 from pipeline.udacity_format import COLUMN_ALIASES, SOURCE, UDACITY_COLUMNS
 from pipeline.udacity_format import UDACITY_SIGNAL_UNITS as UDACITY_SIGNAL_UNITS
+from pipeline.video.frame_store import ShardIndex, write_frame_shards
 
 cv2 = lazy_import("cv2")  # on first use: a stage process imports this module before its work
 pl = lazy_import("polars")
@@ -501,7 +501,7 @@ def udacity_frames(
     bad_rows: Literal["skip", "error"] = "skip",
     workers: int = 1,
 ) -> tuple[ShardIndex, dict[str, Any]]:
-    """The JPEGs of one camera of an export folder -> frame shards (pipeline.video) + a video report.
+    """The JPEGs of one camera of an export folder -> frame shards (pipeline.video.codec) + a video report.
 
     Frame number = the 0-based data row of camera.csv (the timeline's `frame`), t_ns = its timestamp.
     Images are resized to `size` = (W, H) (None: as stored). A missing, unreadable, truncated or

@@ -13,7 +13,7 @@ from pipeline.dataset import decode_drive, timeline_drive
 from pipeline.frames.read import read_frames
 from pipeline.sim.recorder import DriveSpec, RecordingParams, simulate_and_record
 from pipeline.vehicle.signal_map import load_vehicle
-from pipeline.video import extract_frames
+from pipeline.video.codec import extract_frames
 
 ROOT = Path(__file__).resolve().parents[1]
 VEHICLE = load_vehicle(ROOT / "dbc/kia_soul_ev/vehicle.yaml")

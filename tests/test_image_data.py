@@ -15,7 +15,7 @@ import torch
 
 from pipeline import features
 from pipeline import image_data as I
-from pipeline.frame_store import write_frame_shards
+from pipeline.video.frame_store import write_frame_shards
 
 H, W = 6, 8
 T0 = 1_700_000_000_000_000_000

@@ -26,7 +26,7 @@ from pipeline.quality import (
     write_quality_report,
 )
 from pipeline.sim.can_encode import concat_frames, encode_frames
-from pipeline.video import VideoReport
+from pipeline.video.codec import VideoReport
 
 ROOT = Path(__file__).resolve().parents[1]
 DBC = ROOT / "dbc" / "kia_soul_ev" / "kia_soul_ev.dbc"

@@ -31,7 +31,7 @@ from pipeline.rosbag_udacity import (
 )
 from pipeline.rosbag_write import DBW_MSGS, compressed_image, header, report_message, typestore
 from pipeline.udacity import read_udacity_csv, udacity_frames, udacity_timeline
-from pipeline.video import open_frame_shards
+from pipeline.video.codec import open_frame_shards
 
 REPO = Path(__file__).resolve().parents[1]
 T0 = 1_479_424_215_000_000_000  # 2016-11-17, an HMB drive's epoch

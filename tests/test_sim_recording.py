@@ -22,7 +22,7 @@ from pipeline.frames.read import read_frames
 from pipeline.ingest.inspect import frame_stats
 from pipeline.sim.recorder import DriveSpec, RecordingParams, simulate_and_record
 from pipeline.vehicle.signal_map import load_vehicle
-from pipeline.video import read_frame_index, read_video
+from pipeline.video.codec import read_frame_index, read_video
 
 ROOT = Path(__file__).resolve().parents[1]
 VEHICLE = load_vehicle(ROOT / "dbc/kia_soul_ev/vehicle.yaml")

@@ -43,7 +43,7 @@ from pipeline.udacity import (
     udacity_timeline,
 )
 from pipeline.vehicle.signal_map import load_vehicle
-from pipeline.video import open_frame_shards
+from pipeline.video.codec import open_frame_shards
 
 REPO = Path(__file__).resolve().parents[1]
 SHARED = Path(__file__).resolve().parents[2] / "shared"

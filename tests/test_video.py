@@ -15,16 +15,21 @@ import polars as pl
 import pyarrow.parquet as pq
 import pytest
 
-from pipeline import video
-from pipeline.frame_store import open_frame_shards, read_frame_index, write_frame_index, write_frame_shards
 from pipeline.sim.camera import CameraParams, Lighting, render_frames
-from pipeline.video import (
+from pipeline.video import codec as video
+from pipeline.video.codec import (
     VideoCodecError,
     choose_codec,
     codec_roundtrip_ok,
     extract_frames,
     read_video,
     write_video,
+)
+from pipeline.video.frame_store import (
+    open_frame_shards,
+    read_frame_index,
+    write_frame_index,
+    write_frame_shards,
 )
 
 N = 90
@@ -293,9 +298,9 @@ def test_damage_mid_stream_shows_as_a_gap_at_the_right_place(frames, tmp_path):
 
 
 def test_video_re_exports_the_frame_store_and_leaves_no_temp_files(frames, tmp_path):
-    """The frame store moved to pipeline.frame_store; pipeline.video still offers it. Writes through
+    """The frame store moved to video.frame_store; pipeline.video.codec still offers it. Writes through
     pipeline.core.atomic leave only the final files, readable by everyone (mode 644)."""
-    import pipeline.frame_store as store
+    import pipeline.video.frame_store as store
 
     for name in store.__all__:
         assert getattr(video, name) is getattr(store, name)

@@ -37,7 +37,7 @@ from pipeline.sim.render_pool import render_frames_parallel
 from pipeline.sim.simulate import SimResult
 from pipeline.sim.vehicle import cg_to_rear_m
 from pipeline.vehicle.signal_map import Vehicle
-from pipeline.video import write_frame_index, write_video
+from pipeline.video.codec import write_frame_index, write_video
 
 pl = lazy_import("polars")  # on first use: a stage process imports this module before its work
 

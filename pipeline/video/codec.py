@@ -4,7 +4,7 @@ stage's `extract_frames` (video -> frame shards).
 A drive's camera is `front.mp4` (MPEG-4 Part 2, fourcc mp4v, written by OpenCV) plus `front.frames.csv`
 (`frame,t_ns`: one row per encoded frame, t_ns int64 UTC epoch nanoseconds).  Decoding counts what it
 could not read (a truncated or corrupt tail, frames skipped mid-stream) in a `VideoReport` instead of
-raising.  The frames CSV and the frame-shard store the decoded frames go into are `pipeline.frame_store`
+raising.  The frames CSV and the frame-shard store the decoded frames go into are `pipeline.video.frame_store`
 (re-exported here).
 
 MP4 files written here get their `moov` index moved in front of the media data ("faststart"), so a
@@ -27,7 +27,7 @@ import numpy as np
 
 from pipeline.core.atomic import move_into_place, temp_path, write_atomic
 from pipeline.core.startup import lazy_import
-from pipeline.frame_store import (
+from pipeline.video.frame_store import (
     FrameShards,
     ShardIndex,
     check_frame,

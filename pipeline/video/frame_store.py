@@ -6,7 +6,7 @@ resized (cv2.INTER_AREA) and stored as uint8 BGR arrays [N, H, W, 3] in a few la
 `index.parquet` (frame -> shard, offset, t_ns), read back memory-mapped: never one file per frame
 (`write_frame_shards`, `open_frame_shards` / `FrameShards`, `ShardIndex`).
 
-Video decoding and encoding are in `pipeline.video` (which imports this module, never the other way
+Video decoding and encoding are in `pipeline.video.codec` (which imports this module, never the other way
 round): a stage that needs only the frame times, like the timeline, does not depend on the codecs.
 """
 
