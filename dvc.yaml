@@ -17,12 +17,12 @@ stages:
       - pipeline/core/atomic.py
       - pipeline/dataset_config.py
       - pipeline/dbc
-      - pipeline/features.py
+      - pipeline/timeline/channels.py
       - pipeline/video/frame_store.py
       - pipeline/frames/__init__.py
       - pipeline/frames/schema.py
       - pipeline/sim
-      - pipeline/timeline.py
+      - pipeline/timeline/resample.py
       - pipeline/udacity.py
       - pipeline/udacity_format.py
       - pipeline/vehicle/signal_map.py
@@ -73,9 +73,9 @@ stages:
         - pipeline/core/atomic.py
         - pipeline/dataset.py
         - pipeline/dataset_config.py
-        - pipeline/features.py
+        - pipeline/timeline/channels.py
         - pipeline/video/frame_store.py
-        - pipeline/timeline.py
+        - pipeline/timeline/resample.py
         - pipeline/vehicle/signal_map.py
         - ${item.vehicle}
         - ${item.raw}
@@ -119,10 +119,10 @@ stages:
         - pipeline/core/atomic.py
         - pipeline/dataset.py
         - pipeline/dataset_config.py
-        - pipeline/features.py
+        - pipeline/timeline/channels.py
         - pipeline/video/frame_store.py
         - pipeline/rosbag_udacity.py
-        - pipeline/timeline.py
+        - pipeline/timeline/resample.py
         - pipeline/udacity.py
         - pipeline/udacity_format.py
         - pipeline/vehicle/signal_map.py
@@ -149,10 +149,10 @@ stages:
         - pipeline/core/atomic.py
         - pipeline/dataset.py
         - pipeline/dataset_config.py
-        - pipeline/features.py
+        - pipeline/timeline/channels.py
         - pipeline/video/frame_store.py
         - pipeline/rosbag_udacity.py
-        - pipeline/timeline.py
+        - pipeline/timeline/resample.py
         - pipeline/udacity.py
         - pipeline/udacity_format.py
         - pipeline/vehicle/signal_map.py
@@ -176,8 +176,8 @@ stages:
         - pipeline/core/atomic.py
         - pipeline/dataset.py
         - pipeline/dataset_config.py
-        - pipeline/features.py
-        - pipeline/timeline.py
+        - pipeline/timeline/channels.py
+        - pipeline/timeline/resample.py
         - pipeline/vehicle/signal_map.py
         - pipeline/windows.py
         - data/timeline/${key}
@@ -199,12 +199,12 @@ stages:
       - pipeline/core/atomic.py
       - pipeline/dataset.py
       - pipeline/dataset_config.py
-      - pipeline/features.py
+      - pipeline/timeline/channels.py
       - pipeline/frames/__init__.py
       - pipeline/frames/schema.py
       - pipeline/ingest/inspect.py
       - pipeline/quality
-      - pipeline/timeline.py
+      - pipeline/timeline/resample.py
       - pipeline/vehicle/signal_map.py
       - data/decoded
       - data/timeline
@@ -253,9 +253,9 @@ stages:
       - pipeline/core/startup.py
       - pipeline/core/atomic.py
       - pipeline/dataset_config.py
-      - pipeline/features.py
+      - pipeline/timeline/channels.py
       - pipeline/models
-      - pipeline/timeline.py
+      - pipeline/timeline/resample.py
       - pipeline/vehicle/signal_map.py
       - pipeline/windows.py
       - pipeline/sequence_batches.py
@@ -302,9 +302,9 @@ stages:
       - pipeline/core/startup.py
       - pipeline/core/atomic.py
       - pipeline/dataset_config.py
-      - pipeline/features.py
+      - pipeline/timeline/channels.py
       - pipeline/models
-      - pipeline/timeline.py
+      - pipeline/timeline/resample.py
       - pipeline/vehicle/signal_map.py
       - pipeline/windows.py
       - pipeline/video/frame_store.py
@@ -354,9 +354,9 @@ stages:
         - pipeline/core/startup.py
         - pipeline/core/atomic.py
         - pipeline/dataset_config.py
-        - pipeline/features.py
+        - pipeline/timeline/channels.py
         - pipeline/models
-        - pipeline/timeline.py
+        - pipeline/timeline/resample.py
         - pipeline/vehicle/signal_map.py
         - pipeline/windows.py
         - pipeline/video/frame_store.py
@@ -385,9 +385,9 @@ stages:
         - pipeline/core/startup.py
         - pipeline/core/atomic.py
         - pipeline/dataset_config.py
-        - pipeline/features.py
+        - pipeline/timeline/channels.py
         - pipeline/models
-        - pipeline/timeline.py
+        - pipeline/timeline/resample.py
         - pipeline/vehicle/signal_map.py
         - pipeline/windows.py
         - pipeline/control
@@ -418,14 +418,14 @@ stages:
         - pipeline/control
         - pipeline/dataset_config.py
         - pipeline/evaluate.py
-        - pipeline/features.py
+        - pipeline/timeline/channels.py
         - pipeline/video/frame_store.py
         - pipeline/image_data.py
         - pipeline/metrics.py
         - pipeline/models
         - pipeline/predict.py
         - pipeline/splits.py
-        - pipeline/timeline.py
+        - pipeline/timeline/resample.py
         - pipeline/vehicle/signal_map.py
         - pipeline/windows.py
         - models/${key}
@@ -456,10 +456,10 @@ stages:
         - pipeline/closed_loop_stage.py
         - pipeline/control
         - pipeline/dataset_config.py
-        - pipeline/features.py
+        - pipeline/timeline/channels.py
         - pipeline/models
         - pipeline/sim
-        - pipeline/timeline.py
+        - pipeline/timeline/resample.py
         - pipeline/vehicle/signal_map.py
         - pipeline/windows.py
         - models/${item}

@@ -28,9 +28,9 @@ def evaluate(root: Path, dataset: str, model_name: str) -> dict:
     from pipeline import models
     from pipeline.control.n2c_controller import run_sequence
     from pipeline.evaluate import noise_floor
-    from pipeline.features import load_norm_json, window_arrays
     from pipeline.metrics import error_metrics
     from pipeline.predict import predict_controller
+    from pipeline.timeline.channels import load_norm_json, window_arrays
 
     m = models.load(root / "models" / dataset / f"{model_name}.pt")
     targets = list(m.meta["targets"])

@@ -52,7 +52,8 @@ def child(args) -> dict:
     import polars as pl
     import torch  # noqa: F401  (imported before timing: load_windows imports it lazily)
 
-    from pipeline import features, timeline, windows
+    from pipeline.timeline import channels as features
+    from pipeline.timeline import timeline, windows
     from pipeline.vehicle.signal_map import load_vehicle
 
     veh = load_vehicle(YAML)

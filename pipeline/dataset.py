@@ -125,7 +125,7 @@ def read_pose(gnss_csv: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.nd
 def timeline_drive(decoded_dir: Path, raw_dir: Path, vehicle: Vehicle, out_dir: Path, *, rate_hz: float,
                    frame_tol_s: float, pose_stale_s: float, drive: str) -> dict:
     """Decoded messages + camera frame times + GNSS -> out_dir/part.parquet on a uniform clock (+ report)."""
-    from pipeline.timeline import build_timeline, write_timeline
+    from pipeline.timeline.resample import build_timeline, write_timeline
     from pipeline.video.frame_store import read_frame_index
 
     channels, missing = read_channels(decoded_dir, vehicle)
@@ -158,7 +158,7 @@ def windows_dataset(timeline_root: Path, out_dir: Path, *, length: int, stride: 
 
     `drives` names the drives to use (default: every drive=<id> under timeline_root); a drive no longer
     listed is left out even if an old timeline of it is still on disk."""
-    from pipeline.features import fit_norm
+    from pipeline.timeline.channels import fit_norm
     from pipeline.windows import build_windows, select_drives, split_by_drive, write_windows
 
     parts = sorted(Path(timeline_root).glob("drive=*/part.parquet"))

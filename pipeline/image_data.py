@@ -30,8 +30,8 @@ import polars as pl
 import torch
 import torch.nn.functional as F
 
-from pipeline import features
 from pipeline.splits import time_block_split  # noqa: F401  (re-exported)
+from pipeline.timeline import channels as features
 from pipeline.video.frame_store import INDEX_NAME, FrameShards, open_frame_shards
 
 NS_PER_S = 1_000_000_000
@@ -249,7 +249,7 @@ def image_stats(
 
 
 def target_norm(Y: np.ndarray, names: Sequence[str]) -> dict[str, Any]:
-    """Mean / population std per target in pipeline.features' norm format ({"targets": {name: {mean,
+    """Mean / population std per target in pipeline.timeline.channels' norm format ({"targets": {name: {mean,
     std}}}), applied with features.apply_norm(.., part="targets") and undone with features.invert_norm."""
     Y = np.asarray(Y)
     if Y.ndim != 2 or Y.shape[1] != len(names):

@@ -97,8 +97,8 @@ def predict_image(model, timeline: pl.DataFrame, shards, *, batch: int = 256,
     """Every timeline row with a stored camera frame -> t_ns, segment, frame, targets, *_pred."""
     import torch
 
-    from pipeline.features import invert_norm
     from pipeline.image_data import frames_input
+    from pipeline.timeline.channels import invert_norm
 
     targets = list(model.meta["targets"])
     _timeline_columns(timeline, ["frame", *targets], where)

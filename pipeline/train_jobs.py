@@ -19,8 +19,8 @@ import numpy as np
 import torch
 
 from pipeline import models
-from pipeline.features import load_norm_json
 from pipeline.splits import time_block_split
+from pipeline.timeline.channels import load_norm_json
 from pipeline.train import FitResult, OptimConfig, fingerprint, fit, select_device, set_determinism
 from pipeline.train_parallel import Shard
 

@@ -53,7 +53,7 @@ from typing import Any, Literal
 import numpy as np
 
 from pipeline.core.startup import lazy_import
-from pipeline.timeline import TimelineReport, build_timeline
+from pipeline.timeline.resample import TimelineReport, build_timeline
 from pipeline.udacity_format import CAMERA_FRAME_IDS as CAMERA_FRAME_IDS
 from pipeline.udacity_format import COLUMN_ALIASES, SOURCE, UDACITY_COLUMNS
 from pipeline.udacity_format import UDACITY_SIGNAL_UNITS as UDACITY_SIGNAL_UNITS

@@ -30,11 +30,11 @@ from typing import Any
 
 import numpy as np
 
-from pipeline import features
 from pipeline.core.atomic import move_into_place, temp_path
 from pipeline.core.startup import lazy_import
-from pipeline.features import DEFAULT_INPUTS, DEFAULT_TARGETS
-from pipeline.timeline import encode_metadata, parquet_metadata, run_lengths
+from pipeline.timeline import channels as features
+from pipeline.timeline.channels import DEFAULT_INPUTS, DEFAULT_TARGETS
+from pipeline.timeline.resample import encode_metadata, parquet_metadata, run_lengths
 
 pl = lazy_import("polars")  # on first use: a stage process imports this module before its work
 

@@ -14,7 +14,7 @@ from pipeline.dataset import CAN_QUALITY
 from pipeline.dataset_config import dataset_specs
 from pipeline.quality import drive_quality, timeline_quality, video_quality
 from pipeline.quality import write_quality_report as write_report
-from pipeline.timeline import parquet_metadata
+from pipeline.timeline.resample import parquet_metadata
 
 pl = lazy_import("polars")  # on first use: after the params are read
 

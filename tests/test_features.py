@@ -8,7 +8,7 @@ import numpy as np
 import polars as pl
 import pytest
 
-from pipeline import features as F
+from pipeline.timeline import channels as F
 from tests.test_timeline import channel
 
 

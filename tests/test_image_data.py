@@ -13,8 +13,8 @@ import polars as pl
 import pytest
 import torch
 
-from pipeline import features
 from pipeline import image_data as I
+from pipeline.timeline import channels as features
 from pipeline.video.frame_store import write_frame_shards
 
 H, W = 6, 8

@@ -378,7 +378,7 @@ def test_timeline_section_from_report_dict():
 
 def test_timeline_spans_exact_and_reconstructed_agree():
     """A real build_timeline run: segment spans from the table equal those rebuilt from the report's gaps."""
-    from pipeline.timeline import build_timeline
+    from pipeline.timeline.resample import build_timeline
     from pipeline.vehicle.signal_map import load_vehicle
 
     vehicle = load_vehicle(ROOT / "dbc" / "kia_soul_ev" / "vehicle.yaml")

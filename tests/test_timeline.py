@@ -8,7 +8,7 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-from pipeline import timeline as T
+from pipeline.timeline import resample as T
 from pipeline.vehicle.signal_map import Channel, Vehicle, load_vehicle
 
 T0 = 1_700_000_000_000_000_000  # an epoch in ns: float64 cannot hold these exactly (256 ns resolution)

@@ -16,7 +16,7 @@ import pytest
 import torch
 
 from pipeline import models
-from pipeline.features import fit_norm, save_norm_json
+from pipeline.timeline.channels import fit_norm, save_norm_json
 from pipeline.windows import build_windows, write_windows
 
 REPO = Path(__file__).resolve().parents[1]

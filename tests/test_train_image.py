@@ -116,8 +116,8 @@ def test_model_file_predicts_what_the_module_does(camera, vision_model):
     tl = pl.read_parquet(camera / "timeline" / "drive=test" / "part.parquet")
     shards = open_frame_shards(camera / "frames" / "drive=test")
     pred = predict_image(model, tl, shards, batch=7)  # batch size must not matter in eval mode
-    from pipeline.features import invert_norm
     from pipeline.image_data import frames_input
+    from pipeline.timeline.channels import invert_norm
 
     with torch.no_grad():
         direct = invert_norm(model.module(frames_input(shards, np.arange(200))).numpy(), model.meta["norm"],

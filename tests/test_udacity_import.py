@@ -29,7 +29,7 @@ from pipeline.sim.udacity_export import (
     write_udacity_drive,
 )
 from pipeline.sim.vehicle import VehicleParams
-from pipeline.timeline import TIMELINE_COLUMNS
+from pipeline.timeline.resample import TIMELINE_COLUMNS
 from pipeline.udacity import (
     WGS84_A_M,
     WGS84_F,

@@ -34,9 +34,9 @@ from typing import Any, Literal, NamedTuple
 
 import numpy as np
 
-from pipeline import features
 from pipeline.core.atomic import temp_path, write_table_atomic, write_text_atomic  # noqa: F401 (re-exported)
 from pipeline.core.startup import lazy_import
+from pipeline.timeline import channels as features
 
 pl = lazy_import("polars")  # on first use: a stage process imports this module before its work
 pa = lazy_import("pyarrow")
