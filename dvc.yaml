@@ -23,8 +23,8 @@ stages:
       - pipeline/frames/schema.py
       - pipeline/sim
       - pipeline/timeline/resample.py
-      - pipeline/udacity.py
-      - pipeline/udacity_format.py
+      - pipeline/udacity/bagdump.py
+      - pipeline/udacity/format.py
       - pipeline/vehicle/signal_map.py
       - pipeline/video/codec.py
       - ${simulate.kia_vehicle}
@@ -121,10 +121,10 @@ stages:
         - pipeline/dataset_config.py
         - pipeline/timeline/channels.py
         - pipeline/video/frame_store.py
-        - pipeline/rosbag_udacity.py
+        - pipeline/udacity/rosbag_read.py
         - pipeline/timeline/resample.py
-        - pipeline/udacity.py
-        - pipeline/udacity_format.py
+        - pipeline/udacity/bagdump.py
+        - pipeline/udacity/format.py
         - pipeline/vehicle/signal_map.py
         - ${item.vehicle}
         - ${item.raw}
@@ -151,10 +151,10 @@ stages:
         - pipeline/dataset_config.py
         - pipeline/timeline/channels.py
         - pipeline/video/frame_store.py
-        - pipeline/rosbag_udacity.py
+        - pipeline/udacity/rosbag_read.py
         - pipeline/timeline/resample.py
-        - pipeline/udacity.py
-        - pipeline/udacity_format.py
+        - pipeline/udacity/bagdump.py
+        - pipeline/udacity/format.py
         - pipeline/vehicle/signal_map.py
         - ${item.raw}
       params:

@@ -2,10 +2,10 @@
 
 Generates a simulated drive as a Udacity export with a 640 x 480 centre camera (pipeline.sim.udacity_export),
 writes it as (a) a bag of the JPEGs (CompressedImage, as the Udacity bags) and (b) a bag of raw rgb8
-frames (sensor_msgs/Image), both with the dbw_mkz reports (pipeline.rosbag_write); the drive is long enough
+frames (sensor_msgs/Image), both with the dbw_mkz reports (udacity.rosbag_write); the drive is long enough
 for the raw bag to be about `--gb` GB (both bags hold the same frames). Then, each in a fresh process whose
 peak RSS (VmHWM, bench/_peak.py) is measured: (i) `n2c udacity export` of the bag, (ii) the frames
-extraction of the udacity_camera_frames stage (pipeline.rosbag_udacity.drive_frames, params.yaml's
+extraction of the udacity_camera_frames stage (pipeline.udacity.rosbag_read.drive_frames, params.yaml's
 camera_frames size and udacity_bags options). Prints bag size, messages, frames/s (whole process wall
 time), peak RSS and bag size / peak RSS; everything is written under a temp dir, deleted at the end.
 (The child's ru_maxrss is kept in the JSON too, but it counts the bench's own pages at fork: VmHWM is the
@@ -33,12 +33,12 @@ DEFAULT_GB, QUICK_GB = 1.5, 0.1
 
 def generate(work: Path, gb: float) -> dict:
     """The export (640 x 480 JPEGs) and its two bags; returns sizes and timings."""
-    from pipeline.rosbag_write import write_udacity_bags
     from pipeline.sim.camera import CameraParams
     from pipeline.sim.road import generate_road
     from pipeline.sim.simulate import simulate_drive
     from pipeline.sim.udacity_export import write_udacity_drive
     from pipeline.sim.vehicle import VehicleParams
+    from pipeline.udacity.rosbag_write import write_udacity_bags
     from pipeline.vehicle.signal_map import load_vehicle
 
     frames = max(20, round(gb * 1e9 / RAW_FRAME_BYTES))
@@ -81,7 +81,7 @@ def frames_child(bag_dir: str, out: str) -> None:
     """The udacity_camera_frames stage's work on a bag folder (its params), timed; prints JSON."""
     import yaml
 
-    from pipeline.rosbag_udacity import BagOptions, drive_frames
+    from pipeline.udacity.rosbag_read import BagOptions, drive_frames
 
     p = yaml.safe_load((ROOT / "params.yaml").read_text())
     f = p["camera_frames"]

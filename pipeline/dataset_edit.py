@@ -116,7 +116,7 @@ def _drive_name(path: Path, name: str | None) -> str:
 
 def _check_drive_source(path: Path, spec) -> None:
     """The drive holds what its dataset's source kind reads, or a clear error before anything is copied."""
-    if spec.kind == "udacity":  # an export, or the drive's ROS bags (pipeline.rosbag_udacity.is_bag_drive)
+    if spec.kind == "udacity":  # an export, or the drive's ROS bags (udacity.rosbag_read.is_bag_drive)
         if not (path.is_dir() and ((path / "steering.csv").exists() or any(path.glob("*.bag")))):
             raise DatasetError(f"{path}: neither an udacity-driving-reader export (no steering.csv) nor a "
                                f"folder of ROS bags (no *.bag); dataset {spec.name} has source udacity")

@@ -8,7 +8,7 @@ import sys
 from _params import ROOT, drive, params
 
 from pipeline.dataset import write_json
-from pipeline.rosbag_udacity import BagOptions, drive_frames
+from pipeline.udacity.rosbag_read import BagOptions, drive_frames
 
 dataset, name = sys.argv[1], sys.argv[2]
 f = params()["camera_frames"]

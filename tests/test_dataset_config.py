@@ -134,7 +134,7 @@ def test_drive_add_copies_lists_and_refuses_bad_drives(project, capsys):
 
 def test_a_udacity_drive_is_an_export_or_a_folder_of_bags(project, capsys):
     """Source udacity: a drive folder holds the export (steering.csv, ...) or the ROS bags (*.bag), which
-    the udacity stages read alike (pipeline.rosbag_udacity.is_bag_drive)."""
+    the udacity stages read alike (pipeline.udacity.rosbag_read.is_bag_drive)."""
     assert main(["dataset", "add", "ud", "--vehicle", "dbc/lincoln_mkz", "--source", "udacity"]) == 0
     src = project / "in"
     for d, f in (("exp_1", "steering.csv"), ("bags_1", "bags_1_000.bag"), ("empty", None)):

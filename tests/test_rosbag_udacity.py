@@ -1,10 +1,10 @@
-"""Udacity ROS 1 bags -> export layout, timeline and frames (pipeline.rosbag_udacity), on bags written here
+"""Udacity ROS 1 bags -> export layout, timeline and frames (udacity.rosbag_read), on bags written here
 with `rosbags` and the dbw_mkz message definitions as the Udacity bags carry them (registered from .msg
 text, so the reader must take them from the bag's connection records): values round-trip exactly
 (float32), row counts and stamps, the export read back by the CSV importer, the timeline and frames from
 the bags equal to those from their export, multi-bag merge order, and each bad-input case.
 
-The dbw_mkz definitions and the message builders are pipeline.rosbag_write's (DBW_MSGS, typestore,
+The dbw_mkz definitions and the message builders are pipeline.udacity.rosbag_write's (DBW_MSGS, typestore,
 report_message, compressed_image): one copy for these tests, the bag writer and the bench.
 """
 
@@ -22,15 +22,15 @@ import pytest
 from rosbags.rosbag1 import Writer
 
 from pipeline.cli import main
-from pipeline.rosbag_udacity import (
+from pipeline.udacity.bagdump import read_udacity_csv, udacity_frames, udacity_timeline
+from pipeline.udacity.rosbag_read import (
     BagOptions,
     RosbagFormatError,
     drive_frames,
     drive_timeline,
     export_udacity_bags,
 )
-from pipeline.rosbag_write import DBW_MSGS, compressed_image, header, report_message, typestore
-from pipeline.udacity import read_udacity_csv, udacity_frames, udacity_timeline
+from pipeline.udacity.rosbag_write import DBW_MSGS, compressed_image, header, report_message, typestore
 from pipeline.video.codec import open_frame_shards
 
 REPO = Path(__file__).resolve().parents[1]
@@ -94,7 +94,7 @@ TOPICS = {
 
 
 def message(kind: str, th: int, v: dict, ts=TS, bad_jpeg: set[int] = frozenset()):
-    """A report (pipeline.rosbag_write's builders) or a camera image of uniform colour k (`jpeg_of`)."""
+    """A report (udacity.rosbag_write's builders) or a camera image of uniform colour k (`jpeg_of`)."""
     if kind not in ("center", "left"):
         return report_message(kind, th, v, ts=ts)
     data = jpeg_of(v["k"])
@@ -180,7 +180,7 @@ def test_export_values_round_trip_exactly(export, events):
 
 def test_export_layout_is_bagdumps(export, events):
     out, summary = export
-    from pipeline.udacity_format import UDACITY_COLUMNS
+    from pipeline.udacity.format import UDACITY_COLUMNS
 
     for f, cols in UDACITY_COLUMNS.items():
         assert (out / f).read_text().split("\n", 1)[0] == ",".join(cols), f
@@ -383,7 +383,7 @@ def test_raw_image_color_is_converted(tmp_path):
     assert summary["images"] == {"center_camera": 3}
     back = cv2.imread(str(next((tmp_path / "exp" / "center").glob("*.jpg"))))
     assert back.shape == (H, W, 3) and abs(int(back[0, 0, 2]) - 200) <= 3
-    from pipeline.rosbag_udacity import decode_image
+    from pipeline.udacity.rosbag_read import decode_image
 
     bayer = ts.types["sensor_msgs/msg/Image"](header=_header(T0), height=4, width=4, encoding="bayer_rggb8",
                                               is_bigendian=0, step=4, data=np.full(16, 128, np.uint8))
@@ -408,7 +408,7 @@ def test_params_yaml_udacity_bags_spells_out_the_code_defaults():
     """params.yaml shows every bag knob; what it says must be what the code does without it."""
     import yaml
 
-    from pipeline.rosbag_udacity import DEFAULT_CAMERA_TOPICS, DEFAULT_TOPICS, BagOptions
+    from pipeline.udacity.rosbag_read import DEFAULT_CAMERA_TOPICS, DEFAULT_TOPICS, BagOptions
 
     p = yaml.safe_load((Path(__file__).resolve().parents[1] / "params.yaml").read_text())["udacity_bags"]
     o = BagOptions.from_params(p)

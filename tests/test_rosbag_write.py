@@ -1,4 +1,4 @@
-"""Export -> Udacity ROS 1 bags (pipeline.rosbag_write) -> export again: on a few seconds of simulated driving
+"""Export -> Udacity ROS 1 bags (udacity.rosbag_write) -> export again: on a few seconds of simulated driving
 (pipeline.sim.udacity_export), the bags split by time give back the same CSV values (float32 fields as
 float32, the rest exactly), the same camera.csv rows and JPEG bytes, and the same timeline; raw rgb8 images,
 resizing, the file order of out-of-order stamps, an absent optional stream, the CLI and each bad input.
@@ -15,10 +15,10 @@ import pytest
 from rosbags.rosbag1 import Reader
 
 from pipeline.cli import main
-from pipeline.rosbag_udacity import drive_timeline, export_udacity_bags
-from pipeline.rosbag_write import receive_times, write_udacity_bags
-from pipeline.udacity import UdacityFormatError, read_udacity_csv
-from pipeline.udacity_format import UDACITY_COLUMNS
+from pipeline.udacity.bagdump import UdacityFormatError, read_udacity_csv
+from pipeline.udacity.format import UDACITY_COLUMNS
+from pipeline.udacity.rosbag_read import drive_timeline, export_udacity_bags
+from pipeline.udacity.rosbag_write import receive_times, write_udacity_bags
 
 REPO = Path(__file__).resolve().parents[1]
 DURATION_S = 5.0

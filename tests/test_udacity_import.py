@@ -30,7 +30,7 @@ from pipeline.sim.udacity_export import (
 )
 from pipeline.sim.vehicle import VehicleParams
 from pipeline.timeline.resample import TIMELINE_COLUMNS
-from pipeline.udacity import (
+from pipeline.udacity.bagdump import (
     WGS84_A_M,
     WGS84_F,
     UdacityFormatError,

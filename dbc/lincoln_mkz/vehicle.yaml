@@ -1,9 +1,9 @@
 # Signal map of Udacity's Lincoln MKZ (Dataspeed drive-by-wire kit, dbw_mkz ROS driver) as its data are
-# published: the CSV export of rwightman/udacity-driving-reader (bagdump.py). Format: pipeline/udacity.py.
+# published: the CSV export of rwightman/udacity-driving-reader (bagdump.py). Format: pipeline/udacity/bagdump.py.
 # There is no DBC (`source: udacity_csv`): every `signal` is `<csv file stem>.<column>` of the export
-# (steering.angle = column `angle` of steering.csv), read by pipeline.udacity (not by the CAN decoder);
+# (steering.angle = column `angle` of steering.csv), read by pipeline.udacity.bagdump (not by the CAN decoder);
 # `n2c vehicle check` checks each against the columns and units the importer knows
-# (pipeline.udacity.UDACITY_SIGNAL_UNITS). The export has no wheel speeds: `vehicle_speed` replaces them.
+# (pipeline.udacity.bagdump.UDACITY_SIGNAL_UNITS). The export has no wheel speeds: `vehicle_speed` replaces them.
 # Sign convention: ROS REP 103 = ISO 8855 (x forward, y left; positive steering angle/torque = left).
 name: lincoln_mkz
 description: Udacity self-driving car (Lincoln MKZ, Dataspeed DBW), udacity-driving-reader CSV export

@@ -1,7 +1,7 @@
 """`n2c udacity export`: the ROS 1 bags of one Udacity drive -> the udacity-driving-reader bagdump layout
 (steering.csv ... interpolated.csv, left/ center/ right/ JPEGs), read with `rosbags`, no ROS install
-(pipeline.rosbag_udacity). `n2c udacity bags`: the reverse, an export -> Udacity-style bags
-(pipeline.rosbag_write), e.g. to feed the stages bags made from the simulator's drives."""
+(pipeline.udacity.rosbag_read). `n2c udacity bags`: the reverse, an export -> Udacity-style bags
+(pipeline.udacity.rosbag_write), e.g. to feed the stages bags made from the simulator's drives."""
 
 from __future__ import annotations
 
@@ -77,7 +77,7 @@ def _pairs(items: list[str], what: str) -> dict[str, str]:
 
 
 def cmd_export(args: argparse.Namespace) -> int:
-    from pipeline.rosbag_udacity import BagOptions, RosbagFormatError, export_udacity_bags
+    from pipeline.udacity.rosbag_read import BagOptions, RosbagFormatError, export_udacity_bags
 
     out = Path(args.out)
     if out.exists() and (not out.is_dir() or any(out.iterdir())) and not args.overwrite:
@@ -127,8 +127,8 @@ def _size(text: str | None) -> tuple[int, int] | None:
 
 
 def cmd_bags(args: argparse.Namespace) -> int:
-    from pipeline.rosbag_write import write_udacity_bags
-    from pipeline.udacity import UdacityFormatError
+    from pipeline.udacity.bagdump import UdacityFormatError
+    from pipeline.udacity.rosbag_write import write_udacity_bags
 
     out = Path(args.out)
     if out.exists() and (not out.is_dir() or any(out.iterdir())) and not args.overwrite:

@@ -92,10 +92,10 @@ REQUIRED_CONSTANTS: tuple[str, ...] = (
 )
 
 # Where a map's channels come from: `signal` is MESSAGE.SIGNAL of the DBC(s) under `buses` (can), or
-# FILE.COLUMN of a udacity-driving-reader export folder, read by pipeline.udacity (udacity_csv).
+# FILE.COLUMN of a udacity-driving-reader export folder, read by pipeline.udacity.bagdump (udacity_csv).
 SOURCES: dict[str, str] = {
     "can": "CAN frames decoded with the DBC(s) under buses; signal = MESSAGE.SIGNAL",
-    "udacity_csv": "udacity-driving-reader CSV export (pipeline.udacity); signal = FILE.COLUMN, no DBC",
+    "udacity_csv": "udacity-driving-reader CSV export (udacity.bagdump); signal = FILE.COLUMN, no DBC",
 }
 DEFAULT_SOURCE = "can"
 
@@ -654,8 +654,8 @@ def _check_channel_source(
 
 
 def _check_csv_source(ch: Channel, problems: list[str]) -> None:
-    """A udacity_csv channel: FILE.COLUMN must be a numeric column pipeline.udacity reads, in its unit."""
-    from pipeline.udacity_format import UDACITY_SIGNAL_UNITS
+    """A udacity_csv channel: FILE.COLUMN must be a numeric column udacity.bagdump reads, in its unit."""
+    from pipeline.udacity.format import UDACITY_SIGNAL_UNITS
 
     where = f"channel {ch.name!r}"
     fname = f"{ch.message}.csv"

@@ -54,9 +54,9 @@ import numpy as np
 
 from pipeline.core.startup import lazy_import
 from pipeline.timeline.resample import TimelineReport, build_timeline
-from pipeline.udacity_format import CAMERA_FRAME_IDS as CAMERA_FRAME_IDS
-from pipeline.udacity_format import COLUMN_ALIASES, SOURCE, UDACITY_COLUMNS
-from pipeline.udacity_format import UDACITY_SIGNAL_UNITS as UDACITY_SIGNAL_UNITS
+from pipeline.udacity.format import CAMERA_FRAME_IDS as CAMERA_FRAME_IDS
+from pipeline.udacity.format import COLUMN_ALIASES, SOURCE, UDACITY_COLUMNS
+from pipeline.udacity.format import UDACITY_SIGNAL_UNITS as UDACITY_SIGNAL_UNITS
 from pipeline.video.frame_store import ShardIndex, write_frame_shards
 
 cv2 = lazy_import("cv2")  # on first use: a stage process imports this module before its work
@@ -64,7 +64,7 @@ pl = lazy_import("polars")
 
 # --------------------------------------------------------------------------------------------- format
 
-# the export's layout lives in pipeline.udacity_format (shared with vehicle.signal_map); re-exported here
+# the export's layout lives in pipeline.udacity.format (shared with vehicle.signal_map); re-exported here
 
 NAVSAT_STATUS_NO_FIX = -1  # sensor_msgs/NavSatStatus: -1 no fix, 0 fix, 1 SBAS, 2 GBAS
 NS_PER_S = 1_000_000_000
@@ -202,7 +202,7 @@ def read_udacity_csv(
     a value that does not parse are skipped and counted with their line numbers, or raise with
     `bad_rows="error"`. The result has a `_row` column: the data-row position (0-based) in the file.
     `text`: the file's content, already in memory (the export a drive folder of ROS bags would give,
-    pipeline.rosbag_udacity); `path` then only names it.
+    pipeline.udacity.rosbag_read); `path` then only names it.
     """
     path = Path(path)
     if bad_rows not in ("skip", "error"):
@@ -336,7 +336,7 @@ def read_udacity_drive(
     of camera.csv and the GPS pose (ENU about the first fix). Missing required files raise.
 
     `texts` (file name -> content) stands in for the folder's files: a folder of ROS bags is read as the
-    export `n2c udacity export` would make of it, text and all (pipeline.rosbag_udacity.bag_csv_texts), so
+    export `n2c udacity export` would make of it, text and all (udacity.rosbag_read.bag_csv_texts), so
     both give the same drive."""
     root = Path(path)
     if not root.is_dir():
@@ -510,7 +510,7 @@ def udacity_frames(
     `VideoReport.to_dict` (what `pipeline.quality.video_quality` reads; `dropped_ranges` are runs of
     consecutive frames of this camera, as inclusive frame numbers) and is stored in the index metadata
     under "video". `workers` > 1 decodes in that many threads (cv2 releases the GIL), in order.
-    (A folder of ROS bags: pipeline.rosbag_udacity.bag_udacity_frames, same frame numbers and keys.)
+    (A folder of ROS bags: pipeline.udacity.rosbag_read.bag_udacity_frames, same frame numbers and keys.)
     """
     root = Path(drive_dir)
     cam_csv = root / "camera.csv"

@@ -1,6 +1,6 @@
 """A Udacity export (udacity-driving-reader bagdump layout) -> Udacity-style ROS 1 bags, via `rosbags`.
 
-Why: the bag reader (pipeline.rosbag_udacity) and the stages' bag input need bags to run on, and the real
+Why: the bag reader (pipeline.udacity.rosbag_read) and the stages' bag input need bags to run on, and the real
 Udacity bags are tens of GB; this writes any export (e.g. the simulator's data/sim/udacity/<drive>/) back
 as the bags it would come from, so `n2c udacity export` of them gives the export's CSV values again.
 
@@ -37,8 +37,8 @@ import numpy as np
 
 from pipeline.core.atomic import replace_dir_atomic
 from pipeline.core.startup import lazy_import
-from pipeline.rosbag_udacity import CAMERA_DIRS, DEFAULT_CAMERA_TOPICS, DEFAULT_TOPICS, RAW_JPEG_QUALITY
-from pipeline.udacity import NS_PER_S, UdacityFormatError, decode_jpeg_bytes, read_udacity_csv
+from pipeline.udacity.bagdump import NS_PER_S, UdacityFormatError, decode_jpeg_bytes, read_udacity_csv
+from pipeline.udacity.rosbag_read import CAMERA_DIRS, DEFAULT_CAMERA_TOPICS, DEFAULT_TOPICS, RAW_JPEG_QUALITY
 
 cv2 = lazy_import("cv2")
 

@@ -2,7 +2,7 @@
 layout, the stages' bag input, the camera frames.
 
 Why: the Udacity data are published as ROS 1 bags (CH2/HMB drives, 3-40 GB, several bags per drive);
-udacity-driving-reader's bagdump.py needs ROS in Docker to turn them into the CSVs that pipeline.udacity
+udacity-driving-reader's bagdump.py needs ROS in Docker to turn them into the CSVs that udacity.bagdump
 reads. This module reads the bags itself and yields exactly what bagdump writes.
 
 Messages are deserialised with the definitions stored in the bag's own connection records (the `rosbags`
@@ -45,7 +45,7 @@ import numpy as np
 
 from pipeline.core.atomic import replace_dir_atomic
 from pipeline.core.startup import lazy_import
-from pipeline.udacity import (
+from pipeline.udacity.bagdump import (
     NS_PER_S,
     UDACITY_COLUMNS,
     UdacityFormatError,
@@ -724,10 +724,10 @@ def bag_udacity_frames(
     camera: str = "center_camera",
     options: BagOptions | None = None,
 ) -> tuple[Any, dict[str, Any]]:
-    """pipeline.udacity.udacity_frames for a drive folder of bags: the `camera` images -> frame shards +
+    """udacity.bagdump.udacity_frames for a drive folder of bags: the `camera` images -> frame shards +
     a video report with the same keys (frame number = camera.csv row of the export); an image that fails
     to decode is a dropped frame, counted and listed with its reason."""
-    from pipeline.udacity import MAX_DROPPED_SHOWN, _index_ranges
+    from pipeline.udacity.bagdump import MAX_DROPPED_SHOWN, _index_ranges
     from pipeline.video.frame_store import write_frame_shards
 
     it, st = bag_frames(drive_dir, camera, options, size=size)
@@ -765,10 +765,10 @@ def bag_udacity_frames(
 
 def drive_timeline(path: str | os.PathLike[str], vehicle: Any, *, options: BagOptions | None = None,
                    **kw: Any) -> tuple[Any, Any]:
-    """pipeline.udacity.udacity_timeline of a drive folder holding an export or ROS bags (*.bag, no
+    """pipeline.udacity.bagdump.udacity_timeline of a drive folder holding an export or ROS bags (*.bag, no
     steering.csv): the bags give the export's files in memory (`bag_csv_texts`), so the timeline equals
     the one of their export. A topic missing for a required channel raises, listing the topics held."""
-    from pipeline.udacity import udacity_timeline
+    from pipeline.udacity.bagdump import udacity_timeline
 
     if not is_bag_drive(path):
         return udacity_timeline(path, vehicle, **kw)
@@ -780,9 +780,9 @@ def drive_timeline(path: str | os.PathLike[str], vehicle: Any, *, options: BagOp
 
 def drive_frames(drive_dir: str | os.PathLike[str], out_dir: str | os.PathLike[str], *,
                  options: BagOptions | None = None, **kw: Any) -> tuple[Any, dict[str, Any]]:
-    """pipeline.udacity.udacity_frames of a drive folder holding an export or ROS bags
+    """pipeline.udacity.bagdump.udacity_frames of a drive folder holding an export or ROS bags
     (`bag_udacity_frames`: same frame numbers, same report keys)."""
-    from pipeline.udacity import udacity_frames
+    from pipeline.udacity.bagdump import udacity_frames
 
     if not is_bag_drive(drive_dir):
         return udacity_frames(drive_dir, out_dir, **kw)

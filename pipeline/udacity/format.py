@@ -1,6 +1,6 @@
 """The layout of a udacity-driving-reader CSV export: its files, their columns and the signal units.
 
-Shared by the importer (pipeline.udacity) and the vehicle-map checks (vehicle.signal_map), which must not
+Shared by the importer (udacity.bagdump) and the vehicle-map checks (vehicle.signal_map), which must not
 import the importer (it pulls in the timeline).
 """
 
