@@ -260,9 +260,9 @@ stages:
       - pipeline/windows.py
       - pipeline/sequence_batches.py
       - pipeline/splits.py
-      - pipeline/train.py
-      - pipeline/train_parallel.py
-      - pipeline/train_jobs.py
+      - pipeline/learn/loop.py
+      - pipeline/learn/parallel.py
+      - pipeline/learn/jobs.py
       - data/windows/${item.dataset}
     params:
       - train.seed
@@ -310,9 +310,9 @@ stages:
       - pipeline/video/frame_store.py
       - pipeline/image_data.py
       - pipeline/splits.py
-      - pipeline/train.py
-      - pipeline/train_parallel.py
-      - pipeline/train_jobs.py
+      - pipeline/learn/loop.py
+      - pipeline/learn/parallel.py
+      - pipeline/learn/jobs.py
       - data/timeline/${item.dataset}
       - data/frames/${item.dataset}
     params:
@@ -362,9 +362,9 @@ stages:
         - pipeline/video/frame_store.py
         - pipeline/image_data.py
         - pipeline/splits.py
-        - pipeline/train.py
-        - pipeline/train_parallel.py
-        - pipeline/train_jobs.py
+        - pipeline/learn/loop.py
+        - pipeline/learn/parallel.py
+        - pipeline/learn/jobs.py
         - data/windows/${key}
         - data/timeline/${key}
         - data/frames/${key}

@@ -1,4 +1,4 @@
-"""Training throughput: the real loop (`pipeline.train.fit` over `SequenceBatches`, with and without the
+"""Training throughput: the real loop (`pipeline.learn.loop.fit` over `SequenceBatches`, with and without the
 training augmentations) against a bare torch loop over the same in-memory, already standardised tensors,
 for each controller net at its default size. Windows/s in one run and their ratio (target >= 0.9).
 
@@ -52,12 +52,12 @@ def bare_loop(net: str, X: np.ndarray, Y: np.ndarray, epochs: int, batch: int) -
 
 
 def real_loop(net: str, X: np.ndarray, Y: np.ndarray, epochs: int, batch: int, augment: bool) -> float:
-    """Windows/s of pipeline.train.fit (checkpoint per epoch and validation included, no dvclive)."""
+    """Windows/s of pipeline.learn.loop.fit (checkpoint per epoch and validation included, no dvclive)."""
     import os
 
     from pipeline import models
+    from pipeline.learn.loop import OptimConfig, fit
     from pipeline.sequence_batches import SequenceAugment, SequenceBatches
-    from pipeline.train import OptimConfig, fit
 
     os.environ["N2C_PROGRESS"] = "0"
     torch.manual_seed(0)

@@ -43,7 +43,7 @@ def _quiet_stderr():
 
 
 def _train(windows: Path, out: Path, net: str, params: dict):
-    from pipeline.train_jobs import train_controller
+    from pipeline.learn.jobs import train_controller
 
     t0 = time.perf_counter()
     with _quiet_stderr():

@@ -6,7 +6,7 @@ import sys
 
 from _params import ROOT, dataset, params
 
-from pipeline.train_jobs import make_baselines
+from pipeline.learn.jobs import make_baselines
 from pipeline.windows import split_by_drive
 
 spec = dataset(sys.argv[1])

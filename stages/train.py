@@ -5,7 +5,7 @@ import sys
 
 from _params import ROOT, dataset, params
 
-from pipeline.train_jobs import train_controller
+from pipeline.learn.jobs import train_controller
 
 spec, net, loss = dataset(sys.argv[1]), sys.argv[2], sys.argv[3]
 name = f"{net}-{loss}"

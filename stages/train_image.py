@@ -5,7 +5,7 @@ import sys
 
 from _params import ROOT, dataset, params
 
-from pipeline.train_jobs import train_image
+from pipeline.learn.jobs import train_image
 from pipeline.windows import split_by_drive
 
 spec, net = dataset(sys.argv[1]), sys.argv[2]

@@ -64,7 +64,7 @@ def _params(epochs: int = 3, **controller) -> dict:
 
 
 def _train(windows_dir: Path, out: Path, net: str = "lstm5", loss: str = "huber", **kw):
-    from pipeline.train_jobs import train_controller
+    from pipeline.learn.jobs import train_controller
 
     return train_controller(windows_dir, out / f"{net}-{loss}.pt", dataset="t", net=net, loss=loss,
                             params=kw.pop("params", _params()), live_dir=out / "live",
@@ -101,7 +101,7 @@ _KILL_SCRIPT = """
 import os, signal, sys, json
 from pathlib import Path
 sys.path.insert(0, {repo!r})
-from pipeline.train_jobs import train_controller
+from pipeline.learn.jobs import train_controller
 params = json.loads({params!r})
 kill_after = int(sys.argv[1])
 def on_epoch(e):
@@ -149,7 +149,7 @@ def test_killed_training_resumes_to_the_same_weights(windows_dir, tmp_path):
 
 
 def test_checkpoint_of_other_params_is_not_resumed(windows_dir, tmp_path):
-    from pipeline.train import fingerprint
+    from pipeline.learn.loop import fingerprint
 
     assert fingerprint("x", {"lr": 0.008}) != fingerprint("x", {"lr": 0.004})
     out = tmp_path / "o"
@@ -160,7 +160,7 @@ def test_checkpoint_of_other_params_is_not_resumed(windows_dir, tmp_path):
 
 
 def test_validation_is_carved_from_training_drives_with_a_gap(windows_dir, tmp_path):
-    from pipeline.train_jobs import controller_split, load_training_windows
+    from pipeline.learn.jobs import controller_split, load_training_windows
 
     ds, _ = load_training_windows(windows_dir)
     tr, va = controller_split(ds, _params()["controller"]["validation"])
@@ -216,7 +216,7 @@ def test_lstm_learns_more_than_the_mean(windows_dir, tmp_path):
 
 
 def test_keras_time_based_decay():
-    from pipeline.train import OptimConfig
+    from pipeline.learn.loop import OptimConfig
 
     o = OptimConfig(lr=0.008, decay=1e-4)
     assert o.lr_at(0) == 0.008

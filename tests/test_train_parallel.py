@@ -12,7 +12,7 @@ import pytest
 import torch
 
 from pipeline import models
-from pipeline.train_parallel import Shard
+from pipeline.learn.parallel import Shard
 from tests.test_train import _params, write_test_windows
 
 # What two workers may differ from one by: the order of floating-point sums (gradients all-reduced,
@@ -28,7 +28,7 @@ def windows_dir(tmp_path_factory) -> Path:
 
 def _train(windows_dir: Path, out: Path, net: str, workers: int, parallel: str = "torch", seed: int = 7,
            **net_cfg):
-    from pipeline.train_jobs import train_controller
+    from pipeline.learn.jobs import train_controller
 
     p = _params(3)
     p.update(workers=workers, parallel=parallel, threads=2, seed=seed)

@@ -19,10 +19,10 @@ import numpy as np
 import torch
 
 from pipeline import models
+from pipeline.learn.loop import FitResult, OptimConfig, fingerprint, fit, select_device, set_determinism
+from pipeline.learn.parallel import Shard
 from pipeline.splits import time_block_split
 from pipeline.timeline.channels import load_norm_json
-from pipeline.train import FitResult, OptimConfig, fingerprint, fit, select_device, set_determinism
-from pipeline.train_parallel import Shard
 
 LOSSES = ("mse", "huber")
 FORMAT_TAG = "n2c-train-1"  # part of every checkpoint fingerprint: bump when the loop's meaning changes
@@ -186,7 +186,7 @@ def train_controller(windows_dir: str | Path, out: str | Path, *, dataset: str, 
     (and the run's wall time to `timing_log`, see _save_trained).
 
     `params` is params.yaml's `train` group (seed, threads, device, workers, parallel, controller: {...});
-    `workers` > 1 trains data-parallel (pipeline.train_parallel; `address`: the Ray cluster for
+    `workers` > 1 trains data-parallel (pipeline.learn.parallel; `address`: the Ray cluster for
     `parallel: ray`); `shard` is set inside such a worker."""
     from pipeline.sequence_batches import SequenceAugment, SequenceBatches
 
@@ -194,7 +194,7 @@ def train_controller(windows_dir: str | Path, out: str | Path, *, dataset: str, 
     seed, workers = int(params["seed"]), int(params.get("workers") or 1)
     device = select_device(params.get("device", "auto"))
     if workers > 1 and shard is None:
-        from pipeline import train_parallel
+        from pipeline.learn import parallel as train_parallel
 
         kwargs = {"windows_dir": windows_dir, "out": out, "dataset": dataset, "net": net, "loss": loss,
                   "params": params, "live_dir": live_dir, "checkpoint": checkpoint, "on_epoch": on_epoch,
@@ -204,7 +204,7 @@ def train_controller(windows_dir: str | Path, out: str | Path, *, dataset: str, 
         return train_parallel.launch(train_controller, kwargs, workers=workers, launcher=launcher,
                                      device=device, address=address, workdir=Path(checkpoint).parent)
     if shard is not None:
-        from pipeline.train_parallel import worker_threads
+        from pipeline.learn.parallel import worker_threads
 
         if device.type == "cuda":
             device = torch.device("cuda", torch.cuda.current_device())

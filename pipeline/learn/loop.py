@@ -8,7 +8,7 @@ run gives, because every random draw of an epoch (shuffle, augmentation, dropout
 (seed, epoch) alone. A checkpoint with another fingerprint is ignored (and overwritten).
 
 The batches come from callables (`train_epoch(epoch)`, `val_batches()`), so the loop knows nothing of
-windows or frames: see `pipeline.train_jobs` for the controllers and the image models.
+windows or frames: see `pipeline.learn.jobs` for the controllers and the image models.
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ from typing import Any
 import torch
 
 from pipeline.core.atomic import write_atomic
-from pipeline.train_parallel import Shard
+from pipeline.learn.parallel import Shard
 
 CHECKPOINT_FORMAT = "n2c-checkpoint"
 CHECKPOINT_VERSION = 1
@@ -204,7 +204,7 @@ def fit(
 
     The checkpoint is written after every epoch (atomically) and removed once training has finished.
 
-    With `shard` (pipeline.train_parallel), this is one of several data-parallel workers: each batch is
+    With `shard` (pipeline.learn.parallel), this is one of several data-parallel workers: each batch is
     split among them, the gradients summed (every worker takes the same step), and only rank 0 logs,
     checkpoints and shows progress."""
     main = shard is None or shard.is_main

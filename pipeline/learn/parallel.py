@@ -116,7 +116,7 @@ def launch(fn: Callable[..., Any], kwargs: Mapping[str, Any], *, workers: int, l
 
 def _run_torchrun(job: Path, workers: int) -> None:
     cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", f"--nproc-per-node={workers}",
-           "--no-python", sys.executable, "-m", "pipeline.train_parallel", str(job)]
+           "--no-python", sys.executable, "-m", "pipeline.learn.parallel", str(job)]
     env = {**os.environ, "OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS", "1")}
     proc = subprocess.run(cmd, env=env, stdout=sys.stderr, stderr=sys.stderr)
     if proc.returncode != 0 and not (job / "error.txt").exists():
