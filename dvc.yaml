@@ -393,7 +393,7 @@ stages:
         - pipeline/control
         - pipeline/video/frame_store.py
         - pipeline/image_data.py
-        - pipeline/predict.py
+        - pipeline/evaluate/predict.py
         - pipeline/splits.py
         - models/${key}
         - data/timeline/${key}
@@ -417,13 +417,13 @@ stages:
         - pipeline/core/atomic.py
         - pipeline/control
         - pipeline/dataset_config.py
-        - pipeline/evaluate.py
+        - pipeline/evaluate/open_loop.py
         - pipeline/timeline/channels.py
         - pipeline/video/frame_store.py
         - pipeline/image_data.py
-        - pipeline/metrics.py
+        - pipeline/evaluate/metrics.py
         - pipeline/models
-        - pipeline/predict.py
+        - pipeline/evaluate/predict.py
         - pipeline/splits.py
         - pipeline/timeline/resample.py
         - pipeline/vehicle/signal_map.py
@@ -452,8 +452,8 @@ stages:
         - pipeline/__init__.py
         - pipeline/core/startup.py
         - pipeline/core/atomic.py
-        - pipeline/closed_loop.py
-        - pipeline/closed_loop_stage.py
+        - pipeline/evaluate/closed_loop.py
+        - pipeline/evaluate/closed_loop_runs.py
         - pipeline/control
         - pipeline/dataset_config.py
         - pipeline/timeline/channels.py

@@ -27,7 +27,7 @@ def model_rows(root: str | Path = "models", predictions: str | Path | None = "da
     """Rows of every `<root>/<dataset>/*.pt` and `<root>/<dataset>/baselines/*.pt`, sorted; `test_rmse`
     from `<predictions>/<dataset>/<model>/` where those files exist (else None), `train_time_s` from
     `<logs>/<dataset>/<model>.json` (None where there is no log: baselines are 0)."""
-    from pipeline.metrics import model_metrics
+    from pipeline.evaluate.metrics import model_metrics
     from pipeline.models import load
 
     root = Path(root)

@@ -1,5 +1,5 @@
 """The paper's tables as flat metric files (reports/metrics/<table>.json), cut from the per-dataset
-evaluation metrics (`pipeline.evaluate`, reports/evaluation/<dataset>.json), and the paper's own numbers
+evaluation metrics (`evaluate.open_loop`, reports/evaluation/<dataset>.json), and the paper's own numbers
 to print beside them (measured on the authors' KIA and Udacity data, not on ours).
 
 Keys are `<row...>.<column>.<metric>.<target>`; every cell is copied, never recomputed, so a table

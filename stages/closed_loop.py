@@ -7,8 +7,8 @@ import sys
 
 from _params import ROOT, dataset, params
 
-from pipeline.closed_loop_stage import closed_loop_dataset
 from pipeline.core.atomic import write_text_atomic
+from pipeline.evaluate.closed_loop_runs import closed_loop_dataset
 from pipeline.windows import split_by_drive
 
 spec, p = dataset(sys.argv[1]), params()

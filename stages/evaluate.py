@@ -8,7 +8,7 @@ import sys
 from _params import ROOT, dataset, params
 
 from pipeline.core.atomic import write_text_atomic
-from pipeline.evaluate import evaluate_dataset
+from pipeline.evaluate.open_loop import evaluate_dataset
 from pipeline.windows import split_by_drive
 
 spec, e = dataset(sys.argv[1]), params()["evaluate"]
@@ -17,7 +17,7 @@ pairs, gains = None, {}
 if spec.name in e["pairs"]["datasets"]:  # the path trackers need the GNSS pose of every row
     import polars as pl
 
-    from pipeline.evaluate import tracker_pairs
+    from pipeline.evaluate.open_loop import tracker_pairs
 
     train = [pl.read_parquet(ROOT / "data/timeline" / spec.name / f"drive={d}" / "part.parquet")
              for d in train_drives]

@@ -5,7 +5,7 @@ import sys
 
 from _params import ROOT, dataset, params
 
-from pipeline.predict import predict_dataset
+from pipeline.evaluate.predict import predict_dataset
 from pipeline.windows import split_by_drive
 
 spec = dataset(sys.argv[1])

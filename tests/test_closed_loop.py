@@ -1,4 +1,4 @@
-"""Closed-loop driving (pipeline.closed_loop) on a short simulated route: a stiff PP+PID and MPC+PID
+"""Closed-loop driving (pipeline.evaluate.closed_loop) on a short simulated route: a stiff PP+PID and MPC+PID
 complete it close to the human's path, a controller with its steering torque sign flipped leaves the lane
 and says where, the human reference has zero cross-track error against itself, runs are deterministic for
 a seed, the pedal-switch count matches a hand count, and the N2C adapter maps outputs by name."""
@@ -11,7 +11,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pipeline.closed_loop import (
+from pipeline.control.pairs import make_tracker
+from pipeline.control.pid import PIDGains
+from pipeline.evaluate.closed_loop import (
     DEFAULT_TRACKER_PARAMS,
     METRIC_NAMES,
     ActuatorScale,
@@ -27,8 +29,6 @@ from pipeline.closed_loop import (
     route_from_truth,
     run_all,
 )
-from pipeline.control.pairs import make_tracker
-from pipeline.control.pid import PIDGains
 from pipeline.sim.road import generate_road
 from pipeline.sim.simulate import simulate_drive
 from pipeline.sim.vehicle import VehicleParams

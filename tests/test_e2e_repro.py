@@ -82,10 +82,10 @@ def test_every_model_is_trained_and_predicts_every_test_row(repo):
 
 
 def test_one_cell_of_every_table_recomputes_from_the_prediction_files(repo):
-    """reports/metrics/<table>.json is a copy of what the Parquet files give (pipeline.metrics)."""
+    """reports/metrics/<table>.json is a copy of what the Parquet files give (pipeline.evaluate.metrics)."""
     import numpy as np
 
-    from pipeline.metrics import error_metrics
+    from pipeline.evaluate.metrics import error_metrics
 
     ctl = ["throttle", "brake", "torque"]
     ev = repo / "data/evaluation"

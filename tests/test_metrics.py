@@ -5,7 +5,7 @@ import math
 import polars as pl
 import pytest
 
-from pipeline.metrics import error_metrics
+from pipeline.evaluate.metrics import error_metrics
 
 
 def test_rmse_mae_per_target_and_mean():

@@ -1,4 +1,4 @@
-"""pipeline.score and `n2c score`: RMSE/MAE of a challenge-2 steering prediction on small CSVs, checked
+"""evaluate.score and `n2c score`: RMSE/MAE of a challenge-2 steering prediction on small CSVs, checked
 against a hand computation, public/private/all apart, and one clear error per kind of bad input."""
 
 from __future__ import annotations
@@ -9,7 +9,7 @@ import math
 import pytest
 
 from pipeline.cli import main
-from pipeline.score import ScoreError, score_steering
+from pipeline.evaluate.score import ScoreError, score_steering
 
 # errors pred - truth: +0.1, 0, -0.1, -0.3; public frames 1 and 3
 TRUTH = "frame_id,steering_angle,public\n1,0.1,1\n2,-0.2,0\n3,0.0,1\n4,0.3,0\n"

@@ -13,9 +13,9 @@ import pytest
 import torch
 
 from pipeline import models, train
+from pipeline.evaluate.metrics import error_metrics
+from pipeline.evaluate.predict import predict_image
 from pipeline.learn.jobs import precise_bn_config, recompute_batch_norm, train_image
-from pipeline.metrics import error_metrics
-from pipeline.predict import predict_image
 from pipeline.video.frame_store import open_frame_shards, write_frame_shards
 
 H, W, BAR = 16, 32, 4

@@ -1,5 +1,5 @@
 """`n2c score`: RMSE and MAE of a steering prediction in the Udacity challenge 2 CSV layout
-(pipeline.score); public, private and all frames apart where the truth has a `public` column."""
+(pipeline.evaluate.score); public, private and all frames apart where the truth has a `public` column."""
 
 from __future__ import annotations
 
@@ -47,7 +47,7 @@ def format_score(result: dict, fmt: str = "terminal") -> str:
 
 
 def cmd_score(args: argparse.Namespace) -> int:
-    from pipeline.score import ScoreError, score_steering
+    from pipeline.evaluate.score import ScoreError, score_steering
 
     try:
         result = score_steering(args.truth, args.pred)

@@ -4,11 +4,11 @@ commands (v_cmd, steering-wheel angle from omega) go to the controller, whose th
 are compared with the human's.
 
 NN: the tracker's (v_cmd, steer_cmd) are the net's (speed_mps, steer_rad) inputs, one causal sequence
-per run from the zero state (pipeline.control.n2c_controller.run_sequence, as pipeline.predict does).
+per run from the zero state (pipeline.control.n2c_controller.run_sequence, as pipeline.evaluate.predict does).
 PID: setpoints are the tracker's commands, measured values the recorded speed and steering angle.
 Rows: every row of the usable runs of pipeline.control.pure_pursuit.TRACK_COLUMNS (pose, speed,
-steering finite); columns as pipeline.predict (t_ns, segment, t_run_s, <target>, <target>_pred) plus the
-tracker's v_cmd_mps, omega_cmd_radps, steer_cmd_rad, so pipeline.metrics.error_metrics works on it.
+steering finite); columns as evaluate.predict (t_ns, segment, t_run_s, <target>, <target>_pred) plus the
+tracker's v_cmd_mps, omega_cmd_radps, steer_cmd_rad, so pipeline.evaluate.metrics.error_metrics works on it.
 """
 
 from __future__ import annotations

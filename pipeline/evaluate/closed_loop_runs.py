@@ -1,4 +1,4 @@
-"""The closed-loop evaluation of a simulated dataset: `pipeline.closed_loop.run_all` on each test drive's
+"""The closed-loop evaluation of a simulated dataset: `evaluate.closed_loop.run_all` on each test drive's
 route with every controller model, the runs written as Parquet (t, pose, speed, commands, pedals) beside
 a plot of the driven paths, and the metrics as flat keys `<drive>.<model>.<pair>.<metric>`."""
 
@@ -28,8 +28,8 @@ def closed_loop_dataset(sim_root: Path, models_dir: Path, timeline_root: Path, o
                         tracker_params: Mapping[str, Mapping[str, Any]]) -> dict[str, float]:
     """Metrics of every pair and model on every test drive (numbers only: a completed run has no
     fail_s_m); runs and paths.png under out_dir/<drive>/."""
-    from pipeline.closed_loop import plot_paths, run_all
     from pipeline.core.atomic import write_table_atomic
+    from pipeline.evaluate.closed_loop import plot_paths, run_all
     from pipeline.models import load
 
     models = {p.stem.replace("-", "."): load(p) for p in sorted(models_dir.glob("*-*.pt"))}

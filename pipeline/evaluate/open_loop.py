@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 import polars as pl
 
-from pipeline.metrics import error_metrics
+from pipeline.evaluate.metrics import error_metrics
 
 CONTROLLER_TARGETS = ("throttle", "brake", "torque")
 IMAGE_TARGETS = ("speed_mps", "steer_rad")
@@ -105,7 +105,7 @@ def noise_floor(sim_root: Path, drives: Iterable[str], targets: Sequence[str]) -
 
 
 def _write(df: pl.DataFrame, path: Path, meta: Mapping[str, Any]) -> None:
-    from pipeline.predict import write_predictions
+    from pipeline.evaluate.predict import write_predictions
 
     write_predictions(df, path, meta)
 
@@ -129,8 +129,8 @@ def evaluate_dataset(
     written here under out_root/{noise,unified}/<model>/.../drive=<d>/part.parquet.
 
     `pairs(model_or_None, timeline, drive) -> {pair: DataFrame}` adds the path-tracker pairs (None: none)."""
+    from pipeline.evaluate.predict import controller_frame, predict_image, run_controller
     from pipeline.models import load
-    from pipeline.predict import controller_frame, predict_image, run_controller
     from pipeline.video.frame_store import open_frame_shards
 
     metrics: dict[str, float] = {}
@@ -202,7 +202,7 @@ def evaluate_dataset(
 
 
 def _predict(model, timeline: pl.DataFrame, X: np.ndarray) -> pl.DataFrame:
-    from pipeline.predict import predict_controller
+    from pipeline.evaluate.predict import predict_controller
 
     return predict_controller(model, timeline, inputs=X)
 
