@@ -228,7 +228,7 @@ stages:
         - pipeline/core/atomic.py
         - pipeline/dataset_config.py
         - pipeline/video/frame_store.py
-        - pipeline/plots.py
+        - pipeline/report/drive_plots.py
         - pipeline/video/codec.py
         - ${item.raw}
         - data/timeline/${key}
@@ -484,10 +484,10 @@ stages:
       - pipeline/core/startup.py
       - pipeline/core/atomic.py
       - pipeline/dataset_config.py
-      - pipeline/paper_tables.py
-      - pipeline/report_build.py
-      - pipeline/report_plots.py
-      - pipeline/report_tables.py
+      - pipeline/report/paper_tables.py
+      - pipeline/report/build.py
+      - pipeline/report/figures.py
+      - pipeline/report/tables.py
       - reports/evaluation
       - data/predictions
       - data/closed_loop

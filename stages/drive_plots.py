@@ -8,7 +8,7 @@ from _params import ROOT, dataset
 
 from pipeline.core.atomic import replace_dir_atomic
 from pipeline.core.startup import lazy_import
-from pipeline.plots import plot_drive, save_frame_png
+from pipeline.report.drive_plots import plot_drive, save_frame_png
 from pipeline.video.codec import read_video
 
 pl = lazy_import("polars")  # on first use: after the params are read

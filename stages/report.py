@@ -6,7 +6,7 @@ import sys
 from _params import ROOT, params
 
 from pipeline.dataset_config import dataset_specs
-from pipeline.report_build import build_reports
+from pipeline.report.build import build_reports
 
 p = params()
 cells = build_reports(ROOT / "reports/evaluation", ROOT / "data/predictions", ROOT / "reports",

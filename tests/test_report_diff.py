@@ -1,4 +1,4 @@
-"""pipeline.report_diff and `n2c report diff|show`, in a temporary git repository: two commits of a metrics
+"""pipeline.report.diff and `n2c report diff|show`, in a temporary git repository: two commits of a metrics
 file that differ in one cell, the working tree, an added table, and the one-line errors."""
 
 from __future__ import annotations
@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 from pipeline.cli import main
-from pipeline.report_diff import WORKSPACE, ReportDiffError, diff_metrics
+from pipeline.report.diff import WORKSPACE, ReportDiffError, diff_metrics
 
 T1 = {"lstm5.human.rmse.mean": 0.05, "lstm5.human.mae.mean": 0.03, "zero.human.rmse.mean": 0.3}
 
@@ -130,7 +130,7 @@ def test_report_show(repo, capsys):
 
 
 def test_float_noise_under_rtol_is_not_a_change():
-    from pipeline.report_diff import CellDiff
+    from pipeline.report.diff import CellDiff
 
     assert not CellDiff("k", 1.0, 1.0 + 1e-9, 1e-6).changed
     assert CellDiff("k", 1.0, 1.0 + 1e-9, 0.0).changed

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from pipeline.report_plots import _read_tsv_curve, training_curves
+from pipeline.report.figures import _read_tsv_curve, training_curves
 
 
 def _curve(d, name, values):

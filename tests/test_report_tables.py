@@ -1,4 +1,4 @@
-"""pipeline.report_tables: metrics files laid out by their TableSpec (rows, groups, order, missing cells,
+"""pipeline.report.tables: metrics files laid out by their TableSpec (rows, groups, order, missing cells,
 the paper's block), in Markdown and aligned text, and reports/README.md from a partial pipeline."""
 
 from __future__ import annotations
@@ -7,7 +7,7 @@ import json
 
 import pytest
 
-from pipeline.report_tables import (
+from pipeline.report.tables import (
     MISSING,
     PAPER_BLOCK,
     SPECS,

@@ -35,7 +35,7 @@ def add_subparser(sub, add) -> None:
 
 
 def cmd_models_list(args: argparse.Namespace) -> int:
-    from pipeline.models_table import format_rows, model_rows
+    from pipeline.report.models_table import format_rows, model_rows
 
     try:
         print(format_rows(model_rows(args.root, args.predictions, args.logs), args.format))

@@ -1,5 +1,5 @@
 """`n2c report show|diff`: the metrics tables (reports/metrics/<table>.json) rendered, and compared between
-two git revisions cell by cell (pipeline.report_tables, pipeline.report_diff)."""
+two git revisions cell by cell (pipeline.report.tables, pipeline.report.diff)."""
 
 from __future__ import annotations
 
@@ -51,7 +51,7 @@ def add_subparser(sub, add) -> None:
 def cmd_report_show(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from pipeline.report_tables import SPECS, TableSpec, load_metrics, render_markdown, render_terminal
+    from pipeline.report.tables import SPECS, TableSpec, load_metrics, render_markdown, render_terminal
 
     mdir = Path(args.metrics_dir)
     files = {p.stem: p for p in sorted(mdir.glob("*.json"))} if mdir.is_dir() else {}
@@ -81,14 +81,14 @@ def cmd_report_show(args: argparse.Namespace) -> int:
 
 
 def _signed(v: float | None, digits: int = 4) -> str:
-    from pipeline.report_tables import format_number
+    from pipeline.report.tables import format_number
 
     s = format_number(v, digits)
     return "+" + s if v is not None and v > 0 else s
 
 
 def _relative(r: float | None) -> str:
-    from pipeline.report_tables import MISSING
+    from pipeline.report.tables import MISSING
 
     return MISSING if r is None else f"{100 * r:+.3g}%"
 
@@ -104,7 +104,7 @@ def _summary(t, rev_a: str, rev_b: str) -> str:
 
 
 def _cell_rows(t) -> list[list[str]]:
-    from pipeline.report_tables import format_number
+    from pipeline.report.tables import format_number
 
     return [[c.key, format_number(c.a), format_number(c.b), _signed(c.change), _relative(c.relative)]
             for c in t.cells]
@@ -138,7 +138,7 @@ def format_diff(diff, fmt: str = "terminal", *, all_cells: bool = False) -> str:
 
 
 def cmd_report_diff(args: argparse.Namespace) -> int:
-    from pipeline.report_diff import ReportDiffError, diff_metrics
+    from pipeline.report.diff import ReportDiffError, diff_metrics
 
     try:
         diff = diff_metrics(args.rev_a, args.rev_b, metrics_dir=args.metrics_dir, tables=args.table,

@@ -32,7 +32,7 @@ def format_score(result: dict, fmt: str = "terminal") -> str:
     """The score's sets as an aligned table, a Markdown table or one JSON object."""
     if fmt == "json":
         return json.dumps(result) + "\n"
-    from pipeline.report_tables import format_number
+    from pipeline.report.tables import format_number
 
     head = ["frames", "n", "RMSE", "MAE"]
     rows = [[name, f"{s['n']:,}", format_number(s["rmse"]), format_number(s["mae"])]

@@ -11,7 +11,7 @@ import numpy as np
 import polars as pl
 
 from pipeline.core.atomic import write_atomic
-from pipeline.paper_tables import NETS, PAIRS, PID_PAIRS
+from pipeline.report.paper_tables import NETS, PAIRS, PID_PAIRS
 
 OUTPUTS = ("throttle", "brake", "torque")
 COLUMN_NAMES = {"human": "human driving", "pp_nn": "PP+NN", "mpc_nn": "MPC+NN", "pp_pid": "PP+PID",

@@ -348,7 +348,7 @@ _MEAN_NOTE = ("Each cell: the mean over throttle, brake and torque of the per-ta
 
 
 def _specs() -> tuple[TableSpec, ...]:
-    from pipeline.paper_tables import PAPER
+    from pipeline.report.paper_tables import PAPER
 
     pairs = {"rows": _NETS, "groups": _PAIRS, "columns": ("rmse.mean", "mae.mean"),
              "row_header": ("network",), "note": _MEAN_NOTE}

@@ -2,7 +2,7 @@
 
 A revision is anything git names (HEAD, a branch, a tag, a sha, HEAD~2) or WORKSPACE (`workspace`) for
 the files in the working tree. The metrics files (`<metrics_dir>/*.json`, flat objects of numbers keyed by
-dotted paths, see pipeline.report_tables) are read at a revision with `git show REV:./<path>`, so the
+dotted paths, see pipeline.report.tables) are read at a revision with `git show REV:./<path>`, so the
 metrics must be committed to git (DVC metrics with `cache: false` are). diff_metrics returns a MetricsDiff
 that the command formats; a table in only one revision is reported as added or removed. A user error
 (unknown revision, not a git repository, no such table) is a ReportDiffError with a one-line message.
@@ -108,7 +108,7 @@ def _check_revision(rev: str, cwd: Path) -> None:
 def read_metrics_at(rev: str, metrics_dir: str | Path = "reports/metrics", *, cwd: str | Path = "."
                     ) -> dict[str, dict[str, object]]:
     """{table name: flat metrics} of every `<metrics_dir>/*.json` at a revision (or the working tree)."""
-    from pipeline.report_tables import load_metrics, parse_metrics
+    from pipeline.report.tables import load_metrics, parse_metrics
 
     cwd = Path(cwd)
     mdir = Path(metrics_dir)

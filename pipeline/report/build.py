@@ -14,7 +14,7 @@ from typing import Any
 import polars as pl
 
 from pipeline.core.atomic import replace_dir_atomic
-from pipeline.paper_tables import build_tables
+from pipeline.report.paper_tables import build_tables
 
 README_HEADER = """# n2c results
 
@@ -40,7 +40,7 @@ def _json(path: Path, obj: Any) -> None:
 def _plots(tables: Mapping[str, Mapping[str, float]], predictions_root: Path,
            series: Sequence[Mapping[str, Any]], out: Path, *, datasets: Sequence[str] = (),
            train_root: Path | None = None) -> None:
-    from pipeline.report_plots import noise_curves, output_bars, prediction_series, training_curves
+    from pipeline.report.figures import noise_curves, output_bars, prediction_series, training_curves
 
     for ds in datasets if train_root is not None else ():
         training_curves(train_root / ds, out / "figures" / f"training_{ds}.png",
@@ -72,7 +72,7 @@ def build_reports(evaluation_dir: Path, predictions_root: Path, reports_dir: Pat
     """reports/metrics, reports/plots and reports/README.md from the per-dataset evaluation metrics.
 
     Returns {table: number of cells}."""
-    from pipeline.report_tables import SPECS, write_reports_readme
+    from pipeline.report.tables import SPECS, write_reports_readme
 
     per = {}
     for ds in datasets:
