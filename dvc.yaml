@@ -15,7 +15,7 @@ stages:
       - pipeline/core/startup.py
       - pipeline/core/arrow_capsule.py
       - pipeline/core/atomic.py
-      - pipeline/dataset_config.py
+      - pipeline/project/dataset_config.py
       - pipeline/dbc
       - pipeline/timeline/channels.py
       - pipeline/video/frame_store.py
@@ -46,7 +46,7 @@ stages:
         - pipeline/core/arrow_capsule.py
         - pipeline/core/atomic.py
         - pipeline/dataset.py
-        - pipeline/dataset_config.py
+        - pipeline/project/dataset_config.py
         - pipeline/dbc
         - pipeline/ingest/decode_files.py
         - pipeline/frames
@@ -72,7 +72,7 @@ stages:
         - pipeline/core/startup.py
         - pipeline/core/atomic.py
         - pipeline/dataset.py
-        - pipeline/dataset_config.py
+        - pipeline/project/dataset_config.py
         - pipeline/timeline/channels.py
         - pipeline/video/frame_store.py
         - pipeline/timeline/resample.py
@@ -97,7 +97,7 @@ stages:
         - pipeline/core/startup.py
         - pipeline/core/atomic.py
         - pipeline/dataset.py
-        - pipeline/dataset_config.py
+        - pipeline/project/dataset_config.py
         - pipeline/video/frame_store.py
         - pipeline/vehicle/signal_map.py
         - pipeline/video/codec.py
@@ -118,7 +118,7 @@ stages:
         - pipeline/core/startup.py
         - pipeline/core/atomic.py
         - pipeline/dataset.py
-        - pipeline/dataset_config.py
+        - pipeline/project/dataset_config.py
         - pipeline/timeline/channels.py
         - pipeline/video/frame_store.py
         - pipeline/udacity/rosbag_read.py
@@ -148,7 +148,7 @@ stages:
         - pipeline/core/startup.py
         - pipeline/core/atomic.py
         - pipeline/dataset.py
-        - pipeline/dataset_config.py
+        - pipeline/project/dataset_config.py
         - pipeline/timeline/channels.py
         - pipeline/video/frame_store.py
         - pipeline/udacity/rosbag_read.py
@@ -175,7 +175,7 @@ stages:
         - pipeline/core/startup.py
         - pipeline/core/atomic.py
         - pipeline/dataset.py
-        - pipeline/dataset_config.py
+        - pipeline/project/dataset_config.py
         - pipeline/timeline/channels.py
         - pipeline/timeline/resample.py
         - pipeline/vehicle/signal_map.py
@@ -198,7 +198,7 @@ stages:
       - pipeline/core/startup.py
       - pipeline/core/atomic.py
       - pipeline/dataset.py
-      - pipeline/dataset_config.py
+      - pipeline/project/dataset_config.py
       - pipeline/timeline/channels.py
       - pipeline/frames/__init__.py
       - pipeline/frames/schema.py
@@ -226,7 +226,7 @@ stages:
         - pipeline/__init__.py
         - pipeline/core/startup.py
         - pipeline/core/atomic.py
-        - pipeline/dataset_config.py
+        - pipeline/project/dataset_config.py
         - pipeline/video/frame_store.py
         - pipeline/report/drive_plots.py
         - pipeline/video/codec.py
@@ -252,7 +252,7 @@ stages:
       - pipeline/__init__.py
       - pipeline/core/startup.py
       - pipeline/core/atomic.py
-      - pipeline/dataset_config.py
+      - pipeline/project/dataset_config.py
       - pipeline/timeline/channels.py
       - pipeline/models
       - pipeline/timeline/resample.py
@@ -301,7 +301,7 @@ stages:
       - pipeline/__init__.py
       - pipeline/core/startup.py
       - pipeline/core/atomic.py
-      - pipeline/dataset_config.py
+      - pipeline/project/dataset_config.py
       - pipeline/timeline/channels.py
       - pipeline/models
       - pipeline/timeline/resample.py
@@ -353,7 +353,7 @@ stages:
         - pipeline/__init__.py
         - pipeline/core/startup.py
         - pipeline/core/atomic.py
-        - pipeline/dataset_config.py
+        - pipeline/project/dataset_config.py
         - pipeline/timeline/channels.py
         - pipeline/models
         - pipeline/timeline/resample.py
@@ -384,7 +384,7 @@ stages:
         - pipeline/__init__.py
         - pipeline/core/startup.py
         - pipeline/core/atomic.py
-        - pipeline/dataset_config.py
+        - pipeline/project/dataset_config.py
         - pipeline/timeline/channels.py
         - pipeline/models
         - pipeline/timeline/resample.py
@@ -416,7 +416,7 @@ stages:
         - pipeline/core/startup.py
         - pipeline/core/atomic.py
         - pipeline/control
-        - pipeline/dataset_config.py
+        - pipeline/project/dataset_config.py
         - pipeline/evaluate/open_loop.py
         - pipeline/timeline/channels.py
         - pipeline/video/frame_store.py
@@ -455,7 +455,7 @@ stages:
         - pipeline/evaluate/closed_loop.py
         - pipeline/evaluate/closed_loop_runs.py
         - pipeline/control
-        - pipeline/dataset_config.py
+        - pipeline/project/dataset_config.py
         - pipeline/timeline/channels.py
         - pipeline/models
         - pipeline/sim
@@ -483,7 +483,7 @@ stages:
       - pipeline/__init__.py
       - pipeline/core/startup.py
       - pipeline/core/atomic.py
-      - pipeline/dataset_config.py
+      - pipeline/project/dataset_config.py
       - pipeline/report/paper_tables.py
       - pipeline/report/build.py
       - pipeline/report/figures.py

@@ -33,9 +33,9 @@ def _repo_files() -> list[str]:
 
 def build(dst: Path, n: int) -> None:
     """A copy of the repo on the tiny profile with `n` KIA drives (the last two held out), simulated."""
-    from pipeline.dataset_edit import sync_foreach
-    from pipeline.params_file import flow, load_roundtrip, save_roundtrip
-    from pipeline.profiles import apply_profile
+    from pipeline.project.dataset_edit import sync_foreach
+    from pipeline.project.params_file import flow, load_roundtrip, save_roundtrip
+    from pipeline.project.profiles import apply_profile
 
     for f in _repo_files():
         (dst / f).parent.mkdir(parents=True, exist_ok=True)

@@ -36,7 +36,7 @@ ROOT = Path(".")
 def params() -> dict:
     """The active parameter set (params.yaml, or $N2C_PARAMS), checked: its `dvc_foreach` lists must be
     what its `datasets` declare, or dvc.yaml would run a stale set of drives. Read once per stage process."""
-    from pipeline.dataset_config import check_in_step
+    from pipeline.project.dataset_config import check_in_step
 
     path = Path(os.environ.get("N2C_PARAMS", "params.yaml"))
     with open(path, encoding="utf-8") as fh:
@@ -46,15 +46,15 @@ def params() -> dict:
 
 
 def dataset(name: str):
-    """Dataset `name` of params.yaml (`pipeline.dataset_config.DatasetSpec`); unknown -> one clear line."""
-    from pipeline.dataset_config import dataset_spec
+    """Dataset `name` of params.yaml (`project.dataset_config.DatasetSpec`); unknown -> one clear line."""
+    from pipeline.project.dataset_config import dataset_spec
 
     return dataset_spec(params(), name)
 
 
 def drive(dataset_name: str, drive_name: str):
     """The dataset of a drive that params.yaml lists under it (a drive it does not list is an error)."""
-    from pipeline.dataset_config import DatasetError, suggest
+    from pipeline.project.dataset_config import DatasetError, suggest
 
     spec = dataset(dataset_name)
     if drive_name not in spec.drives:

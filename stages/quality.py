@@ -11,7 +11,7 @@ from _params import ROOT, params
 from pipeline.core.atomic import replace_dir_atomic
 from pipeline.core.startup import lazy_import
 from pipeline.dataset import CAN_QUALITY
-from pipeline.dataset_config import dataset_specs
+from pipeline.project.dataset_config import dataset_specs
 from pipeline.quality import drive_quality, timeline_quality, video_quality
 from pipeline.quality import write_quality_report as write_report
 from pipeline.timeline.resample import parquet_metadata

@@ -5,7 +5,7 @@ import sys
 
 from _params import ROOT, params
 
-from pipeline.dataset_config import dataset_specs
+from pipeline.project.dataset_config import dataset_specs
 from pipeline.report.build import build_reports
 
 p = params()

@@ -6,7 +6,7 @@ import sys
 import yaml
 from _params import ROOT, params
 
-from pipeline.dataset_config import SIM_ROOT
+from pipeline.project.dataset_config import SIM_ROOT
 from pipeline.sim.recorder import DriveSpec, RecordingParams, simulate_and_record, simulate_udacity
 from pipeline.vehicle.signal_map import load_vehicle, vehicle_map_path
 

@@ -1,4 +1,4 @@
-"""Datasets as params entries (pipeline.dataset_config), `n2c dataset` / `n2c drive` (pipeline.dataset_edit,
+"""Datasets as params entries (project.dataset_config), `n2c dataset` / `n2c drive` (project.dataset_edit,
 pipeline/cli/dataset.py), and the atomic directory swap the report stages rely on
 (pipeline.core.atomic.replace_dir_atomic)."""
 
@@ -11,7 +11,7 @@ import yaml
 
 from pipeline.cli import main
 from pipeline.core.atomic import replace_dir_atomic
-from pipeline.dataset_config import DatasetError, check_in_step, dataset_spec, derive_foreach
+from pipeline.project.dataset_config import DatasetError, check_in_step, dataset_spec, derive_foreach
 
 ROOT = Path(__file__).resolve().parents[1]
 

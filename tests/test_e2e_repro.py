@@ -52,7 +52,7 @@ def test_every_model_is_trained_and_predicts_every_test_row(repo):
     one model file each (loadable without the training code), predictions for each model and test drive,
     the training curves as DVC plots, and predictions queryable by model."""
     from pipeline.models import load
-    from pipeline.query import run_query
+    from pipeline.project.query import run_query
     from pipeline.windows import usable_runs
 
     p = yaml.safe_load((repo / "params.yaml").read_text())

@@ -8,8 +8,8 @@ from pathlib import Path
 import pytest
 import yaml
 
-from pipeline.dataset_config import check_in_step, derive_foreach
-from pipeline.profiles import apply_profile, merge_params
+from pipeline.project.dataset_config import check_in_step, derive_foreach
+from pipeline.project.profiles import apply_profile, merge_params
 from pipeline.sim.recorder import DriveSpec, RecordingParams
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -275,7 +275,7 @@ def test_profile_list_of_the_repository(capsys):
 
 
 def test_profile_description_is_the_first_sentence_of_the_leading_comment(tmp_path):
-    from pipeline.profiles import profile_description
+    from pipeline.project.profiles import profile_description
 
     f = tmp_path / "p.yaml"
     f.write_text("# Long images, e.g. 400 x 400,\n#   for a GPU. Then more.\n# third\nkey: 1  # no\n")

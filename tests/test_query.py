@@ -10,7 +10,7 @@ import polars as pl
 import pytest
 
 from pipeline.cli import main
-from pipeline.query import QueryError, format_result, list_tables, run_query
+from pipeline.project.query import QueryError, format_result, list_tables, run_query
 
 DRIVES = {("sim", "000"): 40, ("sim", "001"): 25, ("real", "007"): 30}
 
@@ -346,7 +346,7 @@ def test_windows_file_dataset_column_is_kept_not_duplicated(collide):
 
 
 def test_views_stay_lazy(collide):
-    from pipeline.query import connect
+    from pipeline.project.query import connect
 
     con = connect(collide, "decoded")
     try:

@@ -110,7 +110,7 @@ def main(argv: list[str] | None = None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return EXIT_USAGE
-    from pipeline.dataset_config import DatasetError
+    from pipeline.project.dataset_config import DatasetError
 
     try:
         return args.func(args)

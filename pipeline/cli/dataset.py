@@ -1,7 +1,7 @@
 """`n2c dataset add|list|sync` and `n2c drive add`: a user's own vehicle and drives in one command each.
 
 The editing of params.yaml (datasets, drives, the `dvc_foreach` lists kept in step) is library:
-pipeline.dataset_edit. Its DatasetError is a user error (one line, exit 2), printed by pipeline.cli.main.
+project.dataset_edit. Its DatasetError is a user error (one line, exit 2), printed by pipeline.cli.main.
 """
 
 from __future__ import annotations
@@ -32,7 +32,7 @@ examples:
 
 def add_subparsers(sub, add) -> None:
     """The `dataset` and `drive` commands, on the top-level parser's subparsers (`add` makes a command)."""
-    from pipeline.dataset_config import SOURCES
+    from pipeline.project.dataset_config import SOURCES
 
     epilog = examples(EXAMPLES["dataset"])
     p = add("dataset", "datasets in params.yaml: add one for a vehicle of yours, list them, "
@@ -78,7 +78,7 @@ def add_subparsers(sub, add) -> None:
 
 
 def cmd_dataset_add(args: argparse.Namespace) -> int:
-    from pipeline.dataset_edit import dataset_add
+    from pipeline.project.dataset_edit import dataset_add
 
     dataset_add(Path(args.params), args.name, vehicle=args.vehicle, source=args.source,
                 test_drives=args.test_drives, vision=args.vision)
@@ -91,7 +91,7 @@ def cmd_dataset_add(args: argparse.Namespace) -> int:
 def cmd_dataset_list(args: argparse.Namespace) -> int:
     import yaml
 
-    from pipeline.dataset_config import dataset_specs
+    from pipeline.project.dataset_config import dataset_specs
 
     specs = dataset_specs(yaml.safe_load(Path(args.params).read_text()))
     rows = [("dataset", "vehicle", "source", "drives", "raw")]
@@ -104,9 +104,9 @@ def cmd_dataset_list(args: argparse.Namespace) -> int:
 
 
 def cmd_dataset_sync(args: argparse.Namespace) -> int:
-    from pipeline.dataset_config import derive_foreach
-    from pipeline.dataset_edit import load_params, sync_foreach
-    from pipeline.params_file import save_roundtrip, to_plain
+    from pipeline.project.dataset_config import derive_foreach
+    from pipeline.project.dataset_edit import load_params, sync_foreach
+    from pipeline.project.params_file import save_roundtrip, to_plain
 
     doc = load_params(Path(args.params))
     changed = sync_foreach(doc)
@@ -118,8 +118,8 @@ def cmd_dataset_sync(args: argparse.Namespace) -> int:
 
 
 def cmd_drive_add(args: argparse.Namespace) -> int:
-    from pipeline.dataset_config import RAW_ROOT
-    from pipeline.dataset_edit import drive_add
+    from pipeline.project.dataset_config import RAW_ROOT
+    from pipeline.project.dataset_edit import drive_add
 
     names = drive_add(Path(args.params), args.dataset, [Path(p) for p in args.paths], name=args.name,
                       link=args.link, dvc=not args.no_dvc)

@@ -35,7 +35,7 @@ def add_subparser(sub, add) -> None:
 
 
 def cmd_profile_apply(args: argparse.Namespace) -> int:
-    from pipeline.profiles import SMOKE, apply_profile, current_profile
+    from pipeline.project.profiles import SMOKE, apply_profile, current_profile
 
     try:
         was = current_profile(args.params) if Path(args.params).is_file() else SMOKE
@@ -48,7 +48,7 @@ def cmd_profile_apply(args: argparse.Namespace) -> int:
 
 
 def cmd_profile_list(args: argparse.Namespace) -> int:
-    from pipeline.profiles import current_profile, list_profiles
+    from pipeline.project.profiles import current_profile, list_profiles
 
     profiles = list_profiles(args.profiles)
     if not profiles:

@@ -1,4 +1,4 @@
-"""`n2c query`: SQL (DuckDB) over the pipeline's hive-partitioned Parquet (the library: pipeline.query)."""
+"""`n2c query`: SQL (DuckDB) over the pipeline's hive-partitioned Parquet (the library: project.query)."""
 
 from __future__ import annotations
 
@@ -23,7 +23,7 @@ examples:
 
 def add_subparser(sub, add) -> None:
     """The `query` command, on the top-level parser's subparsers (`add` makes a command)."""
-    from pipeline.query import FORMATS, LAYOUTS  # polars and duckdb stay unloaded until a query runs
+    from pipeline.project.query import FORMATS, LAYOUTS  # polars and duckdb stay unloaded until a query runs
 
     p = add("query", "SQL (DuckDB) over the hive-partitioned Parquet datasets: timeline, decoded, windows",
             examples(EXAMPLES))
@@ -43,7 +43,7 @@ def add_subparser(sub, add) -> None:
 def cmd_query(args: argparse.Namespace) -> int:
     """`n2c query "SQL" [--dataset ...] [--format ...] [--out FILE] [--root data] [--schema]`: print the
     result (or write it to --out); a query that cannot run is a CliError (one line, exit 2)."""
-    from pipeline.query import QueryError, format_result, format_schema, list_tables, run_query
+    from pipeline.project.query import QueryError, format_result, format_schema, list_tables, run_query
 
     root = Path(args.root)
     try:

@@ -15,7 +15,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from pipeline.dataset_config import (
+from pipeline.project.dataset_config import (
     DATASET_NAME_RE,
     DRIVE_NAME_RE,
     SOURCES,
@@ -25,7 +25,7 @@ from pipeline.dataset_config import (
     derive_foreach,
     suggest,
 )
-from pipeline.params_file import to_plain
+from pipeline.project.params_file import to_plain
 
 FOREACH_COMMENT = (
     "GENERATED from `datasets` by n2c (dataset add / drive add / dataset sync): what dvc.yaml's foreach\n"
@@ -38,7 +38,7 @@ def sync_foreach(doc: Any) -> bool:
     changed."""
     from ruamel.yaml.comments import CommentedMap
 
-    from pipeline.params_file import flow
+    from pipeline.project.params_file import flow
 
     want = derive_foreach(to_plain(doc))
     if to_plain(doc.get("dvc_foreach")) == want:
@@ -61,7 +61,7 @@ def sync_foreach(doc: Any) -> bool:
 
 def load_params(params: Path):
     """params.yaml as a round-trip (comment-keeping) document; DatasetError when it is missing."""
-    from pipeline.params_file import load_roundtrip
+    from pipeline.project.params_file import load_roundtrip
 
     if not params.exists():
         raise DatasetError(f"{params}: no such parameter file (run n2c from the repository root)")
@@ -73,7 +73,7 @@ def dataset_add(params: Path, name: str, *, vehicle: str, source: str = "candump
     """Declare dataset `name` (its vehicle folder must pass `n2c vehicle check`); returns the new entry.
 
     `vision`: also train the image models on its camera frames (its drives need a front camera)."""
-    from pipeline.params_file import flow, save_roundtrip
+    from pipeline.project.params_file import flow, save_roundtrip
     from pipeline.vehicle.signal_map import VehicleMapError, check_vehicle, load_vehicle
 
     doc = load_params(params)
@@ -159,7 +159,7 @@ def drive_add(params: Path, dataset: str, paths: list[Path], *, name: str | None
     their names.
 
     Everything is checked before anything is written: a bad drive changes no file."""
-    from pipeline.params_file import save_roundtrip
+    from pipeline.project.params_file import save_roundtrip
 
     doc = load_params(params)
     spec = dataset_spec(to_plain(doc), dataset)
@@ -201,7 +201,7 @@ def drive_add(params: Path, dataset: str, paths: list[Path], *, name: str | None
             shutil.rmtree(dst, ignore_errors=True)
             Path(f"{dst}.dvc").unlink(missing_ok=True)
         raise
-    from pipeline.params_file import flow
+    from pipeline.project.params_file import flow
 
     entry = doc["datasets"][dataset]
     entry["drives"] = flow([*(entry.get("drives") or []), *(d for d, _ in plan)])  # one line, as written

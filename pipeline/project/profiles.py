@@ -10,7 +10,7 @@ cannot give back is an error naming it), then merges `profiles/NAME.yaml` and se
 `profiles/smoke.yaml` holds the smoke value of every key any other profile sets (tests/test_profiles.py
 checks it covers them and matches params.yaml).
 
-params.yaml is edited in place (pipeline.params_file, ruamel.yaml): its comments, key order and flow style
+params.yaml is edited in place (project.params_file, ruamel.yaml): its comments, key order and flow style
 are kept, and only the keys the two profiles set change: user-added datasets and every other section
 stay byte for byte, except the generated `dvc_foreach`, which is re-derived from `datasets` (a profile
 such as `paper` sets a dataset's drives, and the stages refuse to run while it is out of step).
@@ -22,7 +22,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from pipeline.params_file import to_plain
+from pipeline.project.params_file import to_plain
 
 SMOKE = "smoke"  # the default profile: params.yaml as committed
 
@@ -268,7 +268,7 @@ def _load(path: Path, what: str = "a profile is a mapping of parameter overrides
     """A YAML file as a ruamel round-trip mapping ({} when empty); a ProfileError when it is not one."""
     from ruamel.yaml.error import YAMLError
 
-    from pipeline.params_file import load_roundtrip
+    from pipeline.project.params_file import load_roundtrip
 
     try:
         data = load_roundtrip(path)
@@ -286,7 +286,7 @@ def apply_profile(params_path: str | Path, profile_path: str | Path) -> dict[str
     returns the new params as plain data. The profile params.yaml held before is undone first, from
     smoke.yaml beside `profile_path`, so profiles never stack."""
     from pipeline.core.atomic import write_text_atomic
-    from pipeline.params_file import dumps_roundtrip
+    from pipeline.project.params_file import dumps_roundtrip
 
     params_path, profile_path = Path(params_path), Path(profile_path)
     profiles_dir = profile_path.parent
@@ -308,7 +308,7 @@ def apply_profile(params_path: str | Path, profile_path: str | Path) -> dict[str
         _restore(doc, _load(previous_path), _load(smoke_path), (was, smoke_path))
     _merge_into(doc, target)
     if "dvc_foreach" in doc:  # derived from `datasets` (a profile may set their drives): keep it in step
-        from pipeline.dataset_edit import sync_foreach
+        from pipeline.project.dataset_edit import sync_foreach
 
         sync_foreach(doc)
     if "profile" in doc:
