@@ -179,7 +179,7 @@ stages:
         - pipeline/timeline/channels.py
         - pipeline/timeline/resample.py
         - pipeline/vehicle/signal_map.py
-        - pipeline/windows.py
+        - pipeline/dataset/windows.py
         - data/timeline/${key}
       params:
         - windows
@@ -257,9 +257,9 @@ stages:
       - pipeline/models
       - pipeline/timeline/resample.py
       - pipeline/vehicle/signal_map.py
-      - pipeline/windows.py
-      - pipeline/sequence_batches.py
-      - pipeline/splits.py
+      - pipeline/dataset/windows.py
+      - pipeline/dataset/sequence_batches.py
+      - pipeline/dataset/splits.py
       - pipeline/learn/loop.py
       - pipeline/learn/parallel.py
       - pipeline/learn/jobs.py
@@ -306,10 +306,10 @@ stages:
       - pipeline/models
       - pipeline/timeline/resample.py
       - pipeline/vehicle/signal_map.py
-      - pipeline/windows.py
+      - pipeline/dataset/windows.py
       - pipeline/video/frame_store.py
-      - pipeline/image_data.py
-      - pipeline/splits.py
+      - pipeline/dataset/image_data.py
+      - pipeline/dataset/splits.py
       - pipeline/learn/loop.py
       - pipeline/learn/parallel.py
       - pipeline/learn/jobs.py
@@ -358,10 +358,10 @@ stages:
         - pipeline/models
         - pipeline/timeline/resample.py
         - pipeline/vehicle/signal_map.py
-        - pipeline/windows.py
+        - pipeline/dataset/windows.py
         - pipeline/video/frame_store.py
-        - pipeline/image_data.py
-        - pipeline/splits.py
+        - pipeline/dataset/image_data.py
+        - pipeline/dataset/splits.py
         - pipeline/learn/loop.py
         - pipeline/learn/parallel.py
         - pipeline/learn/jobs.py
@@ -389,12 +389,12 @@ stages:
         - pipeline/models
         - pipeline/timeline/resample.py
         - pipeline/vehicle/signal_map.py
-        - pipeline/windows.py
+        - pipeline/dataset/windows.py
         - pipeline/control
         - pipeline/video/frame_store.py
-        - pipeline/image_data.py
+        - pipeline/dataset/image_data.py
         - pipeline/evaluate/predict.py
-        - pipeline/splits.py
+        - pipeline/dataset/splits.py
         - models/${key}
         - data/timeline/${key}
         - data/frames/${key}
@@ -420,14 +420,14 @@ stages:
         - pipeline/evaluate/open_loop.py
         - pipeline/timeline/channels.py
         - pipeline/video/frame_store.py
-        - pipeline/image_data.py
+        - pipeline/dataset/image_data.py
         - pipeline/evaluate/metrics.py
         - pipeline/models
         - pipeline/evaluate/predict.py
-        - pipeline/splits.py
+        - pipeline/dataset/splits.py
         - pipeline/timeline/resample.py
         - pipeline/vehicle/signal_map.py
-        - pipeline/windows.py
+        - pipeline/dataset/windows.py
         - models/${key}
         - data/predictions/${key}
         - data/timeline/${key}
@@ -461,7 +461,7 @@ stages:
         - pipeline/sim
         - pipeline/timeline/resample.py
         - pipeline/vehicle/signal_map.py
-        - pipeline/windows.py
+        - pipeline/dataset/windows.py
         - models/${item}
         - data/timeline/${item}
         - data/sim/${item}

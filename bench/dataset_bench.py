@@ -51,7 +51,9 @@ def run_stages(work: str) -> None:
     from pipeline.core.startup import preload_can_without_mf4
 
     preload_can_without_mf4()
-    from pipeline.dataset import decode_drive, timeline_drive, windows_dataset
+    from pipeline.dataset.build import windows_dataset
+    from pipeline.ingest.drive import decode_drive
+    from pipeline.timeline.drive import timeline_drive
     from pipeline.vehicle.signal_map import load_vehicle
 
     w = Path(work)

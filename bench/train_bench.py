@@ -56,8 +56,8 @@ def real_loop(net: str, X: np.ndarray, Y: np.ndarray, epochs: int, batch: int, a
     import os
 
     from pipeline import models
+    from pipeline.dataset.sequence_batches import SequenceAugment, SequenceBatches
     from pipeline.learn.loop import OptimConfig, fit
-    from pipeline.sequence_batches import SequenceAugment, SequenceBatches
 
     os.environ["N2C_PROGRESS"] = "0"
     torch.manual_seed(0)

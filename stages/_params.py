@@ -20,7 +20,7 @@ os.chdir(Path(__file__).resolve().parents[1])
 # set by the user wins.
 os.environ.setdefault("NPY_DISABLE_CPU_FEATURES", "X86_V4 AVX512_ICL AVX512_SPR AVX512F AVX512_SKX")
 
-# Start-up hooks, once, before any stage imports cantools (pipeline.dataset and vehicle.signal_map do, at
+# Start-up hooks, once, before any stage imports cantools (pipeline.vehicle.signal_map does, at
 # module level): python-can is then imported only if cantools.tester is used, asammdf (with pandas and
 # sympy) only for an MF4 file, and the garbage collector is tuned for a batch process. Called after those
 # imports, the hook could change nothing: ~1 s more of imports per stage process. It imports nothing heavy.

@@ -6,8 +6,8 @@ import sys
 
 from _params import ROOT, dataset, params
 
+from pipeline.dataset.windows import split_by_drive
 from pipeline.learn.jobs import make_baselines
-from pipeline.windows import split_by_drive
 
 spec = dataset(sys.argv[1])
 train_drives, _ = split_by_drive(list(spec.drives), test_drives=list(spec.test_drives))

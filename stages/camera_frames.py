@@ -7,7 +7,7 @@ import sys
 
 from _params import ROOT, drive, params
 
-from pipeline.dataset import write_json
+from pipeline.core.atomic import write_json
 from pipeline.video.codec import extract_frames
 
 dataset, name = sys.argv[1], sys.argv[2]

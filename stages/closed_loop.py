@@ -8,8 +8,8 @@ import sys
 from _params import ROOT, dataset, params
 
 from pipeline.core.atomic import write_text_atomic
+from pipeline.dataset.windows import split_by_drive
 from pipeline.evaluate.closed_loop_runs import closed_loop_dataset
-from pipeline.windows import split_by_drive
 
 spec, p = dataset(sys.argv[1]), params()
 if not spec.simulated:

@@ -5,7 +5,8 @@ import sys
 
 from _params import ROOT, drive
 
-from pipeline.dataset import can_quality_drive, decode_drive
+from pipeline.ingest.drive import decode_drive
+from pipeline.quality.can_drive import can_quality_drive
 from pipeline.vehicle.signal_map import load_vehicle
 
 dataset, name = sys.argv[1], sys.argv[2]

@@ -8,8 +8,8 @@ import sys
 from _params import ROOT, dataset, params
 
 from pipeline.core.atomic import write_text_atomic
+from pipeline.dataset.windows import split_by_drive
 from pipeline.evaluate.open_loop import evaluate_dataset
-from pipeline.windows import split_by_drive
 
 spec, e = dataset(sys.argv[1]), params()["evaluate"]
 train_drives, test_drives = split_by_drive(list(spec.drives), test_drives=list(spec.test_drives))

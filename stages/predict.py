@@ -5,8 +5,8 @@ import sys
 
 from _params import ROOT, dataset, params
 
+from pipeline.dataset.windows import split_by_drive
 from pipeline.evaluate.predict import predict_dataset
-from pipeline.windows import split_by_drive
 
 spec = dataset(sys.argv[1])
 _, test_drives = split_by_drive(list(spec.drives), test_drives=list(spec.test_drives))

@@ -10,10 +10,10 @@ from _params import ROOT, params
 
 from pipeline.core.atomic import replace_dir_atomic
 from pipeline.core.startup import lazy_import
-from pipeline.dataset import CAN_QUALITY
 from pipeline.project.dataset_config import dataset_specs
 from pipeline.quality import drive_quality, timeline_quality, video_quality
 from pipeline.quality import write_quality_report as write_report
+from pipeline.quality.can_drive import CAN_QUALITY
 from pipeline.timeline.resample import parquet_metadata
 
 pl = lazy_import("polars")  # on first use: after the params are read

@@ -6,7 +6,7 @@ import sys
 
 from _params import ROOT, drive, params
 
-from pipeline.dataset import timeline_drive
+from pipeline.timeline.drive import timeline_drive
 from pipeline.vehicle.signal_map import load_vehicle
 
 dataset, name = sys.argv[1], sys.argv[2]

@@ -5,8 +5,8 @@ import sys
 
 from _params import ROOT, dataset, params
 
+from pipeline.dataset.windows import split_by_drive
 from pipeline.learn.jobs import train_image
-from pipeline.windows import split_by_drive
 
 spec, net = dataset(sys.argv[1]), sys.argv[2]
 train_drives, _ = split_by_drive(list(spec.drives), test_drives=list(spec.test_drives))

@@ -7,7 +7,7 @@ import sys
 
 from _params import ROOT, drive, params
 
-from pipeline.dataset import write_json
+from pipeline.core.atomic import write_json
 from pipeline.timeline.resample import write_timeline
 from pipeline.udacity.rosbag_read import BagOptions, drive_timeline
 from pipeline.vehicle.signal_map import load_vehicle

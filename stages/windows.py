@@ -6,7 +6,7 @@ import sys
 
 from _params import ROOT, dataset, params
 
-from pipeline.dataset import windows_dataset
+from pipeline.dataset.build import windows_dataset
 
 spec = dataset(sys.argv[1])
 p = params()

@@ -9,9 +9,10 @@ from pathlib import Path
 
 import pytest
 
-from pipeline.dataset import decode_drive, timeline_drive
 from pipeline.frames.read import read_frames
+from pipeline.ingest.drive import decode_drive
 from pipeline.sim.recorder import DriveSpec, RecordingParams, simulate_and_record
+from pipeline.timeline.drive import timeline_drive
 from pipeline.vehicle.signal_map import load_vehicle
 from pipeline.video.codec import extract_frames
 

@@ -259,7 +259,7 @@ def test_chunked_counts_equal_the_table_counts(tmp_path, monkeypatch):
 
 
 def test_decode_report_of_a_drive_carries_the_warnings(tmp_path):
-    from pipeline.dataset import DECODE_REPORT, decode_drive
+    from pipeline.ingest.drive import DECODE_REPORT, decode_drive
     from pipeline.vehicle.signal_map import load_vehicle
 
     raw = tmp_path / "drive"

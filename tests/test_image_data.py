@@ -13,7 +13,7 @@ import polars as pl
 import pytest
 import torch
 
-from pipeline import image_data as I
+from pipeline.dataset import image_data as I
 from pipeline.timeline import channels as features
 from pipeline.video.frame_store import write_frame_shards
 

@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pipeline.sequence_batches import SequenceAugment, SequenceBatches, mirror, time_warp
+from pipeline.dataset.sequence_batches import SequenceAugment, SequenceBatches, mirror, time_warp
 
 INPUTS, TARGETS = ["speed_mps", "steer_rad"], ["throttle", "brake", "torque"]
 NORM = {"inputs": {"speed_mps": {"mean": 10.0, "std": 2.0}, "steer_rad": {"mean": 0.1, "std": 0.5}},

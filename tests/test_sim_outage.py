@@ -16,9 +16,11 @@ import polars as pl
 import pytest
 import yaml
 
-from pipeline.dataset import decode_drive, timeline_drive, windows_dataset
+from pipeline.dataset.build import windows_dataset
 from pipeline.frames.read import read_frames
+from pipeline.ingest.drive import decode_drive
 from pipeline.sim.recorder import CanOutage, DriveSpec, RecordingParams, simulate_and_record, simulate_udacity
+from pipeline.timeline.drive import timeline_drive
 from pipeline.vehicle.signal_map import load_vehicle
 
 ROOT = Path(__file__).resolve().parents[1]

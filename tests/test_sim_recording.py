@@ -16,11 +16,12 @@ import numpy as np
 import polars as pl
 import pytest
 
-from pipeline.dataset import decode_drive, timeline_drive
 from pipeline.dbc import decode_frames
 from pipeline.frames.read import read_frames
+from pipeline.ingest.drive import decode_drive
 from pipeline.ingest.inspect import frame_stats
 from pipeline.sim.recorder import DriveSpec, RecordingParams, simulate_and_record
+from pipeline.timeline.drive import timeline_drive
 from pipeline.vehicle.signal_map import load_vehicle
 from pipeline.video.codec import read_frame_index, read_video
 

@@ -16,8 +16,8 @@ import pytest
 import torch
 
 from pipeline import models
+from pipeline.dataset.windows import build_windows, write_windows
 from pipeline.timeline.channels import fit_norm, save_norm_json
-from pipeline.windows import build_windows, write_windows
 
 REPO = Path(__file__).resolve().parents[1]
 RATE = 50.0
@@ -200,7 +200,7 @@ def test_a_net_that_does_not_fit_the_windows_is_refused(windows_dir, tmp_path):
 def test_lstm_learns_more_than_the_mean(windows_dir, tmp_path):
     """On an analytic controller the small LSTM must beat the mean predictor on held-out windows."""
     from pipeline.control.n2c_controller import run_sequence
-    from pipeline.windows import WindowDataset
+    from pipeline.dataset.windows import WindowDataset
 
     p = _params(epochs=12)
     p["controller"]["augment"] = {"mirror": 0.0, "time_warp": 0.0, "noise_std": 0.0}

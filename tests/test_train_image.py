@@ -12,9 +12,10 @@ import polars as pl
 import pytest
 import torch
 
-from pipeline import models, train
+from pipeline import models
 from pipeline.evaluate.metrics import error_metrics
 from pipeline.evaluate.predict import predict_image
+from pipeline.learn import loop as train
 from pipeline.learn.jobs import precise_bn_config, recompute_batch_norm, train_image
 from pipeline.video.frame_store import open_frame_shards, write_frame_shards
 
@@ -116,7 +117,7 @@ def test_model_file_predicts_what_the_module_does(camera, vision_model):
     tl = pl.read_parquet(camera / "timeline" / "drive=test" / "part.parquet")
     shards = open_frame_shards(camera / "frames" / "drive=test")
     pred = predict_image(model, tl, shards, batch=7)  # batch size must not matter in eval mode
-    from pipeline.image_data import frames_input
+    from pipeline.dataset.image_data import frames_input
     from pipeline.timeline.channels import invert_norm
 
     with torch.no_grad():

@@ -11,7 +11,7 @@ import numpy as np
 import polars as pl
 import pytest
 
-from pipeline import windows as W
+from pipeline.dataset import windows as W
 from pipeline.timeline import channels as F
 from pipeline.timeline import resample as T
 from tests.test_timeline import MS, T0, drive_channels, make_vehicle
@@ -203,7 +203,8 @@ def test_write_windows_refuses_leaks_and_foreign_statistics(tmp_path, drive_time
 
 
 def test_importing_the_library_does_not_import_torch():
-    code = "import sys, pipeline.windows, timeline.resample, timeline.channels; print('torch' in sys.modules)"
+    code = ("import sys, pipeline.dataset.windows, pipeline.timeline.resample, pipeline.timeline.channels; "
+            "print('torch' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
                          cwd=Path(__file__).resolve().parents[1])
     assert out.stdout.strip() == "False"

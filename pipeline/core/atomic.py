@@ -5,11 +5,12 @@ A crash (or Ctrl-C) never leaves half a file under the final name; the temp file
 
 from __future__ import annotations
 
+import json
 import os
 import tempfile
 from collections.abc import Callable
 from pathlib import Path
-from typing import TypeVar
+from typing import Any, TypeVar
 
 from pipeline.core.startup import lazy_import
 
@@ -94,3 +95,21 @@ def replace_dir_atomic(path: str | Path, build: Callable[[Path], T]) -> T:
     os.replace(tmp, path)
     shutil.rmtree(old, ignore_errors=True)
     return result
+
+
+def write_json(obj: Any, path: str | Path) -> Path:
+    """Write JSON atomically (temp file, then rename), keys in insertion order, floats as written; numpy
+    scalars and paths are written as the numbers and strings they hold."""
+    return write_text_atomic(json.dumps(obj, indent=2, default=_json_default) + "\n", path)
+
+
+def _json_default(o: Any) -> Any:
+    import numpy as np  # only for what json cannot write itself
+
+    if isinstance(o, np.integer):
+        return int(o)
+    if isinstance(o, np.floating):
+        return float(o)
+    if isinstance(o, Path):
+        return str(o)
+    raise TypeError(f"not JSON serialisable: {type(o).__name__}")

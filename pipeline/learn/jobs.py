@@ -1,7 +1,7 @@
 """What the training stages run: a controller net on a dataset's windows, an image net on its camera
 frames, and the trivial baselines; each ends in one model file (`pipeline.models.save`).
 
-Validation is carved from the training drives by time blocks with a gap (`pipeline.splits`), never from
+Validation is carved from the training drives by time blocks with a gap (`dataset.splits`), never from
 the test drives and never by random windows. Controllers learn raw targets (throttle, brake in [0, 1],
 torque in [-1, 1]: their tanh output range) from standardised inputs; image nets learn standardised
 speed and steering angle (the paper's MSE(speed) + MSE(steer) on normalised targets).
@@ -19,9 +19,9 @@ import numpy as np
 import torch
 
 from pipeline import models
+from pipeline.dataset.splits import time_block_split
 from pipeline.learn.loop import FitResult, OptimConfig, fingerprint, fit, select_device, set_determinism
 from pipeline.learn.parallel import Shard
-from pipeline.splits import time_block_split
 from pipeline.timeline.channels import load_norm_json
 
 LOSSES = ("mse", "huber")
@@ -119,7 +119,7 @@ def _precise_bn_hook(samples, train_idx: np.ndarray, cfg: Mapping[str, Any], see
     """fit's after_epoch for an image net: `recompute_batch_norm` over at most `max_frames` evenly
     spaced training frames (never validation ones), unaugmented, in batches of one size (a shuffle of
     them drawn from (seed, epoch), as ImageBatches does, so that a batch is not a run of near-copies)."""
-    from pipeline.image_data import ImageBatches
+    from pipeline.dataset.image_data import ImageBatches
 
     idx = np.asarray(train_idx, dtype=np.int64)
     if len(idx) > cfg["max_frames"]:
@@ -149,7 +149,7 @@ def _check_norm_for(norm: Mapping[str, Any], where: Path, drives: Sequence[str])
 
 def load_training_windows(windows_dir: Path):
     """(WindowDataset of train.parquet in physical units, norm.json) checked against each other."""
-    from pipeline.windows import WindowDataset
+    from pipeline.dataset.windows import WindowDataset
 
     norm_path = windows_dir / "norm.json"
     norm = load_norm_json(norm_path)
@@ -188,7 +188,7 @@ def train_controller(windows_dir: str | Path, out: str | Path, *, dataset: str, 
     `params` is params.yaml's `train` group (seed, threads, device, workers, parallel, controller: {...});
     `workers` > 1 trains data-parallel (pipeline.learn.parallel; `address`: the Ray cluster for
     `parallel: ray`); `shard` is set inside such a worker."""
-    from pipeline.sequence_batches import SequenceAugment, SequenceBatches
+    from pipeline.dataset.sequence_batches import SequenceAugment, SequenceBatches
 
     windows_dir, c = Path(windows_dir), params["controller"]
     seed, workers = int(params["seed"]), int(params.get("workers") or 1)
@@ -273,7 +273,13 @@ def train_image(timeline_root: str | Path, frames_root: str | Path, out: str | P
                 timing_log: str | Path | None = None) -> FitResult:
     """Train image net `net` (vision, pilotnet) on the training drives' frames -> speed and steering
     (the run's wall time to `timing_log`)."""
-    from pipeline.image_data import AugmentConfig, ImageBatches, image_samples, image_stats, target_norm
+    from pipeline.dataset.image_data import (
+        AugmentConfig,
+        ImageBatches,
+        image_samples,
+        image_stats,
+        target_norm,
+    )
 
     v, seed = params["vision"], int(params["seed"])
     set_determinism(params.get("threads"))
@@ -339,7 +345,7 @@ def make_baselines(windows_dir: str | Path, out_dir: str | Path, *, dataset: str
         written.append(models.save(out_dir / f"{name}.pt", models.build(name, **cfg), name=name, config=cfg,
                                    meta={**base, "model": name, "net": name}))
     if image is not None:
-        from pipeline.image_data import image_samples, target_norm
+        from pipeline.dataset.image_data import image_samples, target_norm
 
         targets = list(image["targets"])
         samples = image_samples(image["timeline_root"], image["frames_root"], image["train_drives"], targets)

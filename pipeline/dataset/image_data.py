@@ -30,7 +30,7 @@ import polars as pl
 import torch
 import torch.nn.functional as F
 
-from pipeline.splits import time_block_split  # noqa: F401  (re-exported)
+from pipeline.dataset.splits import time_block_split  # noqa: F401  (re-exported)
 from pipeline.timeline import channels as features
 from pipeline.video.frame_store import INDEX_NAME, FrameShards, open_frame_shards
 
