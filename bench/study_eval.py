@@ -27,10 +27,10 @@ def _rmse(err: np.ndarray) -> np.ndarray:
 def evaluate(root: Path, dataset: str, model_name: str) -> dict:
     from pipeline import models
     from pipeline.control.n2c_controller import run_sequence
+    from pipeline.dataset.norm import load_norm_json, window_arrays
     from pipeline.evaluate.metrics import error_metrics
     from pipeline.evaluate.open_loop import noise_floor
     from pipeline.evaluate.predict import predict_controller
-    from pipeline.timeline.channels import load_norm_json, window_arrays
 
     m = models.load(root / "models" / dataset / f"{model_name}.pt")
     targets = list(m.meta["targets"])

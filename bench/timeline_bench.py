@@ -52,7 +52,7 @@ def child(args) -> dict:
     import polars as pl
     import torch  # noqa: F401  (imported before timing: load_windows imports it lazily)
 
-    from pipeline.timeline import channels as features
+    from pipeline.dataset.norm import fit_norm
     from pipeline.timeline import timeline, windows
     from pipeline.vehicle.signal_map import load_vehicle
 
@@ -82,7 +82,7 @@ def child(args) -> dict:
     test = windows.windows_table(tl, starts[split:], drive="b", length=args.length)
     timings["windows_s"] = time.perf_counter() - t
     t = time.perf_counter()
-    norm = features.fit_norm(train)
+    norm = fit_norm(train)
     timings["fit_norm_s"] = time.perf_counter() - t
     t = time.perf_counter()
     paths = windows.write_windows(train, test, norm, work / "windows", meta={"stride": args.stride})

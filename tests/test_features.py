@@ -8,6 +8,7 @@ import numpy as np
 import polars as pl
 import pytest
 
+from pipeline.dataset import norm as N
 from pipeline.timeline import channels as F
 from tests.test_timeline import channel
 
@@ -74,7 +75,7 @@ def _windows(rng, n, length, drives=("a", "b")):
 def test_fit_norm_equals_numpy_statistics_and_round_trips_json(tmp_path):
     rng = np.random.default_rng(20)
     train, X, Y = _windows(rng, 300, 25)
-    norm = F.fit_norm(train)
+    norm = N.fit_norm(train)
     assert list(norm["inputs"]) == ["speed_mps", "steer_rad"]
     assert list(norm["targets"]) == ["throttle", "brake", "torque"]
     x64 = X.astype(np.float64).reshape(-1, 2)
@@ -86,42 +87,42 @@ def test_fit_norm_equals_numpy_statistics_and_round_trips_json(tmp_path):
         assert norm["targets"][name]["mean"] == pytest.approx(y64[:, k].mean(), rel=1e-12)
         assert norm["targets"][name]["std"] == pytest.approx(y64[:, k].std(), rel=1e-12)
     assert norm["fitted_on"] == {"split": "train", "drives": ["a", "b"], "windows": 300, "timesteps": 25}
-    p1 = F.save_norm_json(norm, tmp_path / "norm.json")
-    p2 = F.save_norm_json(json.loads(p1.read_text()), tmp_path / "again.json")
+    p1 = N.save_norm_json(norm, tmp_path / "norm.json")
+    p2 = N.save_norm_json(json.loads(p1.read_text()), tmp_path / "again.json")
     assert p1.read_bytes() == p2.read_bytes()
-    assert F.load_norm_json(p1) == norm
+    assert N.load_norm_json(p1) == norm
 
 
 def test_apply_and_invert_norm():
     rng = np.random.default_rng(21)
     train, X, _ = _windows(rng, 50, 10)
-    norm = F.fit_norm(train)
-    Z = F.apply_norm(X, norm)
+    norm = N.fit_norm(train)
+    Z = N.apply_norm(X, norm)
     assert Z.dtype == np.float32
     z64 = Z.astype(np.float64).reshape(-1, 2)
     np.testing.assert_allclose(z64.mean(axis=0), 0.0, atol=1e-5)
     np.testing.assert_allclose(z64.std(axis=0), 1.0, atol=1e-5)
-    np.testing.assert_allclose(F.invert_norm(Z, norm, "inputs"), X, rtol=1e-5)
+    np.testing.assert_allclose(N.invert_norm(Z, norm, "inputs"), X, rtol=1e-5)
     inplace = X.copy()
-    out = F.apply_norm(inplace, norm, inplace=True)
+    out = N.apply_norm(inplace, norm, inplace=True)
     assert out is inplace and np.array_equal(out, Z)
     const = dict(norm, inputs={"a": {"mean": 2.0, "std": 0.0}, "b": {"mean": 0.0, "std": 1.0}})
-    np.testing.assert_array_equal(F.apply_norm(np.array([[3.0, 4.0]]), const), [[1.0, 4.0]])
+    np.testing.assert_array_equal(N.apply_norm(np.array([[3.0, 4.0]]), const), [[1.0, 4.0]])
     with pytest.raises(ValueError):
-        F.apply_norm(np.zeros((2, 5)), norm)
+        N.apply_norm(np.zeros((2, 5)), norm)
 
 
 def test_bad_statistics_are_rejected(tmp_path):
     p = tmp_path / "norm.json"
     p.write_text(json.dumps({"inputs": {"speed_mps": {"mean": 1.0}}, "targets": {}}))
     with pytest.raises(ValueError, match="norm.json"):
-        F.load_norm_json(p)
+        N.load_norm_json(p)
     rng = np.random.default_rng(22)
     train, _, _ = _windows(rng, 3, 4)
     bad = train.with_columns(pl.Series("X", np.full((3, 4, 2), np.nan, np.float32),
                                        dtype=pl.Array(pl.Float32, (4, 2))))
     with pytest.raises(ValueError, match="NaN"):
-        F.fit_norm(bad)
+        N.fit_norm(bad)
 
 
 def test_vehicle_speed_gives_speed_mps_when_no_wheel_speed_is_mapped():

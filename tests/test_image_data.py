@@ -14,7 +14,7 @@ import pytest
 import torch
 
 from pipeline.dataset import image_data as I
-from pipeline.timeline import channels as features
+from pipeline.dataset.norm import apply_norm, invert_norm
 from pipeline.video.frame_store import write_frame_shards
 
 H, W = 6, 8
@@ -167,12 +167,12 @@ def test_batches_deterministic_and_complete(dataset):
     seen = []
     for (x, y), order in zip(plain.epoch(2), np.split(plain.order(2), range(8, len(idx), 8)), strict=True):
         assert (torch.round(x[:, 2, 0, 0] * 255).numpy() == s.frame[order] % 251).all()
-        np.testing.assert_allclose(features.invert_norm(y.numpy(), norm), s.Y[order], atol=1e-5)
+        np.testing.assert_allclose(invert_norm(y.numpy(), norm), s.Y[order], atol=1e-5)
         seen += order.tolist()
     assert sorted(seen) == idx.tolist()
     assert mk(shuffle=False, augment=None).order(4).tolist() == idx.tolist()
     ys = torch.cat([y for _, y in mk(shuffle=False, augment=None).epoch(0)]).numpy()
-    np.testing.assert_allclose(ys, features.apply_norm(s.Y[idx], norm, "targets"), atol=1e-6)
+    np.testing.assert_allclose(ys, apply_norm(s.Y[idx], norm, "targets"), atol=1e-6)
     np.testing.assert_allclose(ys.mean(0), 0, atol=1e-5)
     np.testing.assert_allclose(ys.std(0), 1, atol=1e-4)
     with pytest.raises(ValueError, match="target_norm"):

@@ -16,8 +16,8 @@ import pytest
 import torch
 
 from pipeline import models
+from pipeline.dataset.norm import fit_norm, save_norm_json
 from pipeline.dataset.windows import build_windows, write_windows
-from pipeline.timeline.channels import fit_norm, save_norm_json
 
 REPO = Path(__file__).resolve().parents[1]
 RATE = 50.0

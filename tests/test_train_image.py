@@ -118,7 +118,7 @@ def test_model_file_predicts_what_the_module_does(camera, vision_model):
     shards = open_frame_shards(camera / "frames" / "drive=test")
     pred = predict_image(model, tl, shards, batch=7)  # batch size must not matter in eval mode
     from pipeline.dataset.image_data import frames_input
-    from pipeline.timeline.channels import invert_norm
+    from pipeline.dataset.norm import invert_norm
 
     with torch.no_grad():
         direct = invert_norm(model.module(frames_input(shards, np.arange(200))).numpy(), model.meta["norm"],

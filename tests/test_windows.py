@@ -11,8 +11,8 @@ import numpy as np
 import polars as pl
 import pytest
 
+from pipeline.dataset import norm as F
 from pipeline.dataset import windows as W
-from pipeline.timeline import channels as F
 from pipeline.timeline import resample as T
 from tests.test_timeline import MS, T0, drive_channels, make_vehicle
 

@@ -4,7 +4,7 @@ torque out, clipped to their ranges.
 `run_sequence` runs a whole sequence (or a batch of them) from the zero state: batch prediction.
 `N2CController.step` runs one time step at a time, carrying the net's recurrent/convolution state between
 calls; its outputs equal run_sequence's over the same inputs. Both standardise inputs with the model's
-norm statistics (pipeline.timeline.channels.apply_norm) in the input order of `meta["inputs"]`.
+norm statistics (pipeline.dataset.norm.apply_norm) in the input order of `meta["inputs"]`.
 
 Bounded context: a recurrent net trained on windows of T steps from the zero state never saw its state
 after thousands of steps, and carried over a whole drive it drifts (the study run: worse than the mean
@@ -128,7 +128,7 @@ def _run_bounded(model: LoadedModel, X: np.ndarray, h: int, batch_size: int) -> 
 
 
 def _run_whole(model: LoadedModel, X: np.ndarray, batch_size: int) -> np.ndarray:
-    from pipeline.timeline.channels import apply_norm  # polars comes with it: import only when used
+    from pipeline.dataset.norm import apply_norm  # polars comes with it: import only when used
 
     module = _check_sequence_net(model)
     norm = _input_norm(model)
@@ -165,7 +165,7 @@ class N2CController:
 
     def __init__(self, model: LoadedModel | str | Path, device: str | None = None,
                  context: Context = MODEL_CONTEXT):
-        from pipeline.timeline.channels import apply_norm
+        from pipeline.dataset.norm import apply_norm
 
         if not isinstance(model, LoadedModel):
             model = load(model, map_location="cpu")

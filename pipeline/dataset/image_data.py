@@ -30,8 +30,8 @@ import polars as pl
 import torch
 import torch.nn.functional as F
 
+from pipeline.dataset.norm import NORM_VERSION, apply_norm, feature_stats
 from pipeline.dataset.splits import time_block_split  # noqa: F401  (re-exported)
-from pipeline.timeline import channels as features
 from pipeline.video.frame_store import INDEX_NAME, FrameShards, open_frame_shards
 
 NS_PER_S = 1_000_000_000
@@ -250,11 +250,11 @@ def image_stats(
 
 def target_norm(Y: np.ndarray, names: Sequence[str]) -> dict[str, Any]:
     """Mean / population std per target in pipeline.timeline.channels' norm format ({"targets": {name: {mean,
-    std}}}), applied with features.apply_norm(.., part="targets") and undone with features.invert_norm."""
+    std}}}), applied with apply_norm(.., part="targets") and undone with invert_norm."""
     Y = np.asarray(Y)
     if Y.ndim != 2 or Y.shape[1] != len(names):
         raise ValueError(f"Y must be [n, {len(names)}] for targets {list(names)}, got {Y.shape}")
-    return {"version": features.NORM_VERSION, "targets": features._stats(Y, list(names))}
+    return {"version": NORM_VERSION, "targets": feature_stats(Y, list(names))}
 
 
 # ---------------------------------------------------------------------------------------- augmentation
@@ -422,7 +422,7 @@ class ImageBatches:
             if self.augment is not None:
                 x, y = augment_batch(x, y, rng, self.augment, self.steer_index)
             if self.target_norm is not None:
-                y = features.apply_norm(y, self.target_norm, "targets", inplace=True)
+                y = apply_norm(y, self.target_norm, "targets", inplace=True)
             yield x, torch.from_numpy(y)
 
 

@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from pipeline.timeline.channels import mean_std
+from pipeline.dataset.norm import mean_std
 
 MIRROR_NEGATES = ("steer_rad", "torque")  # what changes sign when the drive is mirrored left-right
 

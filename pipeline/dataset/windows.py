@@ -32,7 +32,7 @@ import numpy as np
 
 from pipeline.core.atomic import move_into_place, temp_path
 from pipeline.core.startup import lazy_import
-from pipeline.timeline import channels as features
+from pipeline.dataset.norm import apply_norm, load_norm_json, window_arrays
 from pipeline.timeline.channels import DEFAULT_INPUTS, DEFAULT_TARGETS
 from pipeline.timeline.resample import encode_metadata, parquet_metadata, run_lengths
 
@@ -242,7 +242,7 @@ def write_windows(
         tmp = temp_path(out_dir / "norm.json")
         temps.append(("norm.json", tmp))
         tmp.write_text(json.dumps(norm, indent=2) + "\n", encoding="utf-8")
-        features.load_norm_json(tmp)  # validates
+        load_norm_json(tmp)  # validates
         out = {}
         for name, t in temps:
             move_into_place(t, out_dir / name)
@@ -279,11 +279,11 @@ def _load_arrays(path: str | Path, norm: Mapping[str, Any] | None, normalise_tar
             raise ValueError(f"{path}: windows hold inputs {meta['inputs']} / targets {meta['targets']}, "
                              f"the statistics are for {inputs} / {targets}")
     table = pl.read_parquet(path)
-    X, Y = features.window_arrays(table)  # views of the decoded buffers
+    X, Y = window_arrays(table)  # views of the decoded buffers
     if norm is not None:
-        X = features.apply_norm(X, norm, "inputs")  # the one copy normalisation needs
+        X = apply_norm(X, norm, "inputs")  # the one copy normalisation needs
         if normalise_targets:
-            Y = features.apply_norm(Y, norm, "targets")
+            Y = apply_norm(Y, norm, "targets")
     return table, meta, X, Y
 
 

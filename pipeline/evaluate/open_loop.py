@@ -62,7 +62,7 @@ def read_predictions(root: Path, model: str, drives: Iterable[str]) -> pl.DataFr
 
 def noisy_inputs(model, timeline: pl.DataFrame, sigma: float, rng: np.random.Generator) -> np.ndarray:
     """The recorded inputs plus Gaussian noise of std `sigma` in standardised units (sigma * std)."""
-    from pipeline.timeline.channels import mean_std
+    from pipeline.dataset.norm import mean_std
 
     names = list(model.meta["inputs"])
     X = timeline.select(pl.col(c).cast(pl.Float64) for c in names).to_numpy()

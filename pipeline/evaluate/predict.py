@@ -98,7 +98,7 @@ def predict_image(model, timeline: pl.DataFrame, shards, *, batch: int = 256,
     import torch
 
     from pipeline.dataset.image_data import frames_input
-    from pipeline.timeline.channels import invert_norm
+    from pipeline.dataset.norm import invert_norm
 
     targets = list(model.meta["targets"])
     _timeline_columns(timeline, ["frame", *targets], where)

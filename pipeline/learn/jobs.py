@@ -19,10 +19,10 @@ import numpy as np
 import torch
 
 from pipeline import models
+from pipeline.dataset.norm import load_norm_json
 from pipeline.dataset.splits import time_block_split
 from pipeline.learn.loop import FitResult, OptimConfig, fingerprint, fit, select_device, set_determinism
 from pipeline.learn.parallel import Shard
-from pipeline.timeline.channels import load_norm_json
 
 LOSSES = ("mse", "huber")
 FORMAT_TAG = "n2c-train-1"  # part of every checkpoint fingerprint: bump when the loop's meaning changes
