@@ -6,7 +6,7 @@ import sys
 
 from _params import ROOT, dataset, params
 
-from pipeline.dataset.windows import split_by_drive
+from pipeline.dataset.splits import split_by_drive
 from pipeline.learn.jobs import make_baselines
 
 spec = dataset(sys.argv[1])

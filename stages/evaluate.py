@@ -8,7 +8,7 @@ import sys
 from _params import ROOT, dataset, params
 
 from pipeline.core.atomic import write_text_atomic
-from pipeline.dataset.windows import split_by_drive
+from pipeline.dataset.splits import split_by_drive
 from pipeline.evaluate.open_loop import evaluate_dataset
 
 spec, e = dataset(sys.argv[1]), params()["evaluate"]

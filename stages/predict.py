@@ -5,7 +5,7 @@ import sys
 
 from _params import ROOT, dataset, params
 
-from pipeline.dataset.windows import split_by_drive
+from pipeline.dataset.splits import split_by_drive
 from pipeline.evaluate.predict import predict_dataset
 
 spec = dataset(sys.argv[1])

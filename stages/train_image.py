@@ -5,7 +5,7 @@ import sys
 
 from _params import ROOT, dataset, params
 
-from pipeline.dataset.windows import split_by_drive
+from pipeline.dataset.splits import split_by_drive
 from pipeline.learn.jobs import train_image
 
 spec, net = dataset(sys.argv[1]), sys.argv[2]

@@ -51,9 +51,9 @@ def test_every_model_is_trained_and_predicts_every_test_row(repo):
     """The models half: every net x loss of the profile and the image nets per dataset, the baselines,
     one model file each (loadable without the training code), predictions for each model and test drive,
     the training curves as DVC plots, and predictions queryable by model."""
-    from pipeline.dataset.windows import usable_runs
     from pipeline.models import load
     from pipeline.project.query import run_query
+    from pipeline.timeline.runs import usable_runs
 
     p = yaml.safe_load((repo / "params.yaml").read_text())
     nets, losses = p["train"]["controller"]["nets"], p["train"]["controller"]["losses"]

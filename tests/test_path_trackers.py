@@ -156,8 +156,8 @@ def _small_model(tmp_path):
 @pytest.mark.skipif(not KIA_TEST.is_file(), reason="kia test drive timeline not on disk")
 @pytest.mark.usefixtures("one_torch_thread")
 def test_four_pairs_on_the_kia_test_drive(tmp_path):
-    from pipeline.dataset.windows import usable_runs
     from pipeline.evaluate.metrics import error_metrics
+    from pipeline.timeline.runs import usable_runs
 
     drive = pl.read_parquet(KIA_TEST)
     _, lengths = usable_runs(drive, ["x_m", "y_m", "yaw_rad", "speed_mps", "steer_rad"])

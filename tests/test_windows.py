@@ -12,6 +12,7 @@ import polars as pl
 import pytest
 
 from pipeline.dataset import norm as F
+from pipeline.dataset import splits as S
 from pipeline.dataset import windows as W
 from pipeline.timeline import resample as T
 from tests.test_timeline import MS, T0, drive_channels, make_vehicle
@@ -101,19 +102,19 @@ def test_windows_table_holds_exactly_the_source_rows():
 
 def test_split_by_drive_is_disjoint_and_deterministic():
     drives = [f"drive_{i:02d}" for i in range(10)] + ["rain_01", "rain_02"]
-    train, test = W.split_by_drive(drives, test_drives=["rain_*", "drive_03"])
+    train, test = S.split_by_drive(drives, test_drives=["rain_*", "drive_03"])
     assert test == ["drive_03", "rain_01", "rain_02"]
     assert not set(train) & set(test) and sorted(train + test) == sorted(drives)
-    a = W.split_by_drive(drives, test_fraction=0.25, seed=3)
-    assert a == W.split_by_drive(list(reversed(drives)), test_fraction=0.25, seed=3)
+    a = S.split_by_drive(drives, test_fraction=0.25, seed=3)
+    assert a == S.split_by_drive(list(reversed(drives)), test_fraction=0.25, seed=3)
     assert len(a[1]) == 3 and not set(a[0]) & set(a[1])
-    assert W.split_by_drive(["x", "y"], test_fraction=0.01, seed=0)[1] in (["x"], ["y"])
+    assert S.split_by_drive(["x", "y"], test_fraction=0.01, seed=0)[1] in (["x"], ["y"])
     for bad in (dict(test_drives=["nope"]), dict(test_fraction=0.5), dict(test_drives=["*"]),
                 dict(test_drives=["x"], test_fraction=0.5, seed=1)):
         with pytest.raises(ValueError):
-            W.split_by_drive(drives + ["x"], **bad)
+            S.split_by_drive(drives + ["x"], **bad)
     with pytest.raises(ValueError, match="duplicate"):
-        W.split_by_drive(["a", "a", "b"], test_drives=["b"])
+        S.split_by_drive(["a", "a", "b"], test_drives=["b"])
 
 
 @pytest.fixture(scope="module")
@@ -133,8 +134,8 @@ def test_files_norm_and_loaders_end_to_end(tmp_path, drive_timelines):
 
     L = 25
     all_w = W.build_windows(drive_timelines, length=L, stride=3)
-    train_d, test_d = W.split_by_drive(list(drive_timelines), test_drives=["d2"])
-    train, test = W.select_drives(all_w, train_d), W.select_drives(all_w, test_d)
+    train_d, test_d = S.split_by_drive(list(drive_timelines), test_drives=["d2"])
+    train, test = S.select_drives(all_w, train_d), S.select_drives(all_w, test_d)
     norm = F.fit_norm(train)
     paths = W.write_windows(train, test, norm, tmp_path / "win", meta={"stride": 3, "rate_hz": 50})
     assert (sorted(p.name for p in (tmp_path / "win").iterdir())
@@ -161,7 +162,7 @@ def test_files_norm_and_loaders_end_to_end(tmp_path, drive_timelines):
         assert saved["targets"][name]["mean"] == pytest.approx(y_raw[..., k].astype(np.float64).mean(),
                                                                rel=1e-12)
     # windows of d1 respect its injected gap: none spans it
-    d1 = W.select_drives(train, ["d1"])
+    d1 = S.select_drives(train, ["d1"])
     t0 = d1["t0_ns"].to_numpy()
     assert not ((t0 < T0 + 3_500 * MS) & (t0 + (L - 1) * STEP > T0 + 3_000 * MS)).any()
 
@@ -186,10 +187,10 @@ def test_files_norm_and_loaders_end_to_end(tmp_path, drive_timelines):
 
 def test_write_windows_refuses_leaks_and_foreign_statistics(tmp_path, drive_timelines):
     all_w = W.build_windows(drive_timelines, length=10, stride=10)
-    train, test = W.select_drives(all_w, ["d0", "d1"]), W.select_drives(all_w, ["d1", "d2"])
+    train, test = S.select_drives(all_w, ["d0", "d1"]), S.select_drives(all_w, ["d1", "d2"])
     with pytest.raises(ValueError, match="both"):
         W.write_windows(train, test, F.fit_norm(train), tmp_path)
-    test = W.select_drives(all_w, ["d2"])
+    test = S.select_drives(all_w, ["d2"])
     with pytest.raises(ValueError, match="fitted on"):
         W.write_windows(train, test, F.fit_norm(all_w), tmp_path)  # statistics saw the test drive
     assert not list(tmp_path.iterdir())

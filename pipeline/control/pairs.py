@@ -52,7 +52,7 @@ def make_tracker(name: str, geometry: VehicleGeometry | None = None,
 
 
 def _runs(timeline: pl.DataFrame) -> tuple[np.ndarray, np.ndarray]:
-    from pipeline.dataset.windows import usable_runs
+    from pipeline.timeline.runs import usable_runs
 
     starts, lengths = usable_runs(timeline, TRACK_COLUMNS)
     keep = lengths >= 2

@@ -101,12 +101,12 @@ def track_recorded(timeline: Any, tracker: Any, geometry: VehicleGeometry | None
     t_run_s, v_cmd_mps, omega_cmd_radps, steer_cmd_rad (steering-wheel angle)).
 
     One reference path (the human's own trajectory) and one tracker reset per usable run of TRACK_COLUMNS
-    (pipeline.dataset.windows.usable_runs, or `runs` = (starts, lengths)); rows outside them are left out.
+    (pipeline.timeline.runs.usable_runs, or `runs` = (starts, lengths)); rows outside them are left out.
     A tracker with `track_run` (pure pursuit) is evaluated vectorised, any other by `step` per row."""
     import polars as pl
 
     from pipeline.control.path import ReferencePath
-    from pipeline.dataset.windows import usable_runs
+    from pipeline.timeline.runs import usable_runs
 
     geometry = geometry or VehicleGeometry()
     starts, lengths = runs if runs is not None else usable_runs(timeline, TRACK_COLUMNS)

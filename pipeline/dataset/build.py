@@ -21,7 +21,8 @@ def windows_dataset(timeline_root: Path, out_dir: Path, *, length: int, stride: 
     `drives` names the drives to use (default: every drive=<id> under timeline_root); a drive no longer
     listed is left out even if an old timeline of it is still on disk."""
     from pipeline.dataset.norm import fit_norm
-    from pipeline.dataset.windows import build_windows, select_drives, split_by_drive, write_windows
+    from pipeline.dataset.splits import select_drives, split_by_drive
+    from pipeline.dataset.windows import build_windows, write_windows
 
     parts = sorted(Path(timeline_root).glob("drive=*/part.parquet"))
     if drives is not None:

@@ -1,10 +1,17 @@
-"""Validation carved out of the training drives by time blocks with a guard gap (never random windows,
-which leak: neighbouring windows of one drive overlap). Used for the controllers' windows and the image
-models' frames."""
+"""Splits that never leak: train/test by whole drives (`split_by_drive`), and validation carved out of the
+training drives by time blocks with a guard gap (never random windows, which leak: neighbouring windows of
+one drive overlap). Used for the controllers' windows and the image models' frames."""
 
 from __future__ import annotations
 
+import fnmatch
+from collections.abc import Sequence
+
 import numpy as np
+
+from pipeline.core.startup import lazy_import
+
+pl = lazy_import("polars")  # on first use: select_drives only
 
 NS_PER_S = 1_000_000_000
 
@@ -52,3 +59,50 @@ def time_block_split(
         is_val[pos] = val
         keep[pos] = ~val & (near >= gap_ns)
     return np.flatnonzero(keep).astype(np.int64), np.flatnonzero(is_val).astype(np.int64)
+
+
+def split_by_drive(
+    drives: Sequence[str],
+    *,
+    test_drives: Sequence[str] | None = None,
+    test_fraction: float | None = None,
+    seed: int | None = None,
+) -> tuple[list[str], list[str]]:
+    """Split drive ids into (train, test), both sorted; never by window.
+
+    Either `test_drives` (ids or fnmatch patterns such as 'rain_*'; each must match a drive) or
+    `test_fraction` with an explicit `seed` (round(fraction * n) drives, at least 1 and at most n-1,
+    drawn with numpy's default_rng(seed) from the sorted ids).
+    """
+    ids = sorted(drives)
+    if len(set(ids)) != len(ids):
+        dup = sorted({d for d in ids if ids.count(d) > 1})
+        raise ValueError(f"duplicate drive ids {dup}")
+    if (test_drives is None) == (test_fraction is None):
+        raise ValueError("give exactly one of test_drives or test_fraction")
+    if test_drives is not None:
+        test: set[str] = set()
+        for pat in test_drives:
+            hit = fnmatch.filter(ids, pat)
+            if not hit:
+                raise ValueError(f"test drive {pat!r} matches none of the drives {ids}")
+            test.update(hit)
+    else:
+        if seed is None:
+            raise ValueError("test_fraction needs an explicit seed")
+        if not 0.0 < test_fraction < 1.0:
+            raise ValueError(f"test_fraction must be in (0, 1), got {test_fraction}")
+        if len(ids) < 2:
+            raise ValueError(f"cannot split {len(ids)} drive(s) into train and test")
+        k = min(len(ids) - 1, max(1, round(test_fraction * len(ids))))
+        pick = np.random.default_rng(seed).permutation(len(ids))[:k]
+        test = {ids[i] for i in pick}
+    train = [d for d in ids if d not in test]
+    if not train:
+        raise ValueError(f"no training drive left: every drive {ids} is in the test split")
+    return train, sorted(test)
+
+
+def select_drives(windows: pl.DataFrame, drives: Sequence[str]) -> pl.DataFrame:
+    """The windows of the given drives."""
+    return windows.filter(pl.col("drive").is_in(list(drives)))

@@ -21,7 +21,6 @@ that numpy and torch view without copying).
 
 from __future__ import annotations
 
-import fnmatch
 import json
 import warnings
 from collections.abc import Mapping, Sequence
@@ -34,7 +33,8 @@ from pipeline.core.atomic import move_into_place, temp_path
 from pipeline.core.startup import lazy_import
 from pipeline.dataset.norm import apply_norm, load_norm_json, window_arrays
 from pipeline.timeline.channels import DEFAULT_INPUTS, DEFAULT_TARGETS
-from pipeline.timeline.resample import encode_metadata, parquet_metadata, run_lengths
+from pipeline.timeline.resample import encode_metadata, parquet_metadata
+from pipeline.timeline.runs import usable_runs
 
 pl = lazy_import("polars")  # on first use: a stage process imports this module before its work
 
@@ -44,36 +44,6 @@ WINDOW_UNITS = {"drive": "1 (drive id)", "segment": "1 (timeline segment)", "t0_
 
 
 # ------------------------------------------------------------------------------------------- windows
-
-
-def usable_runs(timeline: pl.DataFrame, columns: Sequence[str],
-                step_ns: int | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """(start row, length) of each maximal run of rows with one segment (and drive), consecutive grid
-    times and finite `columns`: the stretches windows and predictions are taken from."""
-    n = timeline.height
-    if n == 0:
-        return np.empty(0, np.int64), np.empty(0, np.int64)
-    missing = [c for c in ("t_ns", "segment", *columns) if c not in timeline.columns]
-    if missing:
-        raise ValueError(f"timeline lacks column(s) {missing}")
-    t = timeline["t_ns"].to_numpy()
-    seg_s = timeline["segment"]
-    valid = ~seg_s.is_null().to_numpy()
-    seg = seg_s.fill_null(-1).to_numpy()
-    vals = timeline.select(pl.col(c).cast(pl.Float64) for c in columns).to_numpy()  # null -> NaN
-    valid &= np.isfinite(vals).all(axis=1)
-    dt = np.diff(t)
-    if step_ns is None:
-        pos = dt[dt > 0]
-        step_ns = int(pos.min()) if pos.size else 1
-    new_run = np.ones(n, dtype=bool)
-    new_run[1:] = (seg[1:] != seg[:-1]) | (dt != step_ns) | ~valid[:-1] | ~valid[1:]
-    if "drive" in timeline.columns:
-        d = timeline["drive"].cast(pl.String).fill_null("")
-        new_run[1:] |= (d.shift(1) != d).fill_null(True).to_numpy()[1:]
-    starts, lengths = run_lengths(np.cumsum(new_run))
-    keep = valid[starts]
-    return starts[keep], lengths[keep]
 
 
 def make_windows(
@@ -144,56 +114,6 @@ def build_windows(
     if not parts:
         raise ValueError("build_windows needs at least one timeline")
     return pl.concat(parts, how="vertical")
-
-
-# -------------------------------------------------------------------------------------------- splits
-
-
-def split_by_drive(
-    drives: Sequence[str],
-    *,
-    test_drives: Sequence[str] | None = None,
-    test_fraction: float | None = None,
-    seed: int | None = None,
-) -> tuple[list[str], list[str]]:
-    """Split drive ids into (train, test), both sorted; never by window.
-
-    Either `test_drives` (ids or fnmatch patterns such as 'rain_*'; each must match a drive) or
-    `test_fraction` with an explicit `seed` (round(fraction * n) drives, at least 1 and at most n-1,
-    drawn with numpy's default_rng(seed) from the sorted ids).
-    """
-    ids = sorted(drives)
-    if len(set(ids)) != len(ids):
-        dup = sorted({d for d in ids if ids.count(d) > 1})
-        raise ValueError(f"duplicate drive ids {dup}")
-    if (test_drives is None) == (test_fraction is None):
-        raise ValueError("give exactly one of test_drives or test_fraction")
-    if test_drives is not None:
-        test: set[str] = set()
-        for pat in test_drives:
-            hit = fnmatch.filter(ids, pat)
-            if not hit:
-                raise ValueError(f"test drive {pat!r} matches none of the drives {ids}")
-            test.update(hit)
-    else:
-        if seed is None:
-            raise ValueError("test_fraction needs an explicit seed")
-        if not 0.0 < test_fraction < 1.0:
-            raise ValueError(f"test_fraction must be in (0, 1), got {test_fraction}")
-        if len(ids) < 2:
-            raise ValueError(f"cannot split {len(ids)} drive(s) into train and test")
-        k = min(len(ids) - 1, max(1, round(test_fraction * len(ids))))
-        pick = np.random.default_rng(seed).permutation(len(ids))[:k]
-        test = {ids[i] for i in pick}
-    train = [d for d in ids if d not in test]
-    if not train:
-        raise ValueError(f"no training drive left: every drive {ids} is in the test split")
-    return train, sorted(test)
-
-
-def select_drives(windows: pl.DataFrame, drives: Sequence[str]) -> pl.DataFrame:
-    """The windows of the given drives."""
-    return windows.filter(pl.col("drive").is_in(list(drives)))
 
 
 # ------------------------------------------------------------------------------------------ files

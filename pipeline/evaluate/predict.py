@@ -47,7 +47,7 @@ def run_controller(model, timeline: pl.DataFrame, *, where: str = "timeline",
     the recorded inputs on the same rows and runs: the noise study and the unified framework feed the
     net other inputs this way. Predictions are [n, n_out] (or [B, n, n_out]) for the returned rows."""
     from pipeline.control.n2c_controller import run_sequence
-    from pipeline.dataset.windows import usable_runs
+    from pipeline.timeline.runs import usable_runs
 
     names = list(model.meta["inputs"])
     _timeline_columns(timeline, names, where)
