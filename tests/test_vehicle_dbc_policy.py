@@ -17,7 +17,8 @@ import cantools
 import pytest
 
 from pipeline.cli import main
-from pipeline.vehicle.signal_map import check_vehicle, load_vehicle
+from pipeline.project.vehicle_check import check_vehicle
+from pipeline.vehicle.signal_map import load_vehicle
 
 ROOT = Path(__file__).resolve().parents[1]
 KIA_DIR = ROOT / "dbc" / "kia_soul_ev"

@@ -18,12 +18,11 @@ import pytest
 import yaml
 
 from pipeline.cli.vehicle import vehicle_check
+from pipeline.project.vehicle_check import check_vehicle, format_check_report
 from pipeline.vehicle.signal_map import (
     CANONICAL_CHANNELS,
     CORE_CHANNELS,
     VehicleMapError,
-    check_vehicle,
-    format_check_report,
     load_vehicle,
 )
 

@@ -31,7 +31,8 @@ def add_subparser(sub, add) -> None:
 
 def vehicle_check(path: str | Path) -> int:
     """Load and check a vehicle map, print the report; return 0 when valid, 2 when there are problems."""
-    from pipeline.vehicle.signal_map import VehicleMapError, check_vehicle, format_check_report, load_vehicle
+    from pipeline.project.vehicle_check import check_vehicle, format_check_report
+    from pipeline.vehicle.signal_map import VehicleMapError, load_vehicle
 
     try:
         vehicle = load_vehicle(path)

@@ -74,7 +74,8 @@ def dataset_add(params: Path, name: str, *, vehicle: str, source: str = "candump
 
     `vision`: also train the image models on its camera frames (its drives need a front camera)."""
     from pipeline.project.params_file import flow, save_roundtrip
-    from pipeline.vehicle.signal_map import VehicleMapError, check_vehicle, load_vehicle
+    from pipeline.project.vehicle_check import check_vehicle
+    from pipeline.vehicle.signal_map import VehicleMapError, load_vehicle
 
     doc = load_params(params)
     datasets = doc.setdefault("datasets", {})

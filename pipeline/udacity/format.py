@@ -1,7 +1,7 @@
 """The layout of a udacity-driving-reader CSV export: its files, their columns and the signal units.
 
-Shared by the importer (udacity.bagdump) and the vehicle-map checks (vehicle.signal_map), which must not
-import the importer (it pulls in the timeline).
+Shared by the importer (udacity.bagdump), the simulator's export and the vehicle-map checks
+(project.vehicle_check), none of which may import the importer (it pulls in the timeline).
 """
 
 # file -> header exactly as the last bagdump.py writes it
@@ -18,7 +18,7 @@ UDACITY_COLUMNS: dict[str, tuple[str, ...]] = {
 }
 COLUMN_ALIASES: dict[str, dict[str, str]] = {"gps.csv": {"latitude": "lat", "longitude": "long"}}
 # file -> numeric signal column -> its unit: what a `source: udacity_csv` vehicle map may name as
-# `<file stem>.<column>` (checked by pipeline.vehicle.signal_map.check_vehicle).
+# `<file stem>.<column>` (checked by pipeline.project.vehicle_check.check_vehicle).
 # camera.csv holds image rows, not signals.
 UDACITY_SIGNAL_UNITS: dict[str, dict[str, str]] = {
     "steering.csv": {"angle": "rad", "torque": "N.m", "speed": "m/s"},

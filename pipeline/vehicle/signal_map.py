@@ -2,9 +2,8 @@
 
 A vehicle is a DBC plus this map (contract: docs/vehicle-map.md), or, with `source: udacity_csv`, a map
 whose signals are `<file stem>.<column>` of a udacity-driving-reader CSV export (no DBC). `load_vehicle`
-parses the YAML and reports every structural problem at once; `check_vehicle` validates the map against
-the DBC(s) or the export format and returns human-readable problems; `format_check_report` is what
-`n2c vehicle check` (pipeline/cli/vehicle.py) prints.
+parses the YAML and reports every structural problem at once. Checking a map against its DBC(s) or the
+export format is `pipeline.project.vehicle_check` (what `n2c vehicle check` and `n2c dataset add` run).
 
 `Channel.to_si`, `from_si`, `clip`, `normalise` and `denormalise` accept numpy arrays (and scalars),
 polars Series and polars Expr alike and return the same kind, so they work inside lazy queries.
@@ -16,7 +15,6 @@ import difflib
 import functools
 import math
 import sys
-import textwrap
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -127,7 +125,7 @@ _UNIT_ALIASES: dict[str, str] = {
 }
 
 # Exact factors between decoded and SI units: |scale| of a channel converting `unit` -> `si_unit` must match.
-_UNIT_FACTORS: dict[tuple[str, str], float] = {
+UNIT_FACTORS: dict[tuple[str, str], float] = {
     ("km/h", "m/s"): 1 / 3.6,
     ("mph", "m/s"): 0.44704,
     ("m/s", "m/s"): 1.0,
@@ -273,7 +271,7 @@ class Vehicle:
     def databases(self) -> dict[str, cantools.database.Database]:
         """The cantools database of every bus, loaded as every n2c stage loads DBCs (pipeline.dbc.load_dbc:
         strict, else lenient; dialects normalised), cached per file."""
-        return {bus: _load_dbc(p).db for bus, p in self.bus_dbcs.items()}
+        return {bus: load_vehicle_dbc(p).db for bus, p in self.bus_dbcs.items()}
 
     def channels_by_message(self) -> dict[tuple[str | None, str], list[Channel]]:
         """Channels grouped by (bus or None, message): what a decoder must decode to fill the timeline."""
@@ -300,7 +298,7 @@ def _load_dbc_cached(path: str, mtime_ns: int, size: int) -> Any:
     return load_dbc(path)
 
 
-def _load_dbc(path: str | Path) -> Any:
+def load_vehicle_dbc(path: str | Path) -> Any:
     """The `pipeline.dbc.LoadedDbc` of a DBC file (n2c's one loading policy: strict, else lenient with the
     overlapping signals as a warning; dialects normalised; the compiled-DBC cache), cached per file content
     stamp (path, mtime, size). Raises pipeline.dbc.DbcError (a ValueError) for a DBC that cannot be used."""
@@ -314,7 +312,7 @@ def _load_dbc(path: str | Path) -> Any:
 # ----------------------------------------------------------------------------------------------------
 
 
-def _suggest(word: str, candidates: Any, n: int = 3) -> str:
+def suggest_names(word: str, candidates: Any, n: int = 3) -> str:
     close = difflib.get_close_matches(word, list(candidates), n=n, cutoff=0.6)
     return f" (did you mean {', '.join(repr(c) for c in close)}?)" if close else ""
 
@@ -342,7 +340,7 @@ def _parse_channel(name: str, raw: Any, problems: list[str], source: str = DEFAU
     known = _CHANNEL_REQUIRED_KEYS + _CHANNEL_OPTIONAL_KEYS
     for key in raw:
         if key not in known:
-            problems.append(f"{where}: unknown key {key!r}{_suggest(str(key), known)}")
+            problems.append(f"{where}: unknown key {key!r}{suggest_names(str(key), known)}")
     for key in _CHANNEL_REQUIRED_KEYS:
         if key not in raw:
             problems.append(f"{where}: missing required key {key!r}")
@@ -444,11 +442,11 @@ def load_vehicle(path: str | Path) -> Vehicle:
         )
     for key in doc:
         if key not in _TOP_KEYS:
-            problems.append(f"unknown top-level key {key!r}{_suggest(str(key), _TOP_KEYS)}")
+            problems.append(f"unknown top-level key {key!r}{suggest_names(str(key), _TOP_KEYS)}")
     source = doc.get("source", DEFAULT_SOURCE)
     if source not in SOURCES:
         problems.append(f"source must be one of {', '.join(SOURCES)}, got {source!r}"
-                        f"{_suggest(str(source), SOURCES)}")
+                        f"{suggest_names(str(source), SOURCES)}")
         source = DEFAULT_SOURCE
     for key in ("name", "buses", "channels") if source == "can" else ("name", "channels"):
         if key not in doc:
@@ -508,271 +506,3 @@ def load_vehicle(path: str | Path) -> Vehicle:
         channels=channels,
         source=str(source),
     )
-
-
-# ----------------------------------------------------------------------------------------------------
-# Checking
-# ----------------------------------------------------------------------------------------------------
-
-
-def _signal_si_span(sig: Any, ch: Channel) -> tuple[float, float]:
-    """The SI interval a DBC signal can carry: its [min|max] if given, else what its bits can hold."""
-    lo, hi = sig.minimum, sig.maximum
-    if lo is None or hi is None or lo == hi:
-        if sig.is_float:
-            return (-math.inf, math.inf)
-        n = sig.length
-        raw_lo, raw_hi = (-(2 ** (n - 1)), 2 ** (n - 1) - 1) if sig.is_signed else (0, 2**n - 1)
-        lo, hi = sorted((raw_lo * sig.scale + sig.offset, raw_hi * sig.scale + sig.offset))
-    a, b = lo * ch.scale + ch.offset, hi * ch.scale + ch.offset
-    return (min(a, b), max(a, b))
-
-
-def _check_constants(vehicle: Vehicle, problems: list[str]) -> None:
-    for key in REQUIRED_CONSTANTS:
-        if key not in vehicle.constants:
-            problems.append(f"constant {key!r} is missing (the simulator, models and baselines need it)")
-    for key, value in vehicle.constants.items():
-        if not math.isfinite(value):
-            problems.append(f"constant {key!r} is {value}, expected a finite number")
-        elif key in REQUIRED_CONSTANTS and value <= 0:
-            problems.append(f"constant {key!r} is {value:g}, expected a positive value")
-
-
-def _check_channel_rules(ch: Channel, problems: list[str]) -> None:
-    where = f"channel {ch.name!r}"
-    canon = CANONICAL_CHANNELS.get(ch.name)
-    if canon is None and not ch.name.startswith(CUSTOM_CHANNEL_PREFIX):
-        problems.append(
-            f"{where} is not a canonical channel{_suggest(ch.name, CANONICAL_CHANNELS)}; "
-            f"vehicle-specific channels must start with {CUSTOM_CHANNEL_PREFIX!r}"
-        )
-    if canon is not None:
-        si = normalise_unit(ch.si_unit)
-        alts = [normalise_unit(u) for u in canon.alt_si_units]
-        if si != normalise_unit(canon.si_unit) and si not in alts:
-            also = "".join(f" or {u!r}" for u in canon.alt_si_units)
-            problems.append(
-                f"{where} has si_unit {ch.si_unit!r} but the canonical unit is {canon.si_unit!r}{also}"
-            )
-        elif si in alts and canon.alt_normalise is not None and ch.normalisation != canon.alt_normalise:
-            problems.append(f"{where}: si_unit {ch.si_unit!r} needs normalise {canon.alt_normalise!r} "
-                            f"(got {ch.normalisation!r})")
-    if ch.resample not in RESAMPLE_RULES:
-        problems.append(
-            f"{where}: unknown resample rule {ch.resample!r}{_suggest(ch.resample, RESAMPLE_RULES)}; "
-            f"expected one of {', '.join(RESAMPLE_RULES)}"
-        )
-    if ch.normalisation not in NORMALISE_MODES:
-        problems.append(
-            f"{where}: unknown normalise mode {ch.normalisation!r}"
-            f"{_suggest(ch.normalisation, NORMALISE_MODES)}; "
-            f"expected one of {', '.join(NORMALISE_MODES)}"
-        )
-    if not (math.isfinite(ch.stale_s) and ch.stale_s > 0):
-        problems.append(f"{where}: stale_s must be a positive number of seconds, got {ch.stale_s}")
-    if not (math.isfinite(ch.scale) and ch.scale != 0):
-        problems.append(f"{where}: scale must be a finite non-zero number, got {ch.scale}")
-    if not math.isfinite(ch.offset):
-        problems.append(f"{where}: offset must be a finite number, got {ch.offset}")
-    lo, hi = ch.range
-    if not (math.isfinite(lo) and math.isfinite(hi)):
-        problems.append(f"{where}: range must hold two finite numbers, got [{lo}, {hi}]")
-    elif lo >= hi:
-        problems.append(f"{where}: range [{lo:g}, {hi:g}] is empty or reversed, expected lo < hi")
-    elif ch.normalisation == "symmetric" and not (lo < 0 < hi):
-        problems.append(f"{where}: normalise symmetric needs a range that contains 0, got [{lo:g}, {hi:g}]")
-    factor = _UNIT_FACTORS.get((normalise_unit(ch.unit), normalise_unit(ch.si_unit)))
-    if (factor is not None and math.isfinite(ch.scale)
-            and not math.isclose(abs(ch.scale), factor, rel_tol=1e-6)):
-        problems.append(
-            f"{where}: scale {ch.scale:g} does not convert {ch.unit} to {ch.si_unit}; "
-            f"1 {ch.unit} = {factor:.12g} {ch.si_unit} (use a negative scale only to flip a sign convention)"
-        )
-
-
-def _check_channel_source(
-    ch: Channel, vehicle: Vehicle, dbs: dict[str, cantools.database.Database], problems: list[str]
-) -> None:
-    where = f"channel {ch.name!r}"
-    if ch.bus is not None and ch.bus not in vehicle.bus_dbcs:
-        problems.append(
-            f"{where}: bus {ch.bus!r} is not declared under buses{_suggest(ch.bus, vehicle.bus_dbcs)}"
-        )
-        return
-    buses = [ch.bus] if ch.bus is not None else list(vehicle.bus_dbcs)
-    searched = [dbs[b] for b in buses if b in dbs]
-    if not searched:
-        return  # the DBC problem is already reported
-    message = None
-    for db in searched:
-        try:
-            message = db.get_message_by_name(ch.message)
-            break
-        except KeyError:
-            continue
-    on = f"bus {ch.bus}" if ch.bus is not None else "any bus"
-    if message is None:
-        names = sorted({m.name for db in searched for m in db.messages})
-        problems.append(
-            f"{where}: message {ch.message!r} is not in the DBC of {on}{_suggest(ch.message, names)}"
-        )
-        return
-    sig = next((s for s in message.signals if s.name == ch.signal), None)
-    if sig is None:
-        elsewhere = sorted(
-            {m.name for db in searched for m in db.messages for s in m.signals if s.name == ch.signal}
-        )
-        hint = f"; signal {ch.signal!r} is in message(s) {', '.join(elsewhere)}" if elsewhere else ""
-        problems.append(
-            f"{where}: message {ch.message} has no signal {ch.signal!r}"
-            f"{_suggest(ch.signal, [s.name for s in message.signals])}{hint}"
-        )
-        return
-    from pipeline.dbc.load import overlapping_signals
-
-    others = overlapping_signals(message).get(sig.name)
-    if others:
-        problems.append(
-            f"{where}: signal {sig.name} of message {message.name} overlaps {', '.join(others)} in the DBC "
-            f"(which loads only with strict=False), so its decoded values are not its own: map a signal that "
-            "does not overlap, or fix the DBC"
-        )
-    dbc_unit = sig.unit or ""
-    if dbc_unit and normalise_unit(dbc_unit) != normalise_unit(ch.unit):
-        problems.append(
-            f"{where}: unit {ch.unit!r} does not match the DBC unit {dbc_unit!r} of {ch.dbc_signal}"
-        )
-    lo, hi = ch.range
-    if math.isfinite(lo) and math.isfinite(hi) and lo < hi and math.isfinite(ch.scale) and ch.scale != 0:
-        span_lo, span_hi = _signal_si_span(sig, ch)
-        if hi < span_lo or lo > span_hi:
-            problems.append(
-                f"{where}: range [{lo:g}, {hi:g}] {ch.si_unit} lies outside what {ch.dbc_signal} can carry "
-                f"([{span_lo:g}, {span_hi:g}] {ch.si_unit} after scale/offset)"
-            )
-
-
-def _check_csv_source(ch: Channel, problems: list[str]) -> None:
-    """A udacity_csv channel: FILE.COLUMN must be a numeric column udacity.bagdump reads, in its unit."""
-    from pipeline.udacity.format import UDACITY_SIGNAL_UNITS
-
-    where = f"channel {ch.name!r}"
-    fname = f"{ch.message}.csv"
-    cols = UDACITY_SIGNAL_UNITS.get(fname)
-    if cols is None:
-        stems = [f[:-4] for f in UDACITY_SIGNAL_UNITS]
-        problems.append(f"{where}: {ch.dbc_signal}: {fname} is not a signal file of the udacity export"
-                        f"{_suggest(ch.message, stems)}; expected one of {', '.join(stems)}")
-        return
-    unit = cols.get(ch.signal)
-    if unit is None:
-        problems.append(f"{where}: {fname} has no signal column {ch.signal!r}{_suggest(ch.signal, cols)}; "
-                        f"its signal columns are {', '.join(cols)}")
-        return
-    if normalise_unit(unit) != normalise_unit(ch.unit):
-        problems.append(
-            f"{where}: unit {ch.unit!r} does not match the export's unit {unit!r} of {ch.dbc_signal}"
-        )
-
-
-def _check_speed_channels(vehicle: Vehicle, problems: list[str]) -> None:
-    """Core speed: all four wheel speeds, or `vehicle_speed` instead (never a partial set with it)."""
-    mapped = [w for w in WHEEL_SPEED_CHANNELS if w in vehicle.channels]
-    if VEHICLE_SPEED_CHANNEL in vehicle.channels and not mapped:
-        return
-    for name in WHEEL_SPEED_CHANNELS:
-        if name not in vehicle.channels:
-            hint = (f" (with {VEHICLE_SPEED_CHANNEL!r} mapped, map all four wheel speeds or none)"
-                    if VEHICLE_SPEED_CHANNEL in vehicle.channels
-                    else "" if mapped else f"; nor is {VEHICLE_SPEED_CHANNEL!r}, which may replace all four")
-            problems.append(
-                f"canonical channel {name!r} ({CANONICAL_CHANNELS[name].meaning}) is not mapped{hint}"
-            )
-
-
-def check_vehicle(vehicle: Vehicle, warnings: list[str] | None = None) -> list[str]:
-    """Validate a vehicle map against its DBC(s) or its CSV export format; every problem is one clear
-    sentence (empty list = valid). The DBC loader's warnings (a DBC loaded with strict=False, a dialect
-    normalised) are appended to `warnings` when given: they do not fail the check."""
-    problems: list[str] = []
-    dbs: dict[str, cantools.database.Database] = {}
-    if vehicle.source not in SOURCES:
-        return [f"source {vehicle.source!r} is not one of {', '.join(SOURCES)}"]
-    for bus, dbc_path in vehicle.bus_dbcs.items():
-        if not dbc_path.is_file():
-            problems.append(f"bus {bus!r}: DBC file {dbc_path} does not exist")
-            continue
-        if (vehicle.path.name == VEHICLE_MAP
-                and not dbc_path.resolve().is_relative_to(vehicle.path.parent.resolve())):
-            problems.append(
-                f"bus {bus!r}: DBC file {dbc_path} lies outside the vehicle folder {vehicle.path.parent}/; "
-                "copy it in (the stages depend on that folder, so an edit outside it would go unseen)"
-            )
-        try:
-            loaded = _load_dbc(dbc_path)
-            dbs[bus] = loaded.db
-        except ValueError as e:  # pipeline.dbc.DbcError: names the file and why
-            problems.append(f"bus {bus!r}: {e}")
-            continue
-        except Exception as e:  # what cantools raises where the file changed while it was read
-            problems.append(f"bus {bus!r}: DBC file {dbc_path} cannot be loaded: {e}")
-            continue
-        if warnings is not None:
-            warnings.extend(f"bus {bus!r}: {w}" for w in loaded.warnings)
-    _check_constants(vehicle, problems)
-    _check_speed_channels(vehicle, problems)
-    for name in CORE_CHANNELS:
-        if name not in vehicle.channels and name not in WHEEL_SPEED_CHANNELS:
-            problems.append(f"canonical channel {name!r} ({CANONICAL_CHANNELS[name].meaning}) is not mapped")
-    for ch in vehicle.channels.values():
-        _check_channel_rules(ch, problems)
-        if vehicle.source == "udacity_csv":
-            _check_csv_source(ch, problems)
-        else:
-            _check_channel_source(ch, vehicle, dbs, problems)
-    return problems
-
-
-# ----------------------------------------------------------------------------------------------------
-# Report (printed by `n2c vehicle check`, pipeline/cli/vehicle.py)
-# ----------------------------------------------------------------------------------------------------
-
-
-def format_check_report(vehicle: Vehicle | None, problems: list[str], path: str | Path | None = None,
-                        warnings: list[str] | tuple[str, ...] = ()) -> str:
-    """The text `n2c vehicle check` prints: the map as understood, the DBC loader's warnings, then OK or the
-    numbered problems."""
-    lines: list[str] = []
-    title = path if path is not None else (vehicle.path if vehicle is not None else "?")
-    lines.append(f"n2c vehicle check: {title}")
-    if vehicle is not None:
-        lines.append(f"vehicle  {vehicle.name}: {vehicle.description}")
-        if vehicle.source != DEFAULT_SOURCE:
-            lines.append(f"source   {vehicle.source}: {SOURCES.get(vehicle.source, '?')}")
-        for bus, dbc in vehicle.bus_dbcs.items():
-            lines.append(f"bus      {bus} -> {dbc}")
-        consts = ", ".join(f"{k}={v:g}" for k, v in vehicle.constants.items())
-        wrapped = textwrap.wrap(consts, width=106, initial_indent="  ", subsequent_indent="  ")
-        lines.append(f"constants {len(vehicle.constants)}:")
-        lines.extend(wrapped)
-        lines.append(f"channels {len(vehicle.channels)}:")
-        width = max((len(n) for n in vehicle.channels), default=0)
-        for ch in vehicle.channels.values():
-            flags = "required" if ch.required else "optional"
-            lines.append(
-                f"  {ch.name:<{width}} <- {ch.dbc_signal} "
-                f"[{ch.unit} -> {ch.si_unit}, x{ch.scale:g}{ch.offset:+g}]"
-                f" range [{ch.range[0]:g}, {ch.range[1]:g}] {ch.resample}, stale {ch.stale_s:g} s,"
-                f" normalise {ch.normalisation}, {flags}" + (f", bus {ch.bus}" if ch.bus else "")
-            )
-    lines.extend(f"warning: {w}" for w in warnings)
-    if problems:
-        lines.append(f"FAILED: {len(problems)} problem(s):")
-        lines.extend(f"  {i}. {p}" for i, p in enumerate(problems, 1))
-    else:
-        against = (
-            "its DBC(s)" if vehicle is None or vehicle.source == "can" else f"the {vehicle.source} format"
-        )
-        lines.append(f"OK: the map is consistent with {against}.")
-    return "\n".join(lines) + "\n"
