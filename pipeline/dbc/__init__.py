@@ -9,8 +9,17 @@ from pipeline.dbc.decode import (
 )
 from pipeline.dbc.dialects import Normalised, normalise_dbc
 from pipeline.dbc.ids import EXT_FLAG, j1939_pgn
-from pipeline.dbc.load import ALL_BUSES, BusDbcs, DbcError, LoadedDbc, load_dbc, load_dbcs, parse_dbc_spec
-from pipeline.dbc.plan import MessagePlan, SignalPlan, compile_message, describe_dbc
+from pipeline.dbc.load import (
+    ALL_BUSES,
+    BusDbcs,
+    DbcError,
+    LoadedDbc,
+    describe_dbc,
+    load_dbc,
+    load_dbcs,
+    parse_dbc_spec,
+)
+from pipeline.dbc.plan import MessagePlan, SignalPlan, compile_message
 from pipeline.dbc.write import message_arrow_table, write_messages
 
 __all__ = [

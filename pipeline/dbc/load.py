@@ -429,3 +429,15 @@ def _as_loaded(x: object) -> LoadedDbc:
     if isinstance(x, (str, os.PathLike)):
         return load_dbc(x)
     raise TypeError(f"expected a LoadedDbc, cantools Database or DBC path, got {type(x)}")
+
+
+def describe_dbc(dbc: LoadedDbc) -> dict[str, Any]:
+    """A JSON-ready description of a loaded DBC and every message plan in it (for `n2c inspect`)."""
+    messages = []
+    for msg in dbc.messages:
+        try:
+            messages.append(msg.plan().describe())
+        except ValueError as e:
+            messages.append({"name": msg.name, "frame_id": int(msg.frame_id), "error": str(e)})
+    return {"path": dbc.path, "sha256": dbc.sha256, "strict": dbc.strict, "warnings": list(dbc.warnings),
+            "messages": messages}

@@ -30,7 +30,6 @@ if TYPE_CHECKING:  # cantools is imported where a plan is compiled, not to use o
     from cantools.database.can import Message, Signal
     from cantools.database.conversion import BaseConversion
 
-    from pipeline.dbc.load import LoadedDbc
 
 RESERVED_COLUMNS = ("t_ns", "bus", "j1939_sa")
 INT64_MIN, INT64_MAX, UINT64_MAX = -(2**63), 2**63 - 1, 2**64 - 1
@@ -381,15 +380,3 @@ def compile_message(msg: Message) -> MessagePlan:
         multiplexed=any(m is not None for m in mux_cache.values()),
         all_cantools_ok=all_ok[0],
     )
-
-
-def describe_dbc(dbc: LoadedDbc) -> dict[str, Any]:
-    """A JSON-ready description of a loaded DBC and every message plan in it (for `n2c inspect`)."""
-    messages = []
-    for msg in dbc.messages:
-        try:
-            messages.append(msg.plan().describe())
-        except ValueError as e:
-            messages.append({"name": msg.name, "frame_id": int(msg.frame_id), "error": str(e)})
-    return {"path": dbc.path, "sha256": dbc.sha256, "strict": dbc.strict, "warnings": list(dbc.warnings),
-            "messages": messages}
