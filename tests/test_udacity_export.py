@@ -26,7 +26,7 @@ from pipeline.sim.udacity_export import (
     write_udacity_drive,
 )
 from pipeline.sim.vehicle import VehicleParams
-from pipeline.udacity.bagdump import py2_float_str
+from pipeline.udacity.format import py2_float_str
 from pipeline.vehicle.signal_map import load_vehicle
 
 REPO = Path(__file__).resolve().parents[1]

@@ -48,13 +48,8 @@ from pipeline.sim.camera import CameraParams, Lighting, RoadScene
 from pipeline.sim.driver import gauss_markov_noise
 from pipeline.sim.simulate import SimResult
 from pipeline.sim.vehicle import GRAVITY_MPS2, cg_to_rear_m
-from pipeline.udacity.bagdump import (
-    UDACITY_COLUMNS,
-    csv_text,
-    enu_to_geodetic,
-    pandas_datetime_str,
-    py2_float_str,
-)
+from pipeline.udacity.format import UDACITY_COLUMNS, csv_text, pandas_datetime_str, py2_float_str
+from pipeline.udacity.geodesy import enu_to_geodetic
 
 cv2 = lazy_import("cv2")  # on first use: a stage process imports this module before its work
 pl = lazy_import("polars")

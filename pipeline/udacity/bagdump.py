@@ -42,7 +42,6 @@ missing or undecodable JPEG is a dropped frame, counted in a video-report-like s
 from __future__ import annotations
 
 import json
-import math
 from collections.abc import Iterator, Mapping, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import nullcontext
@@ -57,6 +56,7 @@ from pipeline.timeline.resample import TimelineReport, build_timeline
 from pipeline.udacity.format import CAMERA_FRAME_IDS as CAMERA_FRAME_IDS
 from pipeline.udacity.format import COLUMN_ALIASES, SOURCE, UDACITY_COLUMNS
 from pipeline.udacity.format import UDACITY_SIGNAL_UNITS as UDACITY_SIGNAL_UNITS
+from pipeline.udacity.geodesy import geodetic_to_enu
 from pipeline.video.frame_store import ShardIndex, write_frame_shards
 
 cv2 = lazy_import("cv2")  # on first use: a stage process imports this module before its work
@@ -69,102 +69,9 @@ pl = lazy_import("polars")
 NAVSAT_STATUS_NO_FIX = -1  # sensor_msgs/NavSatStatus: -1 no fix, 0 fix, 1 SBAS, 2 GBAS
 NS_PER_S = 1_000_000_000
 
-# WGS84 ellipsoid
-WGS84_A_M = 6_378_137.0
-WGS84_F = 1.0 / 298.257223563
-WGS84_E2 = WGS84_F * (2.0 - WGS84_F)
-
 
 class UdacityFormatError(ValueError):
     """A Udacity export folder or CSV that cannot be read; the message names the file (and line)."""
-
-
-# ------------------------------------------------------------------------------------ float formatting
-
-
-def py2_float_str(values: np.ndarray) -> np.ndarray:
-    """Floats as Python 2's str() wrote them (bagdump ran on Python 2 + pandas): '%.12g', '.0' added
-    to integral values ('0.0', '25.0'); 'nan'/'inf' as is. Vectorised over the array."""
-    s = np.char.mod("%.12g", np.asarray(values, dtype=np.float64))
-    plain = (np.char.find(s, ".") < 0) & (np.char.find(s, "e") < 0) & (np.char.find(s, "n") < 0)
-    return np.where(plain, np.char.add(s, ".0"), s)
-
-
-def pandas_datetime_str(t_ns: np.ndarray) -> np.ndarray:
-    """UTC epoch ns as pandas writes a DatetimeIndex to CSV: 'YYYY-MM-DD HH:MM:SS[.fff|.ffffff|.fffffffff]',
-    the fraction digits chosen for the whole column by the finest non-zero unit (as pandas does)."""
-    t = np.asarray(t_ns, dtype=np.int64)
-    unit = "s"
-    if t.size:
-        if np.any(t % 1000):
-            unit = "ns"
-        elif np.any((t // 1000) % 1000):
-            unit = "us"
-        elif np.any((t // 1_000_000) % 1000):
-            unit = "ms"
-    s = np.datetime_as_string(t.astype("datetime64[ns]"), unit=unit)
-    return np.char.replace(s, "T", " ")
-
-
-def csv_text(header: Sequence[str], columns: Sequence[np.ndarray]) -> str:
-    """A CSV document from a header and columns of preformatted strings ('\\n' line ends, final newline)."""
-    if not columns or len(columns[0]) == 0:
-        return ",".join(header) + "\n"
-    df = pl.DataFrame({f"c{i}": np.asarray(c, dtype=str) for i, c in enumerate(columns)})
-    lines = df.select(pl.concat_str(df.columns, separator=",")).to_series().to_list()
-    return ",".join(header) + "\n" + "\n".join(lines) + "\n"
-
-
-# ------------------------------------------------------------------------------------------ geodesy
-
-
-def geodetic_to_ecef(lat_deg: np.ndarray, lon_deg: np.ndarray, alt_m: np.ndarray) -> np.ndarray:
-    """WGS84 geodetic (deg, deg, m above the ellipsoid) -> ECEF [n, 3] in metres."""
-    lat, lon = np.radians(lat_deg), np.radians(lon_deg)
-    h = np.asarray(alt_m, dtype=np.float64)
-    sl, cl = np.sin(lat), np.cos(lat)
-    n = WGS84_A_M / np.sqrt(1.0 - WGS84_E2 * sl * sl)
-    return np.stack([(n + h) * cl * np.cos(lon), (n + h) * cl * np.sin(lon), (n * (1.0 - WGS84_E2) + h) * sl],
-                    axis=-1)
-
-
-def ecef_to_geodetic(xyz: np.ndarray, iterations: int = 6) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """ECEF [n, 3] -> WGS84 (lat deg, lon deg, alt m); fixed-point iteration on the latitude (converges to
-    < 1e-12 rad within 4 iterations anywhere near the Earth's surface)."""
-    x, y, z = xyz[..., 0], xyz[..., 1], xyz[..., 2]
-    lon = np.arctan2(y, x)
-    p = np.hypot(x, y)
-    lat = np.arctan2(z, p * (1.0 - WGS84_E2))
-    h = np.zeros_like(p)
-    for _ in range(iterations):
-        n = WGS84_A_M / np.sqrt(1.0 - WGS84_E2 * np.sin(lat) ** 2)
-        h = p / np.cos(lat) - n
-        lat = np.arctan2(z, p * (1.0 - WGS84_E2 * n / (n + h)))
-    return np.degrees(lat), np.degrees(lon), h
-
-
-def _enu_rotation(lat0_deg: float, lon0_deg: float) -> np.ndarray:
-    la, lo = math.radians(lat0_deg), math.radians(lon0_deg)
-    sla, cla, slo, clo = math.sin(la), math.cos(la), math.sin(lo), math.cos(lo)
-    return np.array([[-slo, clo, 0.0], [-sla * clo, -sla * slo, cla], [cla * clo, cla * slo, sla]])
-
-
-def geodetic_to_enu(lat_deg: np.ndarray, lon_deg: np.ndarray, alt_m: np.ndarray,
-                    origin: tuple[float, float, float]) -> np.ndarray:
-    """WGS84 points -> local ENU [n, 3] (east, north, up; metres) about `origin` (lat deg, lon deg, alt m)."""
-    p0 = geodetic_to_ecef(np.array([origin[0]]), np.array([origin[1]]), np.array([origin[2]]))[0]
-    d = geodetic_to_ecef(lat_deg, lon_deg, alt_m) - p0
-    return d @ _enu_rotation(origin[0], origin[1]).T
-
-
-def enu_to_geodetic(east_m: np.ndarray, north_m: np.ndarray, up_m: np.ndarray,
-                    origin: tuple[float, float, float]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Local ENU about `origin` (lat deg, lon deg, alt m) -> WGS84 (lat deg, lon deg, alt m); inverse of
-    `geodetic_to_enu`."""
-    p0 = geodetic_to_ecef(np.array([origin[0]]), np.array([origin[1]]), np.array([origin[2]]))[0]
-    enu = np.stack([np.asarray(east_m, np.float64), np.asarray(north_m, np.float64),
-                    np.asarray(up_m, np.float64)], axis=-1)
-    return ecef_to_geodetic(p0 + enu @ _enu_rotation(origin[0], origin[1]))
 
 
 # -------------------------------------------------------------------------------------------- reading

@@ -45,15 +45,8 @@ import numpy as np
 
 from pipeline.core.atomic import replace_dir_atomic
 from pipeline.core.startup import lazy_import
-from pipeline.udacity.bagdump import (
-    NS_PER_S,
-    UDACITY_COLUMNS,
-    UdacityFormatError,
-    csv_text,
-    decode_jpeg_bytes,
-    pandas_datetime_str,
-    py2_float_str,
-)
+from pipeline.udacity.bagdump import NS_PER_S, UDACITY_COLUMNS, UdacityFormatError, decode_jpeg_bytes
+from pipeline.udacity.format import csv_text, pandas_datetime_str, py2_float_str
 
 cv2 = lazy_import("cv2")
 
