@@ -9,7 +9,7 @@ from _params import ROOT, dataset, params
 
 from pipeline.core.atomic import write_text_atomic
 from pipeline.dataset.splits import split_by_drive
-from pipeline.evaluate.closed_loop_runs import closed_loop_dataset
+from pipeline.evaluate.closed_loop import closed_loop_dataset
 
 spec, p = dataset(sys.argv[1]), params()
 if not spec.simulated:
@@ -18,7 +18,8 @@ if not spec.simulated:
 train_drives, test_drives = split_by_drive(list(spec.drives), test_drives=list(spec.test_drives))
 metrics = closed_loop_dataset(ROOT / spec.raw, ROOT / "models" / spec.name,
                               ROOT / "data/timeline" / spec.name,
-                              ROOT / "data/closed_loop" / spec.name, train_drives=train_drives,
+                              ROOT / "data/closed_loop" / spec.name, vehicle_map=ROOT / spec.vehicle,
+                              train_drives=train_drives,
                               test_drives=test_drives, settings=p["closed_loop"],
                               tracker_params=p["evaluate"]["pairs"]["trackers"])
 write_text_atomic(json.dumps(metrics, indent=1) + "\n",

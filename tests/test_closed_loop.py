@@ -187,7 +187,7 @@ def test_route_from_truth_needs_a_multiple_of_the_step(route):
 def test_reference_route_rebuilds_the_road_of_the_test_drive():
     import polars as pl
 
-    r = reference_route(KIA_TEST)
+    r = reference_route(KIA_TEST, ROOT / "dbc/kia_soul_ev")
     truth = pl.read_parquet(KIA_TEST / "truth.parquet")
     assert r.road is not None and len(r.t_s) == truth.height // 2
     lane = human_result(r).lane_offset_m

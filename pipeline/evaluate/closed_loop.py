@@ -49,8 +49,6 @@ from pipeline.control.pure_pursuit import omega_to_steering_wheel
 from pipeline.sim.road import Road, RoadTracker
 from pipeline.sim.vehicle import SimVehicle, VehicleParams
 
-ROOT = Path(__file__).resolve().parents[1]
-DEFAULT_VEHICLE_MAP = ROOT / "dbc" / "kia_soul_ev"
 DEFAULT_LANE_HALF_WIDTH_M = 1.75  # half of a 3.5 m lane, where the route has no road model
 DEFAULT_TRACKER_PARAMS: dict[str, dict[str, Any]] = {
     "pp": {"k": 1.0, "lfc_m": 4.0},  # the evaluation default (params.yaml evaluate.pairs.trackers.pp)
@@ -82,7 +80,7 @@ class ActuatorScale:
     torque_channel: Any
 
     @classmethod
-    def from_vehicle_map(cls, vehicle_map: str | os.PathLike[str] = DEFAULT_VEHICLE_MAP) -> ActuatorScale:
+    def from_vehicle_map(cls, vehicle_map: str | os.PathLike[str]) -> ActuatorScale:
         """From a vehicle map folder or file (its throttle, brake and steering_torque channels)."""
         from pipeline.vehicle.signal_map import load_vehicle
 
@@ -175,8 +173,10 @@ def route_from_truth(truth: Any, *, name: str = "route", road: Road | None = Non
     step = int(round(dt_s / dt_truth))
     if step < 1 or abs(step * dt_truth - dt_s) > 1e-9:
         raise ValueError(f"dt_s={dt_s} is not a whole multiple of the truth's step {dt_truth}")
+    if scale is None:
+        raise ValueError("route_from_truth needs the vehicle's actuator scale "
+                         "(ActuatorScale.from_vehicle_map of the dataset's vehicle folder)")
     vehicle = vehicle or VehicleParams()
-    scale = scale or ActuatorScale.from_vehicle_map()
 
     def col(c: str) -> np.ndarray:
         return truth[c].to_numpy().astype(np.float64)[::step]
@@ -213,22 +213,19 @@ def road_from_meta(meta: Mapping[str, Any]) -> Road:
     return road
 
 
-def reference_route(sim_drive_dir: str | os.PathLike[str], *, dt_s: float = 0.02,
-                    vehicle_map: str | os.PathLike[str] | None = None,
-                    lane_half_width_m: float = DEFAULT_LANE_HALF_WIDTH_M) -> Route:
+def reference_route(sim_drive_dir: str | os.PathLike[str], vehicle_map: str | os.PathLike[str], *,
+                    dt_s: float = 0.02, lane_half_width_m: float = DEFAULT_LANE_HALF_WIDTH_M) -> Route:
     """The route of a simulated drive folder (meta.yaml + truth.parquet, e.g. data/sim/kia/test_01) and
     its human reference run: the road rebuilt from meta.yaml (lane centre and width), the car's constants
-    from the vehicle map (meta.yaml `vehicle`, default dbc/<vehicle>), as the recorder simulated it."""
+    and actuator scale from `vehicle_map` (the dataset's vehicle folder), as the recorder simulated it."""
     import polars as pl
     import yaml
 
     d = Path(sim_drive_dir)
     meta = yaml.safe_load((d / "meta.yaml").read_text(encoding="utf-8"))
-    vmap = (Path(vehicle_map) if vehicle_map is not None
-            else ROOT / "dbc" / str(meta.get("vehicle", "kia_soul_ev")))
     from pipeline.vehicle.signal_map import load_vehicle
 
-    veh_map = load_vehicle(vmap)
+    veh_map = load_vehicle(vehicle_map)
     params = VehicleParams.from_dict(veh_map.constants, ignore_unknown=True)
     ch = veh_map.channels
     scale = ActuatorScale(ch["throttle"], ch["brake"], ch["steering_torque"])
@@ -565,7 +562,8 @@ def model_key(model: str | os.PathLike[str]) -> str:
 
 
 def run_all(sim_drive_dir: str | os.PathLike[str] | Route, models: Mapping[str, Any] | Sequence[Any] = (),
-            train_timelines: Sequence[Any] = (), *, gains: Mapping[str, Mapping[str, Any]] | None = None,
+            train_timelines: Sequence[Any] = (), *, vehicle_map: str | os.PathLike[str] | None = None,
+            gains: Mapping[str, Mapping[str, Any]] | None = None,
             pairs: Sequence[str] = PAIRS, tracker_params: Mapping[str, Mapping[str, Any]] | None = None,
             dt_s: float = 0.02, seed: int = 0, max_time_s: float | None = None,
             fail_offset_m: float | None = None, noise_rms: Mapping[str, float] | None = None,
@@ -573,6 +571,7 @@ def run_all(sim_drive_dir: str | os.PathLike[str] | Route, models: Mapping[str, 
             progress: Callable[[str, ClosedLoopResult], None] | None = None) -> ClosedLoopRuns:
     """Every pair on the route of a simulated drive (or a Route), plus the human reference.
 
+    vehicle_map: the dataset's vehicle folder (needed for a drive folder; a Route carries its vehicle).
     models: {key: model path / LoadedModel / N2CController} or a list of paths (keys by model_key), each
     driving the *_nn pairs; the *_pid pairs use `gains` {"pp": ..., "mpc": ...} (pairs.tune_gains output
     per tracker) or, where missing, gains tuned here on `train_timelines` behind that tracker.
@@ -581,7 +580,12 @@ def run_all(sim_drive_dir: str | os.PathLike[str] | Route, models: Mapping[str, 
     the other options go to drive_closed_loop. progress(key, result) is called after each run."""
     from pipeline.control.pairs import make_tracker, tune_gains
 
-    route = sim_drive_dir if isinstance(sim_drive_dir, Route) else reference_route(sim_drive_dir, dt_s=dt_s)
+    if isinstance(sim_drive_dir, Route):
+        route = sim_drive_dir
+    elif vehicle_map is None:
+        raise ValueError(f"{sim_drive_dir}: run_all on a drive folder needs the dataset's vehicle_map")
+    else:
+        route = reference_route(sim_drive_dir, vehicle_map, dt_s=dt_s)
     unknown = sorted(set(pairs) - set(PAIRS))
     if unknown:
         raise ValueError(f"unknown pairs {unknown}; known: {', '.join(PAIRS)}")
@@ -676,3 +680,49 @@ def plot_paths(results: Mapping[str, ClosedLoopResult], route: Route,
     write_atomic(out, lambda tmp: fig.savefig(tmp, format="png", dpi=110, metadata={"Software": None}))
     plt.close(fig)
     return out
+
+
+# ------------------------------------------------------------------------------------ the stage
+
+RUN_COLUMNS = ("t_s", "x_m", "y_m", "yaw_rad", "speed_mps", "steer_rad", "throttle", "brake", "torque",
+               "v_cmd_mps", "steer_cmd_rad", "s_m", "cross_track_m", "lane_offset_m")
+
+
+def _key(run_key: str) -> str:
+    """run_all's keys (lstm5.huber.pp_nn, pid.pp_pid, human.reference) -> <model>.<pair>, model as the
+    file stem (lstm5-huber), so every row has the same depth."""
+    *model, pair = run_key.split(".")
+    return f"{'-'.join(model)}.{pair}"
+
+
+def closed_loop_dataset(sim_root: Path, models_dir: Path, timeline_root: Path, out_dir: Path, *,
+                        vehicle_map: Path, train_drives: Sequence[str], test_drives: Sequence[str],
+                        settings: Mapping[str, Any],
+                        tracker_params: Mapping[str, Mapping[str, Any]]) -> dict[str, float]:
+    """What the `closed_loop@<dataset>` stage runs: every pair and model on every test drive's route
+    (`run_all`), the runs written as Parquet (t, pose, speed, commands, pedals) beside a plot of the driven
+    paths -> metrics as flat keys `<drive>.<model>.<pair>.<metric>` (numbers only: a completed run has no
+    fail_s_m); runs and paths.png under out_dir/<drive>/."""
+    import polars as pl
+
+    from pipeline.core.atomic import write_table_atomic
+    from pipeline.models import load
+
+    models = {p.stem.replace("-", "."): load(p) for p in sorted(models_dir.glob("*-*.pt"))}
+    train = [pl.read_parquet(timeline_root / f"drive={d}" / "part.parquet") for d in train_drives]
+    metrics: dict[str, float] = {}
+    gains = None
+    for drive in sorted(test_drives):
+        runs = run_all(sim_root / drive, models, train, vehicle_map=vehicle_map, gains=gains,
+                       tracker_params=tracker_params, dt_s=float(settings["dt_s"]),
+                       seed=int(settings["seed"]), max_time_s=settings.get("max_time_s"))
+        gains = runs.gains  # tuned once, on the training drives
+        for k, v in runs.metrics.items():
+            if v is not None and not (isinstance(v, float) and math.isnan(v)):
+                run_key, metric = k.rsplit(".", 1)
+                metrics[f"{drive}.{_key(run_key)}.{metric}"] = float(v)
+        for key, res in runs.results.items():
+            cols = {c: np.asarray(getattr(res, c), dtype=np.float64) for c in RUN_COLUMNS}
+            write_table_atomic(pl.DataFrame(cols).to_arrow(), out_dir / drive / f"{_key(key)}.parquet")
+        plot_paths(runs.results, runs.route, out_dir / drive / "paths.png")
+    return dict(sorted(metrics.items()))
