@@ -443,9 +443,9 @@ stages:
             cache: false
 
   closed_loop:
-    foreach: ${closed_loop.datasets}
+    foreach: ${dvc_foreach.closed_loop_datasets}
     do:
-      cmd: python stages/closed_loop.py ${item}
+      cmd: python stages/closed_loop.py ${key}
       deps:
         - stages/closed_loop.py
         - stages/_params.py
@@ -462,17 +462,18 @@ stages:
         - pipeline/timeline/resample.py
         - pipeline/vehicle/signal_map.py
         - pipeline/dataset/windows.py
-        - models/${item}
-        - data/timeline/${item}
-        - data/sim/${item}
+        - ${item.vehicle}
+        - models/${key}
+        - data/timeline/${key}
+        - data/sim/${key}
       params:
-        - datasets.${item}.drives
-        - datasets.${item}.test_drives
+        - datasets.${key}.drives
+        - datasets.${key}.test_drives
         - closed_loop
         - evaluate.pairs.trackers
       outs:
-        - data/closed_loop/${item}
-        - reports/evaluation/closed_loop_${item}.json:
+        - data/closed_loop/${key}
+        - reports/evaluation/closed_loop_${key}.json:
             cache: false
 
   report:

@@ -184,3 +184,5 @@ dvc_foreach:
     udacity-test_01: {dataset: udacity, drive: test_01, vehicle: dbc/lincoln_mkz, raw: data/sim/udacity/test_01}
   dataset_names: [kia, udacity]
   vision_datasets: [kia, udacity]
+  closed_loop_datasets:
+    kia: {vehicle: dbc/kia_soul_ev, raw: data/sim/kia}

@@ -70,6 +70,29 @@ def drive(dataset_name: str, drive_name: str):
     return spec
 
 
+def declared(stage: str, **item: str) -> dict:
+    """The part of the params that dvc.yaml declares for `stage` (its `params:` keys, `${item.x}` and
+    `${key}` filled from `item`), nested as in params.yaml: what a stage passes on, so that a key the
+    stage does not declare can neither change its output nor go unnoticed (a KeyError where it is read)."""
+    import re
+
+    with open("dvc.yaml", encoding="utf-8") as fh:
+        st = yaml.safe_load(fh)["stages"][stage]
+    keys = (st.get("do") or st).get("params") or []
+    out: dict = {}
+    for key in keys:
+        key = re.sub(r"\$\{(?:item\.)?(\w+)\}", lambda m: item[m.group(1)], str(key))
+        node, dst, parts = params(), out, key.split(".")
+        for i, part in enumerate(parts):
+            if not isinstance(node, dict) or part not in node:
+                raise KeyError(f"dvc.yaml: stage {stage} declares param {key!r}, which params.yaml lacks")
+            node = node[part]
+            if i < len(parts) - 1:
+                dst = dst.setdefault(part, {})
+        dst[parts[-1]] = node
+    return out
+
+
 def _one_line_errors(exc_type, exc, tb) -> None:
     """Bad input (a missing file, a missing channel, an unreadable log) is one clear line, not a traceback.
 

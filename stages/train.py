@@ -3,14 +3,14 @@ training windows -> models/<dataset>/<net>-<loss>.pt, its dvclive curves in repo
 
 import sys
 
-from _params import ROOT, dataset, params
+from _params import ROOT, dataset, declared, params
 
 from pipeline.learn.jobs import train_controller
 
 spec, net, loss = dataset(sys.argv[1]), sys.argv[2], sys.argv[3]
 name = f"{net}-{loss}"
 r = train_controller(ROOT / "data/windows" / spec.name, ROOT / "models" / spec.name / f"{name}.pt",
-                     dataset=spec.name, net=net, loss=loss, params=params()["train"],
+                     dataset=spec.name, net=net, loss=loss, params=declared("train", dataset=spec.name, net=net, loss=loss)["train"],
                      live_dir=ROOT / "reports/train" / spec.name / name,
                      checkpoint=ROOT / "data/checkpoints" / spec.name / f"{name}.ckpt",
                      timing_log=ROOT / "data/logs/train" / spec.name / f"{name}.json",

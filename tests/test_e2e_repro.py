@@ -81,6 +81,38 @@ def test_every_model_is_trained_and_predicts_every_test_row(repo):
 
 
 
+def _leaves(d: dict, prefix: str = "") -> set[str]:
+    out: set[str] = set()
+    for k, v in d.items():
+        out |= _leaves(v, f"{prefix}{k}.") if isinstance(v, dict) and v else {f"{prefix}{k}"}
+    return out
+
+
+def test_model_files_record_exactly_the_params_their_stage_declares(repo):
+    """A training stage receives only the params dvc.yaml declares for it (so no undeclared key can change a
+    model), and its model file records exactly those: every declared key is there, nothing else is."""
+    from pipeline.models import load
+
+    stages = yaml.safe_load((repo / "dvc.yaml").read_text())["stages"]
+    p = yaml.safe_load((repo / "params.yaml").read_text())
+    checked = 0
+    for stage, pattern in (("train", "*/*-*.pt"), ("train_image", "*/*.pt")):
+        for pt in sorted((repo / "models").glob(pattern)):
+            net = pt.stem.split("-")[0]
+            if stage == "train_image" and (net not in p["train"]["vision"]["nets"] or "-" in pt.stem):
+                continue
+            declared = {k.replace("${item.net}", net).replace("${item.dataset}", pt.parent.name)
+                        for k in stages[stage]["params"]}
+            declared = {k.removeprefix("train.") for k in declared if k.startswith("train.")}
+            got = _leaves(load(pt).meta["params"])
+            assert all(any(g == d or g.startswith(d + ".") for d in declared) for g in got), \
+                (pt, got - declared)
+            assert all(any(g == d or g.startswith(d + ".") for g in got) or d.endswith(f".net.{net}")
+                       for d in declared), (pt, declared - got)
+            checked += 1
+    assert checked >= 4
+
+
 def test_one_cell_of_every_table_recomputes_from_the_prediction_files(repo):
     """reports/metrics/<table>.json is a copy of what the Parquet files give (pipeline.evaluate.metrics)."""
     import numpy as np

@@ -129,9 +129,11 @@ def drive_key(dataset: str, drive: str) -> str:
 
 def derive_foreach(params: Mapping[str, Any]) -> dict[str, Any]:
     """What dvc.yaml's loops run over, from `datasets`: datasets with drives, and their drives by kind;
-    `dataset_names` and `vision_datasets` are lists, for the training stages' `matrix`."""
+    `dataset_names` and `vision_datasets` are lists, for the training stages' `matrix`;
+    `closed_loop_datasets` are the datasets `closed_loop.datasets` names, with their vehicle folders (the
+    closed-loop stage depends on the vehicle it simulates)."""
     out: dict[str, Any] = {"datasets": {}, "can_drives": {}, "udacity_drives": {}, "dataset_names": [],
-                           "vision_datasets": []}
+                           "vision_datasets": [], "closed_loop_datasets": {}}
     for spec in dataset_specs(params).values():
         if not spec.drives:
             continue  # declared, no drive yet (`n2c drive add`): nothing to run
@@ -142,6 +144,9 @@ def derive_foreach(params: Mapping[str, Any]) -> dict[str, Any]:
         for d in spec.drives:
             item = {"dataset": spec.name, "drive": d, "vehicle": spec.vehicle, "raw": spec.drive_dir(d)}
             out[f"{spec.kind}_drives"][drive_key(spec.name, d)] = item
+    for name in (params.get("closed_loop") or {}).get("datasets") or []:
+        if name in out["datasets"]:
+            out["closed_loop_datasets"][name] = out["datasets"][name]
     return out
 
 
