@@ -10,7 +10,8 @@ from pipeline.learn.jobs import train_controller
 spec, net, loss = dataset(sys.argv[1]), sys.argv[2], sys.argv[3]
 name = f"{net}-{loss}"
 r = train_controller(ROOT / "data/windows" / spec.name, ROOT / "models" / spec.name / f"{name}.pt",
-                     dataset=spec.name, net=net, loss=loss, params=declared("train", dataset=spec.name, net=net, loss=loss)["train"],
+                     dataset=spec.name, net=net, loss=loss,
+                     params=declared("train", dataset=spec.name, net=net, loss=loss)["train"],
                      live_dir=ROOT / "reports/train" / spec.name / name,
                      checkpoint=ROOT / "data/checkpoints" / spec.name / f"{name}.ckpt",
                      timing_log=ROOT / "data/logs/train" / spec.name / f"{name}.json",

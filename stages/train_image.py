@@ -12,7 +12,8 @@ spec, net = dataset(sys.argv[1]), sys.argv[2]
 train_drives, _ = split_by_drive(list(spec.drives), test_drives=list(spec.test_drives))
 r = train_image(ROOT / "data/timeline" / spec.name, ROOT / "data/frames" / spec.name,
                 ROOT / "models" / spec.name / f"{net}.pt", dataset=spec.name, net=net,
-                train_drives=train_drives, params=declared("train_image", dataset=spec.name, net=net)["train"],
+                train_drives=train_drives,
+                params=declared("train_image", dataset=spec.name, net=net)["train"],
                 live_dir=ROOT / "reports/train" / spec.name / net,
                 checkpoint=ROOT / "data/checkpoints" / spec.name / f"{net}.ckpt",
                 timing_log=ROOT / "data/logs/train" / spec.name / f"{net}.json")
