@@ -7,7 +7,16 @@ import os
 import sys
 from pathlib import Path
 
-import yaml
+# A stage runs `python` from PATH (dvc.yaml): outside n2c's environment (`.venv/bin/dvc repro` without the
+# venv activated) that is another interpreter, which lacks n2c and its dependencies. Say so in one line.
+try:
+    import yaml
+
+    import pipeline  # noqa: F401 - the n2c library itself
+except ModuleNotFoundError as _exc:
+    sys.exit(f"n2c stage {Path(sys.argv[0]).stem}: {sys.executable} cannot import {_exc.name!r}: the stage "
+             "runs outside n2c's environment. Run `make repro`, or `source .venv/bin/activate` "
+             "then `dvc repro`.")
 
 # Stages run from the repository root with repo-relative paths, so what they record (sources in reports and
 # Parquet metadata) is the same on every machine.

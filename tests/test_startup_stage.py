@@ -103,3 +103,15 @@ def test_arrow_helpers_moved_out_of_startup():
         assert getattr(startup, name) is getattr(arrow_capsule, name)
     with pytest.raises(AttributeError):
         startup.no_such_helper  # noqa: B018
+
+
+def test_a_stage_outside_the_environment_says_what_to_run_in_one_line():
+    """`python` without n2c's packages (here: -S, no site-packages) gets one line naming the fix, not a
+    ModuleNotFoundError traceback from deep inside the stage."""
+    out = subprocess.run([sys.executable, "-S", str(ROOT / "stages" / "quality.py")], capture_output=True,
+                         text=True, cwd=ROOT, timeout=60)
+    assert out.returncode == 1
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1 and "outside n2c's environment" in lines[0], out.stderr
+    assert "make repro" in lines[0]
+    assert "Traceback" not in out.stderr
