@@ -1,11 +1,15 @@
-"""The shape of the `pipeline` package: no import cycles between its modules, and no overlong module.
+"""The shape of the `pipeline` package: layer folders whose imports only go down, no import cycles between
+its modules (type-checking imports included), and no overlong module.
+
+Layers: LAYERS lists the folders of pipeline/ in the order of the DVC graph (docs/DESIGN.md draws it); a
+module may import its own layer and the layers before it, never one after it.
 
 Import graph: every module is parsed with `ast` (nothing is imported); an edge is any `import pipeline.x`
 or `from pipeline.x import y` (relative ones resolved), at module level or inside a function, class or
-try block, so a lazy import counts like any other. Only imports under `if TYPE_CHECKING:` are left out:
-they never run. `from pipeline.pkg import name` is an edge to the module `pipeline.pkg.name` when there is
-one, else to the package `pipeline.pkg` (its `__init__.py`); a missing module resolves to its nearest
-existing parent. A cycle is printed as `a -> b -> a`, each step with the file and line of its import.
+try block, so a lazy import counts like any other; imports under `if TYPE_CHECKING:` count too where the
+caller asks (`type_checking=True`: a cycle through annotations is still one a reader must untangle).
+`from pipeline.pkg import name` is an edge to the module `pipeline.pkg.name` when there is one, else to
+the package `pipeline.pkg` (its `__init__.py`); a missing module resolves to its nearest existing parent. A cycle is printed as `a -> b -> a`, each step with the file and line of its import.
 
 Module size: a module of more than MAX_MODULE_LINES lines must say why in its docstring, on a line that
 contains LONG_BECAUSE ("long because ..."); otherwise split it at its seams.
@@ -40,21 +44,21 @@ def _is_type_checking(test: ast.expr) -> bool:
     )
 
 
-def _import_nodes(tree: ast.AST):
-    """Every Import / ImportFrom node, at any depth, except the bodies of `if TYPE_CHECKING:`."""
+def _import_nodes(tree: ast.AST, type_checking: bool = False):
+    """Every Import / ImportFrom node, at any depth; the bodies of `if TYPE_CHECKING:` only if asked."""
     stack = [tree]
     while stack:
         node = stack.pop()
         if isinstance(node, ast.Import | ast.ImportFrom):
             yield node
             continue
-        if isinstance(node, ast.If) and _is_type_checking(node.test):
+        if isinstance(node, ast.If) and _is_type_checking(node.test) and not type_checking:
             stack.extend(node.orelse)
             continue
         stack.extend(ast.iter_child_nodes(node))
 
 
-def import_graph() -> dict[str, dict[str, tuple[Path, int]]]:
+def import_graph(type_checking: bool = False) -> dict[str, dict[str, tuple[Path, int]]]:
     """module -> {imported pipeline module: (file, line of the first such import)}."""
     mods = _modules()
 
@@ -67,7 +71,8 @@ def import_graph() -> dict[str, dict[str, tuple[Path, int]]]:
     for mod, path in mods.items():
         is_pkg = path.name == "__init__.py"
         edges: dict[str, tuple[Path, int]] = {}
-        for node in _import_nodes(ast.parse(path.read_text(encoding="utf-8"), filename=str(path))):
+        tree = ast.parse(path.read_text(encoding="utf-8"), filename=str(path))
+        for node in _import_nodes(tree, type_checking):
             targets: list[str | None] = []
             if isinstance(node, ast.Import):
                 targets = [resolve(a.name) for a in node.names if a.name.split(".")[0] == "pipeline"]
@@ -151,7 +156,7 @@ def _describe(cycle: list[str], graph: dict[str, dict[str, tuple[Path, int]]]) -
 
 
 def test_pipeline_has_no_import_cycles():
-    graph = import_graph()
+    graph = import_graph(type_checking=True)
     assert "pipeline.dbc" in graph and graph["pipeline.dbc"], "the graph sees package __init__ imports"
     cycles = _cycles(graph)
     report = "\n\n".join(_describe(c, graph) for c in cycles)
@@ -167,6 +172,56 @@ def test_cycle_finder_finds_a_lazy_cycle():
     assert _cycles(graph) == [["a", "b", "c", "a"]]
     tree = ast.parse("def f():\n    from pipeline import x\nif TYPE_CHECKING:\n    import pipeline.y\n")
     assert [n.lineno for n in _import_nodes(tree)] == [2]
+    assert sorted(n.lineno for n in _import_nodes(tree, type_checking=True)) == [2, 4]
+
+
+# The layers of pipeline/, bottom first: the order of the DVC graph (docs/DESIGN.md, "Layers").
+LAYERS = ("core", "scale", "frames", "dbc", "vehicle", "ingest", "video", "timeline", "quality", "udacity",
+          "sim", "dataset", "models", "learn", "control", "evaluate", "report", "project", "cli")
+MAX_TOP_MODULES = 2  # modules directly in pipeline/ besides __init__.py
+FACADES = ("frames", "dbc", "quality", "sim", "models", "control", "cli")  # packages whose __init__ re-exports
+
+
+def _layer(module: str) -> str | None:
+    parts = module.split(".")
+    return parts[1] if len(parts) > 1 and parts[1] in LAYERS else None
+
+
+def layer_violations(graph: dict[str, dict[str, tuple[Path, int]]]) -> list[str]:
+    """Every import that goes up the layer order, as `a -> b (file:line)`."""
+    out = []
+    for mod, edges in sorted(graph.items()):
+        here = _layer(mod)
+        for target, (path, line) in sorted(edges.items()):
+            there = _layer(target)
+            if here and there and LAYERS.index(there) > LAYERS.index(here):
+                out.append(f"{mod} ({here}) -> {target} ({there})   ({path.relative_to(ROOT)}:{line})")
+    return out
+
+
+def test_every_module_lives_in_a_layer_folder():
+    folders = sorted(p.name for p in PACKAGE.iterdir() if p.is_dir() and (p / "__init__.py").exists())
+    assert folders == sorted(LAYERS), f"pipeline/ folders {folders} differ from the layer list {LAYERS}"
+    top = sorted(p.name for p in PACKAGE.glob("*.py") if p.name != "__init__.py")
+    assert len(top) <= MAX_TOP_MODULES, f"modules directly in pipeline/: {top}"
+    for layer in LAYERS:
+        init = PACKAGE / layer / "__init__.py"
+        if layer not in FACADES:
+            tree = ast.parse(init.read_text(encoding="utf-8"))
+            assert not list(_import_nodes(tree, True)), f"{init} imports: a stage's start-up would pay for it"
+
+
+def test_imports_only_go_down_the_layers():
+    bad = layer_violations(import_graph(type_checking=True))
+    assert not bad, "imports going up the layer order (LAYERS):\n  " + "\n  ".join(bad)
+
+
+def test_the_layer_check_sees_an_upward_import():
+    p = Path(ROOT / "x.py")
+    graph = {"pipeline.core.atomic": {"pipeline.report.build": (p, 3)},
+             "pipeline.cli.main": {"pipeline.core.atomic": (p, 1)}}
+    want = "pipeline.core.atomic (core) -> pipeline.report.build (report)   (x.py:3)"
+    assert layer_violations(graph) == [want]
 
 
 def long_modules() -> dict[str, int]:
