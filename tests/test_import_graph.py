@@ -9,7 +9,8 @@ or `from pipeline.x import y` (relative ones resolved), at module level or insid
 try block, so a lazy import counts like any other; imports under `if TYPE_CHECKING:` count too where the
 caller asks (`type_checking=True`: a cycle through annotations is still one a reader must untangle).
 `from pipeline.pkg import name` is an edge to the module `pipeline.pkg.name` when there is one, else to
-the package `pipeline.pkg` (its `__init__.py`); a missing module resolves to its nearest existing parent. A cycle is printed as `a -> b -> a`, each step with the file and line of its import.
+the package `pipeline.pkg` (its `__init__.py`); a missing module resolves to its nearest existing parent.
+A cycle is printed as `a -> b -> a`, each step with the file and line of its import.
 
 Module size: a module of more than MAX_MODULE_LINES lines must say why in its docstring, on a line that
 contains LONG_BECAUSE ("long because ..."); otherwise split it at its seams.
@@ -179,7 +180,7 @@ def test_cycle_finder_finds_a_lazy_cycle():
 LAYERS = ("core", "scale", "frames", "dbc", "vehicle", "ingest", "video", "timeline", "quality", "udacity",
           "sim", "dataset", "models", "learn", "control", "evaluate", "report", "project", "cli")
 MAX_TOP_MODULES = 2  # modules directly in pipeline/ besides __init__.py
-FACADES = ("frames", "dbc", "quality", "sim", "models", "control", "cli")  # packages whose __init__ re-exports
+FACADES = ("frames", "dbc", "quality", "sim", "models", "control", "cli")  # their __init__ re-exports
 
 
 def _layer(module: str) -> str | None:
