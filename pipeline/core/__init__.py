@@ -1,0 +1,1 @@
+"""Bottom layer: start-up control and lazy imports, the Arrow capsule, atomic writes (every stage uses it)."""

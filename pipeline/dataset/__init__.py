@@ -1,0 +1,1 @@
+"""A dataset's model inputs: windows, normalisation, leak-free splits, batches and image samples."""

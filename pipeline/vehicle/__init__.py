@@ -1,0 +1,1 @@
+"""A vehicle's signal map (`dbc/<vehicle>/vehicle.yaml`) and the DBCs it names, loaded per bus."""
