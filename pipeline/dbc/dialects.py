@@ -9,11 +9,20 @@ line (no line is added or removed, so cantools' line numbers still point into th
 * a 29-bit id written without the extended flag (``BO_ 506855454 ...``, above 0x7FF, bit 31 clear) -> the
   id with bit 31 set (``id | 0x80000000``), in the ``BO_`` line and in every statement that refers to the
   message by its id (``CM_``, ``BA_``, ``VAL_``, ``SIG_VALTYPE_``, ``BO_TX_BU_``, ``SG_MUL_VAL_``, ...)
+* an id above 29 bits of the form ``0x40000000 | byte << 16 | 11-bit id`` (bit 31 clear; opendbc's
+  ``toyota_2017_ref_pt.dbc``: ``BO_ 1075840528 MET1S01_20`` is 0x40200610) -> the 11-bit standard id
+  (0x610), in the ``BO_`` line and every reference. No CAN frame has such an id; the file is a Toyota
+  reference DBC whose messages opendbc's own Toyota DBCs define with the same signals under the 11-bit id
+  (0x610 BODY_CONTROL_STATE_2, 0x620 BODY_CONTROL_STATE: see `_tagged_standard_id`)
 * a number without its leading zero (``(.25,-500)``, ``-.5``)         -> ``0.25``, ``-0.5``
 * a message or signal name that starts with a digit (``4a7MFC``)       -> ``_4a7MFC`` wherever it is used
   (a message name of digits only, ``BO_ 854 356: ...``, in its ``BO_`` line: nothing else names a message)
 * a ``VAL_`` / ``VAL_TABLE_`` statement without its closing ``;`` (the next statement would be rejected
   where it stands)                                                      -> the ``;`` is added
+* a ``CM_`` statement without its closing ``;`` (``CM_ "Generated from ..."`` before the next statement)
+  -> the ``;`` is added. A bus comment ``CM_ "..."`` that stands between two messages (``CM_ "Front
+  target"`` right above ``BO_ 1664 CLUSTER_F``) stays what DBC makes of it, a comment of the bus (cantools
+  joins those), not one of the message after it: its warning says so
 * a ``VAL_`` / ``SIG_VALTYPE_`` for a signal its message does not have (cantools refuses the whole file)
   -> blanked out (spaces; its line breaks stay)
 
@@ -45,9 +54,10 @@ _MAYBE = (
     re.compile(r"BO_\s+\d+\s+\d\w*\s*:"),
     re.compile(r"SG_\s+\d+[A-Za-z_]"),
     re.compile(r"VAL_[ \t][^;\n]*\n"),
+    re.compile(r'CM_[ \t][^;\n]*"[ \t]*\r?(?:\n|$)'),  # a CM_ line that ends with its string, no ';'
 )
 _POINT_DIGIT = re.compile(r"\.\d")
-_BO_ID = re.compile(r"BO_\s+(\d{4,9})\s")
+_BO_ID = re.compile(r"BO_\s+(\d{4,10})\s")
 
 # The rewrites, on the masked text (a match only counts where its keyword starts a token).
 _SG_COMMENT = re.compile(r'CM_\s+(SG_)\s+\d+\s+"')
@@ -62,11 +72,21 @@ _ID_REFERENCE = re.compile(
 )
 _VALUE_STATEMENT = re.compile(r"(?m)^[ \t]*(VAL_TABLE_|VAL_|SIG_VALTYPE_)[ \t]+(\w+)(?:\s+(\w+))?")
 _STATEMENT_START = re.compile(r"(?m)^[ \t]*(?:[A-Z][A-Z_]*_|VERSION)(?!\w)")
+_KEYWORD = re.compile(r"(?:[A-Z][A-Z_]*_|VERSION)(?!\w)")
+# A comment statement up to its string's opening quote (all on the CM_ line, as every DBC writer puts it).
+_COMMENT = re.compile(r'CM_(?:[ \t]+(?:SG_|BO_|EV_|BU_)(?!\w))?(?:[ \t]+[-+\w]+){0,2}[ \t]*"')
+
+# Vector's holder of the signals no message has; cantools skips it whatever its id (often 0x40000000).
+_INDEPENDENT = "VECTOR__INDEPENDENT_SIG_MSG"
+# Toyota's ids above 29 bits: 0x40000000 | a byte << 16 | an 11-bit id (see _tagged_standard_id).
+TAG_FLAG = 0x40000000
+_TAG_BITS = TAG_FLAG | 0xFF0000 | MAX_STANDARD_ID
 
 KINDS: dict[str, str] = {
     "sg_comment": 'message comment written CM_ SG_ <id> "..." (no signal name), read as CM_ BO_ <id>',
     "bare_comment": 'comment written CM_ <id> "..." (no BO_), read as the message comment CM_ BO_ <id>',
     "extended_id": "29-bit id written without the extended flag",
+    "tagged_id": "id above 29 bits (0x40000000 | byte << 16 | 11-bit id), read as the 11-bit id",
     "leading_zero": "number written without its leading zero",
     "digit_name": "name starts with a digit",
     "missing_semicolon": "statement without its closing ';'",
@@ -124,7 +144,26 @@ def needs_normalising(text: str) -> bool:
         return True
     if any(_token_start(text, m.start()) for m in _POINT_DIGIT.finditer(text)):  # .5, not 0.5
         return True
-    return any(MAX_STANDARD_ID < int(m.group(1)) <= MAX_EXTENDED_ID for m in _BO_ID.finditer(text))
+    return any(MAX_STANDARD_ID < int(m.group(1)) < EXT_FLAG for m in _BO_ID.finditer(text))
+
+
+def _tagged_standard_id(fid: int) -> int | None:
+    """The 11-bit id of an id written ``0x40000000 | byte << 16 | 11-bit id`` (bit 31 clear), else None.
+
+    opendbc's toyota_2017_ref_pt.dbc (a Toyota reference DBC) writes 32 messages so, e.g. ``BO_ 1075840528
+    MET1S01_20`` (0x40200610, the byte 0x20 in the name) and ``BO_ 1074791968 BDB1S01_10`` (0x40100620).
+    Such an id is no CAN id (standard ids have 11 bits, extended ones 29) nor the extended flag (bit 31, see
+    pipeline.dbc.ids), and opendbc's parser keeps it as written, so no frame ever matches it there. What it
+    means shows in opendbc's own Toyota DBCs (generator/toyota/_toyota_2017.dbc): they define the same
+    messages with the same signals under the 11-bit id, 0x610 BODY_CONTROL_STATE_2 (UI_SPEED 23|8 = MET_SPD,
+    METER_SLIDER_BRIGHTNESS_PCT 30|7 = RHEOSTAT, UNITS 63|3 = UNIT_0) and 0x620 BODY_CONTROL_STATE
+    (PARKING_BRAKE 60|1 = PKB_BDB, DOOR_OPEN_FL 45|1 = DCTY). So the frame is the standard frame of the low
+    11 bits; the byte above them is the value of the message's first byte (its ``*_ID`` signal), which n2c
+    does not check. Only ids of exactly this form are read so; any other id above 29 bits stays an error.
+    """
+    if MAX_EXTENDED_ID < fid < EXT_FLAG and fid & TAG_FLAG and fid & ~_TAG_BITS == 0:
+        return fid & MAX_STANDARD_ID
+    return None
 
 
 def _token_start(text: str, pos: int) -> bool:
@@ -182,7 +221,8 @@ def normalise_dbc(text: str, *, force: bool = False) -> Normalised:
             edit(point, point, "0", "leading_zero", "",
                  f"{KINDS['leading_zero']}, e.g. {m.group()} read as {fixed}")
     _value_statements(masked, matches, edit)
-    _extended_ids(masked, matches, edit)
+    _comment_semicolons(masked, matches, edit)
+    _message_ids(masked, matches, edit)
     _digit_names(masked, matches, edit)
     if not edits:
         return Normalised(text)
@@ -240,22 +280,58 @@ def _value_statements(masked: str, matches, edit: Edit) -> None:  # noqa: ANN001
                  "';' added")
 
 
-def _extended_ids(masked: str, matches, edit: Edit) -> None:  # noqa: ANN001 - normalise_dbc's `matches`
-    """BO_ ids above 0x7FF without the extended flag: flag them, and every reference to them."""
-    names: dict[int, str] = {}
-    for m in matches(_MESSAGE_DEF):
-        fid = int(m.group(1))
+def _comment_semicolons(masked: str, matches, edit: Edit) -> None:  # noqa: ANN001 - see normalise_dbc
+    """CM_ statements whose string the next statement (or the file's end) follows without ';': add it."""
+    messages = [m.start() for m in matches(_MESSAGE_DEF)]
+    for m in matches(_COMMENT):
+        close = masked.find('"', m.end())
+        if close == -1 or masked[m.end():close].strip("\0\n"):  # not a string _mask blanked out
+            continue
+        after = close + 1
+        nxt = after
+        while nxt < len(masked) and masked[nxt] in " \t\r\n\0":
+            nxt += 1
+        if nxt < len(masked) and ("\n" not in masked[after:nxt] or not _KEYWORD.match(masked, nxt)):
+            continue  # its ';' (maybe after a // comment or line break), or something cantools rejects anyway
+        note = f"CM_ {KINDS['missing_semicolon']} (the next statement, or the file's end, follows), ';' added"
+        subject = "CM_"
+        i = bisect.bisect_left(messages, m.start())
+        if re.fullmatch(r'CM_[ \t]*"', masked[m.start():m.end()]) and 0 < i < len(messages):
+            subject = "CM_ between messages"
+            note += ("; it stands between two messages, but CM_ \"...\" is the comment of the bus, as DBC "
+                     "reads it (cantools joins them), not of the message after it")
+        edit(after, after, ";", "missing_semicolon", subject, note)
+
+
+def _message_ids(masked: str, matches, edit: Edit) -> None:  # noqa: ANN001 - normalise_dbc's `matches`
+    """BO_ ids cantools rejects whose meaning is plain, and every reference to them: ids above 0x7FF without
+    the extended flag get it; Toyota's ids above 29 bits become their 11-bit id (`_tagged_standard_id`,
+    unless another message of the file has that id: then cantools' error stands)."""
+    defs = [(int(m.group(1)), m.group(2)) for m in matches(_MESSAGE_DEF)]
+    standard = {fid for fid, _ in defs if fid <= MAX_STANDARD_ID}
+    new_ids: dict[int, tuple[int, str, str]] = {}  # id as written -> (id read, kind, warning)
+    for fid, name in defs:
+        if fid in new_ids or name == _INDEPENDENT:
+            continue
         if MAX_STANDARD_ID < fid <= MAX_EXTENDED_ID:
-            names.setdefault(fid, m.group(2))
-    if not names:
+            new = fid | EXT_FLAG
+            new_ids[fid] = (new, "extended_id",
+                            f"message {name}: {KINDS['extended_id']}: {fid} (0x{fid:X}) read as the extended "
+                            f"id {new} (0x{fid:X} | 0x80000000), here and where it is referred to")
+        elif (std := _tagged_standard_id(fid)) is not None and std not in standard:
+            standard.add(std)
+            new_ids[fid] = (std, "tagged_id",
+                            f"message {name}: id above 29 bits: {fid} (0x{fid:X} = 0x40000000 | "
+                            f"0x{(fid >> 16) & 0xFF:02X} << 16 | 0x{std:X}) read as the standard id {std} "
+                            f"(0x{std:X}), here and where it is referred to (no CAN id has more than 29 "
+                            "bits; opendbc's Toyota DBCs define these messages under the 11-bit id)")
+    if not new_ids:
         return
     for m in matches(_ID_REFERENCE):
         fid = int(m.group(1))
-        if fid in names:
-            new = fid | EXT_FLAG
-            edit(m.start(1), m.end(1), str(new), "extended_id", str(fid),
-                 f"message {names[fid]}: {KINDS['extended_id']}: {fid} (0x{fid:X}) read as the extended id "
-                 f"{new} (0x{fid:X} | 0x80000000), here and where it is referred to")
+        if fid in new_ids:
+            new, kind, note = new_ids[fid]
+            edit(m.start(1), m.end(1), str(new), kind, str(fid), note)
 
 
 def _digit_names(masked: str, matches, edit: Edit) -> None:  # noqa: ANN001 - normalise_dbc's `matches`
