@@ -22,7 +22,8 @@ import pytest
 from rosbags.rosbag1 import Writer
 
 from pipeline.cli import main
-from pipeline.udacity.bagdump import read_udacity_csv, udacity_frames, udacity_timeline
+from pipeline.udacity.bagdump import udacity_timeline
+from pipeline.udacity.export import read_udacity_csv, udacity_frames
 from pipeline.udacity.rosbag_read import (
     BagOptions,
     RosbagFormatError,

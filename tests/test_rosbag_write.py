@@ -15,7 +15,7 @@ import pytest
 from rosbags.rosbag1 import Reader
 
 from pipeline.cli import main
-from pipeline.udacity.bagdump import UdacityFormatError, read_udacity_csv
+from pipeline.udacity.export import UdacityFormatError, read_udacity_csv
 from pipeline.udacity.format import UDACITY_COLUMNS
 from pipeline.udacity.rosbag_read import drive_timeline, export_udacity_bags
 from pipeline.udacity.rosbag_write import receive_times, write_udacity_bags

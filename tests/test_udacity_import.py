@@ -30,13 +30,8 @@ from pipeline.sim.udacity_export import (
 )
 from pipeline.sim.vehicle import VehicleParams
 from pipeline.timeline.resample import TIMELINE_COLUMNS
-from pipeline.udacity.bagdump import (
-    UdacityFormatError,
-    read_udacity_csv,
-    read_udacity_drive,
-    udacity_frames,
-    udacity_timeline,
-)
+from pipeline.udacity.bagdump import read_udacity_drive, udacity_timeline
+from pipeline.udacity.export import UdacityFormatError, read_udacity_csv, udacity_frames
 from pipeline.udacity.geodesy import WGS84_A_M, WGS84_F, enu_to_geodetic, geodetic_to_ecef, geodetic_to_enu
 from pipeline.vehicle.signal_map import load_vehicle
 from pipeline.video.codec import open_frame_shards

@@ -127,7 +127,7 @@ def _size(text: str | None) -> tuple[int, int] | None:
 
 
 def cmd_bags(args: argparse.Namespace) -> int:
-    from pipeline.udacity.bagdump import UdacityFormatError
+    from pipeline.udacity.export import UdacityFormatError
     from pipeline.udacity.rosbag_write import write_udacity_bags
 
     out = Path(args.out)

@@ -45,8 +45,8 @@ import numpy as np
 
 from pipeline.core.atomic import replace_dir_atomic
 from pipeline.core.startup import lazy_import
-from pipeline.udacity.bagdump import NS_PER_S, UDACITY_COLUMNS, UdacityFormatError, decode_jpeg_bytes
-from pipeline.udacity.format import csv_text, pandas_datetime_str, py2_float_str
+from pipeline.udacity.export import NS_PER_S, UdacityFormatError, decode_jpeg_bytes
+from pipeline.udacity.format import UDACITY_COLUMNS, csv_text, pandas_datetime_str, py2_float_str
 
 cv2 = lazy_import("cv2")
 
@@ -717,10 +717,10 @@ def bag_udacity_frames(
     camera: str = "center_camera",
     options: BagOptions | None = None,
 ) -> tuple[Any, dict[str, Any]]:
-    """udacity.bagdump.udacity_frames for a drive folder of bags: the `camera` images -> frame shards +
+    """udacity.export.udacity_frames for a drive folder of bags: the `camera` images -> frame shards +
     a video report with the same keys (frame number = camera.csv row of the export); an image that fails
     to decode is a dropped frame, counted and listed with its reason."""
-    from pipeline.udacity.bagdump import MAX_DROPPED_SHOWN, _index_ranges
+    from pipeline.udacity.export import MAX_DROPPED_SHOWN, _index_ranges
     from pipeline.video.frame_store import write_frame_shards
 
     it, st = bag_frames(drive_dir, camera, options, size=size)
@@ -773,9 +773,9 @@ def drive_timeline(path: str | os.PathLike[str], vehicle: Any, *, options: BagOp
 
 def drive_frames(drive_dir: str | os.PathLike[str], out_dir: str | os.PathLike[str], *,
                  options: BagOptions | None = None, **kw: Any) -> tuple[Any, dict[str, Any]]:
-    """pipeline.udacity.bagdump.udacity_frames of a drive folder holding an export or ROS bags
+    """pipeline.udacity.export.udacity_frames of a drive folder holding an export or ROS bags
     (`bag_udacity_frames`: same frame numbers, same report keys)."""
-    from pipeline.udacity.bagdump import udacity_frames
+    from pipeline.udacity.export import udacity_frames
 
     if not is_bag_drive(drive_dir):
         return udacity_frames(drive_dir, out_dir, **kw)

@@ -37,7 +37,7 @@ import numpy as np
 
 from pipeline.core.atomic import replace_dir_atomic
 from pipeline.core.startup import lazy_import
-from pipeline.udacity.bagdump import NS_PER_S, UdacityFormatError, decode_jpeg_bytes, read_udacity_csv
+from pipeline.udacity.export import NS_PER_S, UdacityFormatError, decode_jpeg_bytes, read_udacity_csv
 from pipeline.udacity.rosbag_read import CAMERA_DIRS, DEFAULT_CAMERA_TOPICS, DEFAULT_TOPICS, RAW_JPEG_QUALITY
 
 cv2 = lazy_import("cv2")
