@@ -9,24 +9,29 @@ stages:
   simulate:
     cmd: python stages/simulate.py
     deps:
-      - stages/simulate.py
       - stages/_params.py
+      - stages/simulate.py
       - pipeline/__init__.py
-      - pipeline/core/startup.py
+      - pipeline/core/__init__.py
       - pipeline/core/arrow_capsule.py
       - pipeline/core/atomic.py
-      - pipeline/project/dataset_config.py
+      - pipeline/core/startup.py
       - pipeline/dbc
-      - pipeline/timeline/channels.py
-      - pipeline/video/frame_store.py
       - pipeline/frames/__init__.py
+      - pipeline/frames/common.py
+      - pipeline/frames/mcap_frames.py
       - pipeline/frames/schema.py
+      - pipeline/project/__init__.py
+      - pipeline/project/dataset_config.py
       - pipeline/sim
-      - pipeline/timeline/resample.py
-      - pipeline/udacity/bagdump.py
+      - pipeline/udacity/__init__.py
       - pipeline/udacity/format.py
+      - pipeline/udacity/geodesy.py
+      - pipeline/vehicle/__init__.py
       - pipeline/vehicle/signal_map.py
+      - pipeline/video/__init__.py
       - pipeline/video/codec.py
+      - pipeline/video/frame_store.py
       - ${simulate.kia_vehicle}
       - ${simulate.udacity_vehicle}
     params:
@@ -39,19 +44,22 @@ stages:
     do:
       cmd: python stages/decode.py ${item.dataset} ${item.drive}
       deps:
-        - stages/decode.py
         - stages/_params.py
+        - stages/decode.py
         - pipeline/__init__.py
-        - pipeline/core/startup.py
+        - pipeline/core/__init__.py
         - pipeline/core/arrow_capsule.py
         - pipeline/core/atomic.py
-        - pipeline/dataset.py
-        - pipeline/project/dataset_config.py
+        - pipeline/core/startup.py
         - pipeline/dbc
-        - pipeline/ingest/decode_files.py
         - pipeline/frames
+        - pipeline/ingest/__init__.py
+        - pipeline/ingest/decode_files.py
+        - pipeline/ingest/drive.py
         - pipeline/ingest/inspect.py
         - pipeline/quality
+        - pipeline/vehicle/__init__.py
+        - pipeline/vehicle/dbcs.py
         - pipeline/vehicle/signal_map.py
         - ${item.vehicle}
         - ${item.raw}
@@ -66,17 +74,31 @@ stages:
     do:
       cmd: python stages/timeline.py ${item.dataset} ${item.drive}
       deps:
-        - stages/timeline.py
         - stages/_params.py
+        - stages/timeline.py
         - pipeline/__init__.py
-        - pipeline/core/startup.py
+        - pipeline/core/__init__.py
+        - pipeline/core/arrow_capsule.py
         - pipeline/core/atomic.py
-        - pipeline/dataset.py
-        - pipeline/project/dataset_config.py
+        - pipeline/core/startup.py
+        - pipeline/dbc/__init__.py
+        - pipeline/dbc/cache.py
+        - pipeline/dbc/decode.py
+        - pipeline/dbc/dialects.py
+        - pipeline/dbc/errors.py
+        - pipeline/dbc/ids.py
+        - pipeline/dbc/load.py
+        - pipeline/dbc/plan.py
+        - pipeline/dbc/rules.py
+        - pipeline/dbc/write.py
+        - pipeline/timeline/__init__.py
         - pipeline/timeline/channels.py
-        - pipeline/video/frame_store.py
+        - pipeline/timeline/drive.py
         - pipeline/timeline/resample.py
+        - pipeline/vehicle/__init__.py
         - pipeline/vehicle/signal_map.py
+        - pipeline/video/__init__.py
+        - pipeline/video/frame_store.py
         - ${item.vehicle}
         - ${item.raw}
         - data/decoded/${item.dataset}/drive=${item.drive}
@@ -91,16 +113,16 @@ stages:
     do:
       cmd: python stages/camera_frames.py ${item.dataset} ${item.drive}
       deps:
-        - stages/camera_frames.py
         - stages/_params.py
+        - stages/camera_frames.py
         - pipeline/__init__.py
-        - pipeline/core/startup.py
+        - pipeline/core/__init__.py
+        - pipeline/core/arrow_capsule.py
         - pipeline/core/atomic.py
-        - pipeline/dataset.py
-        - pipeline/project/dataset_config.py
-        - pipeline/video/frame_store.py
-        - pipeline/vehicle/signal_map.py
+        - pipeline/core/startup.py
+        - pipeline/video/__init__.py
         - pipeline/video/codec.py
+        - pipeline/video/frame_store.py
         - ${item.raw}
       params:
         - camera_frames
@@ -112,20 +134,36 @@ stages:
     do:
       cmd: python stages/udacity_timeline.py ${item.dataset} ${item.drive}
       deps:
-        - stages/udacity_timeline.py
         - stages/_params.py
+        - stages/udacity_timeline.py
         - pipeline/__init__.py
-        - pipeline/core/startup.py
+        - pipeline/core/__init__.py
+        - pipeline/core/arrow_capsule.py
         - pipeline/core/atomic.py
-        - pipeline/dataset.py
-        - pipeline/project/dataset_config.py
+        - pipeline/core/startup.py
+        - pipeline/dbc/__init__.py
+        - pipeline/dbc/cache.py
+        - pipeline/dbc/decode.py
+        - pipeline/dbc/dialects.py
+        - pipeline/dbc/errors.py
+        - pipeline/dbc/ids.py
+        - pipeline/dbc/load.py
+        - pipeline/dbc/plan.py
+        - pipeline/dbc/rules.py
+        - pipeline/dbc/write.py
+        - pipeline/timeline/__init__.py
         - pipeline/timeline/channels.py
-        - pipeline/video/frame_store.py
-        - pipeline/udacity/rosbag_read.py
         - pipeline/timeline/resample.py
+        - pipeline/udacity/__init__.py
         - pipeline/udacity/bagdump.py
+        - pipeline/udacity/export.py
         - pipeline/udacity/format.py
+        - pipeline/udacity/geodesy.py
+        - pipeline/udacity/rosbag_read.py
+        - pipeline/vehicle/__init__.py
         - pipeline/vehicle/signal_map.py
+        - pipeline/video/__init__.py
+        - pipeline/video/frame_store.py
         - ${item.vehicle}
         - ${item.raw}
       params:
@@ -142,20 +180,36 @@ stages:
     do:
       cmd: python stages/udacity_camera_frames.py ${item.dataset} ${item.drive}
       deps:
-        - stages/udacity_camera_frames.py
         - stages/_params.py
+        - stages/udacity_camera_frames.py
         - pipeline/__init__.py
-        - pipeline/core/startup.py
+        - pipeline/core/__init__.py
+        - pipeline/core/arrow_capsule.py
         - pipeline/core/atomic.py
-        - pipeline/dataset.py
-        - pipeline/project/dataset_config.py
+        - pipeline/core/startup.py
+        - pipeline/dbc/__init__.py
+        - pipeline/dbc/cache.py
+        - pipeline/dbc/decode.py
+        - pipeline/dbc/dialects.py
+        - pipeline/dbc/errors.py
+        - pipeline/dbc/ids.py
+        - pipeline/dbc/load.py
+        - pipeline/dbc/plan.py
+        - pipeline/dbc/rules.py
+        - pipeline/dbc/write.py
+        - pipeline/timeline/__init__.py
         - pipeline/timeline/channels.py
-        - pipeline/video/frame_store.py
-        - pipeline/udacity/rosbag_read.py
         - pipeline/timeline/resample.py
+        - pipeline/udacity/__init__.py
         - pipeline/udacity/bagdump.py
+        - pipeline/udacity/export.py
         - pipeline/udacity/format.py
+        - pipeline/udacity/geodesy.py
+        - pipeline/udacity/rosbag_read.py
+        - pipeline/vehicle/__init__.py
         - pipeline/vehicle/signal_map.py
+        - pipeline/video/__init__.py
+        - pipeline/video/frame_store.py
         - ${item.raw}
       params:
         - camera_frames
@@ -169,17 +223,34 @@ stages:
     do:
       cmd: python stages/windows.py ${key}
       deps:
-        - stages/windows.py
         - stages/_params.py
+        - stages/windows.py
         - pipeline/__init__.py
-        - pipeline/core/startup.py
+        - pipeline/core/__init__.py
+        - pipeline/core/arrow_capsule.py
         - pipeline/core/atomic.py
-        - pipeline/dataset.py
-        - pipeline/project/dataset_config.py
+        - pipeline/core/startup.py
+        - pipeline/dataset/__init__.py
+        - pipeline/dataset/build.py
+        - pipeline/dataset/norm.py
+        - pipeline/dataset/splits.py
+        - pipeline/dataset/windows.py
+        - pipeline/dbc/__init__.py
+        - pipeline/dbc/cache.py
+        - pipeline/dbc/decode.py
+        - pipeline/dbc/dialects.py
+        - pipeline/dbc/errors.py
+        - pipeline/dbc/ids.py
+        - pipeline/dbc/load.py
+        - pipeline/dbc/plan.py
+        - pipeline/dbc/rules.py
+        - pipeline/dbc/write.py
+        - pipeline/timeline/__init__.py
         - pipeline/timeline/channels.py
         - pipeline/timeline/resample.py
+        - pipeline/timeline/runs.py
+        - pipeline/vehicle/__init__.py
         - pipeline/vehicle/signal_map.py
-        - pipeline/dataset/windows.py
         - data/timeline/${key}
       params:
         - windows
@@ -192,19 +263,47 @@ stages:
   quality:
     cmd: python stages/quality.py
     deps:
-      - stages/quality.py
       - stages/_params.py
+      - stages/quality.py
       - pipeline/__init__.py
-      - pipeline/core/startup.py
+      - pipeline/core/__init__.py
+      - pipeline/core/arrow_capsule.py
       - pipeline/core/atomic.py
-      - pipeline/dataset.py
-      - pipeline/project/dataset_config.py
-      - pipeline/timeline/channels.py
+      - pipeline/core/startup.py
+      - pipeline/dbc/__init__.py
+      - pipeline/dbc/cache.py
+      - pipeline/dbc/decode.py
+      - pipeline/dbc/dialects.py
+      - pipeline/dbc/errors.py
+      - pipeline/dbc/ids.py
+      - pipeline/dbc/load.py
+      - pipeline/dbc/plan.py
+      - pipeline/dbc/rules.py
+      - pipeline/dbc/write.py
       - pipeline/frames/__init__.py
+      - pipeline/frames/candump.py
+      - pipeline/frames/candump_common.py
+      - pipeline/frames/candump_console.py
+      - pipeline/frames/candump_fast.py
+      - pipeline/frames/candump_groups.py
+      - pipeline/frames/candump_input.py
+      - pipeline/frames/common.py
+      - pipeline/frames/gvret.py
+      - pipeline/frames/mcap_frames.py
+      - pipeline/frames/pycan_formats.py
+      - pipeline/frames/read.py
       - pipeline/frames/schema.py
+      - pipeline/ingest/__init__.py
+      - pipeline/ingest/decode_files.py
       - pipeline/ingest/inspect.py
+      - pipeline/project/__init__.py
+      - pipeline/project/dataset_config.py
       - pipeline/quality
+      - pipeline/timeline/__init__.py
+      - pipeline/timeline/channels.py
       - pipeline/timeline/resample.py
+      - pipeline/vehicle/__init__.py
+      - pipeline/vehicle/dbcs.py
       - pipeline/vehicle/signal_map.py
       - data/decoded
       - data/timeline
@@ -221,15 +320,18 @@ stages:
     do:
       cmd: python stages/drive_plots.py ${key}
       deps:
-        - stages/drive_plots.py
         - stages/_params.py
+        - stages/drive_plots.py
         - pipeline/__init__.py
-        - pipeline/core/startup.py
+        - pipeline/core/__init__.py
+        - pipeline/core/arrow_capsule.py
         - pipeline/core/atomic.py
-        - pipeline/project/dataset_config.py
-        - pipeline/video/frame_store.py
+        - pipeline/core/startup.py
+        - pipeline/report/__init__.py
         - pipeline/report/drive_plots.py
+        - pipeline/video/__init__.py
         - pipeline/video/codec.py
+        - pipeline/video/frame_store.py
         - ${item.raw}
         - data/timeline/${key}
       params:
@@ -247,22 +349,44 @@ stages:
       loss: ${train.controller.losses}
     cmd: python stages/train.py ${item.dataset} ${item.net} ${item.loss}
     deps:
-      - stages/train.py
       - stages/_params.py
+      - stages/train.py
       - pipeline/__init__.py
-      - pipeline/core/startup.py
+      - pipeline/core/__init__.py
+      - pipeline/core/arrow_capsule.py
       - pipeline/core/atomic.py
-      - pipeline/project/dataset_config.py
-      - pipeline/timeline/channels.py
-      - pipeline/models
-      - pipeline/timeline/resample.py
-      - pipeline/vehicle/signal_map.py
-      - pipeline/dataset/windows.py
+      - pipeline/core/startup.py
+      - pipeline/dataset/__init__.py
+      - pipeline/dataset/image_data.py
+      - pipeline/dataset/norm.py
       - pipeline/dataset/sequence_batches.py
       - pipeline/dataset/splits.py
+      - pipeline/dataset/windows.py
+      - pipeline/dbc/__init__.py
+      - pipeline/dbc/cache.py
+      - pipeline/dbc/decode.py
+      - pipeline/dbc/dialects.py
+      - pipeline/dbc/errors.py
+      - pipeline/dbc/ids.py
+      - pipeline/dbc/load.py
+      - pipeline/dbc/plan.py
+      - pipeline/dbc/rules.py
+      - pipeline/dbc/write.py
+      - pipeline/learn/__init__.py
+      - pipeline/learn/jobs.py
       - pipeline/learn/loop.py
       - pipeline/learn/parallel.py
-      - pipeline/learn/jobs.py
+      - pipeline/models
+      - pipeline/scale/__init__.py
+      - pipeline/scale/engine.py
+      - pipeline/timeline/__init__.py
+      - pipeline/timeline/channels.py
+      - pipeline/timeline/resample.py
+      - pipeline/timeline/runs.py
+      - pipeline/vehicle/__init__.py
+      - pipeline/vehicle/signal_map.py
+      - pipeline/video/__init__.py
+      - pipeline/video/frame_store.py
       - data/windows/${item.dataset}
     params:
       - train.seed
@@ -296,23 +420,44 @@ stages:
       net: ${train.vision.nets}
     cmd: python stages/train_image.py ${item.dataset} ${item.net}
     deps:
-      - stages/train_image.py
       - stages/_params.py
+      - stages/train_image.py
       - pipeline/__init__.py
-      - pipeline/core/startup.py
+      - pipeline/core/__init__.py
+      - pipeline/core/arrow_capsule.py
       - pipeline/core/atomic.py
-      - pipeline/project/dataset_config.py
-      - pipeline/timeline/channels.py
-      - pipeline/models
-      - pipeline/timeline/resample.py
-      - pipeline/vehicle/signal_map.py
-      - pipeline/dataset/windows.py
-      - pipeline/video/frame_store.py
+      - pipeline/core/startup.py
+      - pipeline/dataset/__init__.py
       - pipeline/dataset/image_data.py
+      - pipeline/dataset/norm.py
+      - pipeline/dataset/sequence_batches.py
       - pipeline/dataset/splits.py
+      - pipeline/dataset/windows.py
+      - pipeline/dbc/__init__.py
+      - pipeline/dbc/cache.py
+      - pipeline/dbc/decode.py
+      - pipeline/dbc/dialects.py
+      - pipeline/dbc/errors.py
+      - pipeline/dbc/ids.py
+      - pipeline/dbc/load.py
+      - pipeline/dbc/plan.py
+      - pipeline/dbc/rules.py
+      - pipeline/dbc/write.py
+      - pipeline/learn/__init__.py
+      - pipeline/learn/jobs.py
       - pipeline/learn/loop.py
       - pipeline/learn/parallel.py
-      - pipeline/learn/jobs.py
+      - pipeline/models
+      - pipeline/scale/__init__.py
+      - pipeline/scale/engine.py
+      - pipeline/timeline/__init__.py
+      - pipeline/timeline/channels.py
+      - pipeline/timeline/resample.py
+      - pipeline/timeline/runs.py
+      - pipeline/vehicle/__init__.py
+      - pipeline/vehicle/signal_map.py
+      - pipeline/video/__init__.py
+      - pipeline/video/frame_store.py
       - data/timeline/${item.dataset}
       - data/frames/${item.dataset}
     params:
@@ -348,23 +493,44 @@ stages:
     do:
       cmd: python stages/baselines.py ${key}
       deps:
-        - stages/baselines.py
         - stages/_params.py
+        - stages/baselines.py
         - pipeline/__init__.py
-        - pipeline/core/startup.py
+        - pipeline/core/__init__.py
+        - pipeline/core/arrow_capsule.py
         - pipeline/core/atomic.py
-        - pipeline/project/dataset_config.py
-        - pipeline/timeline/channels.py
-        - pipeline/models
-        - pipeline/timeline/resample.py
-        - pipeline/vehicle/signal_map.py
-        - pipeline/dataset/windows.py
-        - pipeline/video/frame_store.py
+        - pipeline/core/startup.py
+        - pipeline/dataset/__init__.py
         - pipeline/dataset/image_data.py
+        - pipeline/dataset/norm.py
+        - pipeline/dataset/sequence_batches.py
         - pipeline/dataset/splits.py
+        - pipeline/dataset/windows.py
+        - pipeline/dbc/__init__.py
+        - pipeline/dbc/cache.py
+        - pipeline/dbc/decode.py
+        - pipeline/dbc/dialects.py
+        - pipeline/dbc/errors.py
+        - pipeline/dbc/ids.py
+        - pipeline/dbc/load.py
+        - pipeline/dbc/plan.py
+        - pipeline/dbc/rules.py
+        - pipeline/dbc/write.py
+        - pipeline/learn/__init__.py
+        - pipeline/learn/jobs.py
         - pipeline/learn/loop.py
         - pipeline/learn/parallel.py
-        - pipeline/learn/jobs.py
+        - pipeline/models
+        - pipeline/scale/__init__.py
+        - pipeline/scale/engine.py
+        - pipeline/timeline/__init__.py
+        - pipeline/timeline/channels.py
+        - pipeline/timeline/resample.py
+        - pipeline/timeline/runs.py
+        - pipeline/vehicle/__init__.py
+        - pipeline/vehicle/signal_map.py
+        - pipeline/video/__init__.py
+        - pipeline/video/frame_store.py
         - data/windows/${key}
         - data/timeline/${key}
         - data/frames/${key}
@@ -379,22 +545,39 @@ stages:
     do:
       cmd: python stages/predict.py ${key}
       deps:
-        - stages/predict.py
         - stages/_params.py
+        - stages/predict.py
         - pipeline/__init__.py
-        - pipeline/core/startup.py
-        - pipeline/core/atomic.py
-        - pipeline/project/dataset_config.py
-        - pipeline/timeline/channels.py
-        - pipeline/models
-        - pipeline/timeline/resample.py
-        - pipeline/vehicle/signal_map.py
-        - pipeline/dataset/windows.py
         - pipeline/control
-        - pipeline/video/frame_store.py
+        - pipeline/core/__init__.py
+        - pipeline/core/arrow_capsule.py
+        - pipeline/core/atomic.py
+        - pipeline/core/startup.py
+        - pipeline/dataset/__init__.py
         - pipeline/dataset/image_data.py
-        - pipeline/evaluate/predict.py
+        - pipeline/dataset/norm.py
         - pipeline/dataset/splits.py
+        - pipeline/dbc/__init__.py
+        - pipeline/dbc/cache.py
+        - pipeline/dbc/decode.py
+        - pipeline/dbc/dialects.py
+        - pipeline/dbc/errors.py
+        - pipeline/dbc/ids.py
+        - pipeline/dbc/load.py
+        - pipeline/dbc/plan.py
+        - pipeline/dbc/rules.py
+        - pipeline/dbc/write.py
+        - pipeline/evaluate/__init__.py
+        - pipeline/evaluate/predict.py
+        - pipeline/models
+        - pipeline/timeline/__init__.py
+        - pipeline/timeline/channels.py
+        - pipeline/timeline/resample.py
+        - pipeline/timeline/runs.py
+        - pipeline/vehicle/__init__.py
+        - pipeline/vehicle/signal_map.py
+        - pipeline/video/__init__.py
+        - pipeline/video/frame_store.py
         - models/${key}
         - data/timeline/${key}
         - data/frames/${key}
@@ -410,24 +593,41 @@ stages:
     do:
       cmd: python stages/evaluate.py ${key}
       deps:
-        - stages/evaluate.py
         - stages/_params.py
+        - stages/evaluate.py
         - pipeline/__init__.py
-        - pipeline/core/startup.py
-        - pipeline/core/atomic.py
         - pipeline/control
-        - pipeline/project/dataset_config.py
-        - pipeline/evaluate/open_loop.py
-        - pipeline/timeline/channels.py
-        - pipeline/video/frame_store.py
+        - pipeline/core/__init__.py
+        - pipeline/core/arrow_capsule.py
+        - pipeline/core/atomic.py
+        - pipeline/core/startup.py
+        - pipeline/dataset/__init__.py
         - pipeline/dataset/image_data.py
-        - pipeline/evaluate/metrics.py
-        - pipeline/models
-        - pipeline/evaluate/predict.py
+        - pipeline/dataset/norm.py
         - pipeline/dataset/splits.py
+        - pipeline/dbc/__init__.py
+        - pipeline/dbc/cache.py
+        - pipeline/dbc/decode.py
+        - pipeline/dbc/dialects.py
+        - pipeline/dbc/errors.py
+        - pipeline/dbc/ids.py
+        - pipeline/dbc/load.py
+        - pipeline/dbc/plan.py
+        - pipeline/dbc/rules.py
+        - pipeline/dbc/write.py
+        - pipeline/evaluate/__init__.py
+        - pipeline/evaluate/metrics.py
+        - pipeline/evaluate/open_loop.py
+        - pipeline/evaluate/predict.py
+        - pipeline/models
+        - pipeline/timeline/__init__.py
+        - pipeline/timeline/channels.py
         - pipeline/timeline/resample.py
+        - pipeline/timeline/runs.py
+        - pipeline/vehicle/__init__.py
         - pipeline/vehicle/signal_map.py
-        - pipeline/dataset/windows.py
+        - pipeline/video/__init__.py
+        - pipeline/video/frame_store.py
         - models/${key}
         - data/predictions/${key}
         - data/timeline/${key}
@@ -447,21 +647,37 @@ stages:
     do:
       cmd: python stages/closed_loop.py ${key}
       deps:
-        - stages/closed_loop.py
         - stages/_params.py
+        - stages/closed_loop.py
         - pipeline/__init__.py
-        - pipeline/core/startup.py
-        - pipeline/core/atomic.py
-        - pipeline/evaluate/closed_loop.py
-        - pipeline/evaluate/closed_loop_runs.py
         - pipeline/control
-        - pipeline/project/dataset_config.py
-        - pipeline/timeline/channels.py
+        - pipeline/core/__init__.py
+        - pipeline/core/arrow_capsule.py
+        - pipeline/core/atomic.py
+        - pipeline/core/startup.py
+        - pipeline/dataset/__init__.py
+        - pipeline/dataset/norm.py
+        - pipeline/dataset/splits.py
+        - pipeline/dbc/__init__.py
+        - pipeline/dbc/cache.py
+        - pipeline/dbc/decode.py
+        - pipeline/dbc/dialects.py
+        - pipeline/dbc/errors.py
+        - pipeline/dbc/ids.py
+        - pipeline/dbc/load.py
+        - pipeline/dbc/plan.py
+        - pipeline/dbc/rules.py
+        - pipeline/dbc/write.py
+        - pipeline/evaluate/__init__.py
+        - pipeline/evaluate/closed_loop.py
         - pipeline/models
         - pipeline/sim
+        - pipeline/timeline/__init__.py
+        - pipeline/timeline/channels.py
         - pipeline/timeline/resample.py
+        - pipeline/timeline/runs.py
+        - pipeline/vehicle/__init__.py
         - pipeline/vehicle/signal_map.py
-        - pipeline/dataset/windows.py
         - ${item.vehicle}
         - models/${key}
         - data/timeline/${key}
@@ -479,15 +695,19 @@ stages:
   report:
     cmd: python stages/report.py
     deps:
-      - stages/report.py
       - stages/_params.py
+      - stages/report.py
       - pipeline/__init__.py
-      - pipeline/core/startup.py
+      - pipeline/core/__init__.py
+      - pipeline/core/arrow_capsule.py
       - pipeline/core/atomic.py
+      - pipeline/core/startup.py
+      - pipeline/project/__init__.py
       - pipeline/project/dataset_config.py
-      - pipeline/report/paper_tables.py
+      - pipeline/report/__init__.py
       - pipeline/report/build.py
       - pipeline/report/figures.py
+      - pipeline/report/paper_tables.py
       - pipeline/report/tables.py
       - reports/evaluation
       - data/predictions
