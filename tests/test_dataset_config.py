@@ -136,13 +136,18 @@ def test_a_udacity_drive_is_an_export_or_a_folder_of_bags(project, capsys):
     """Source udacity: a drive folder holds the export (steering.csv, ...) or the ROS bags (*.bag), which
     the udacity stages read alike (pipeline.udacity.rosbag_read.is_bag_drive)."""
     assert main(["dataset", "add", "ud", "--vehicle", "dbc/lincoln_mkz", "--source", "udacity"]) == 0
+    from rosbags.rosbag1 import Writer
+
     src = project / "in"
-    for d, f in (("exp_1", "steering.csv"), ("bags_1", "bags_1_000.bag"), ("empty", None)):
+    for d in ("exp_1", "bags_1", "empty"):
         (src / d).mkdir(parents=True)
-        if f:
-            (src / d / f).write_bytes(b"x")
+    (src / "exp_1/steering.csv").write_text(
+        "timestamp,angle,torque,speed\n1479425441182877835,0.01,0.2,3.5\n")
+    with Writer(src / "bags_1/bags_1_000.bag"):  # an empty but valid ROS 1 bag (drive add reads its header)
+        pass
     assert main(["drive", "add", "ud", str(src / "exp_1"), str(src / "bags_1"), "--no-dvc"]) == 0
-    assert (project / "data/raw/ud/bags_1/bags_1_000.bag").read_bytes() == b"x"
+    bag = (src / "bags_1/bags_1_000.bag").read_bytes()
+    assert (project / "data/raw/ud/bags_1/bags_1_000.bag").read_bytes() == bag
     assert yaml.safe_load((project / "params.yaml").read_text())["datasets"]["ud"]["drives"] == [
         "exp_1", "bags_1"]
     capsys.readouterr()
