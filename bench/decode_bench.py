@@ -29,15 +29,20 @@ DBC = ROOT / "dbc" / "kia_soul_ev" / "kia_soul_ev.dbc"
 BACKGROUND = [(0x18F, 100.0, 8), (0x316, 50.0, 8), (0x545, 10.0, 8), (0x7DF, 1.0, 8)]
 
 
-def generate_log(path: Path, frames: int, seed: int = 0) -> int:
-    """Write a candump -L log of about `frames` frames; returns the exact number written."""
+def log_streams() -> list[tuple[int, float, int, bool, str]]:
+    """(id, Hz, bytes, extended, bus) of every stream a generated log carries: each message the DBC gives a
+    cycle time (GenMsgCycleTime), at that rate, on its N2cBus, plus the background traffic."""
     db = cantools.database.load_file(DBC)
-    rng = np.random.default_rng(seed)
-    # Every message the DBC gives a cycle time (GenMsgCycleTime), at that rate, on its N2cBus.
     streams = [(m.frame_id, 1000.0 / m.cycle_time, m.length, m.is_extended_frame,
                 m.dbc.attributes["N2cBus"].value if m.dbc and "N2cBus" in m.dbc.attributes else "can0")
                for m in db.messages if m.cycle_time]
-    streams += [(i, hz, n, False, "can0") for i, hz, n in BACKGROUND]
+    return streams + [(i, hz, n, False, "can0") for i, hz, n in BACKGROUND]
+
+
+def generate_log(path: Path, frames: int, seed: int = 0) -> int:
+    """Write a candump -L log of about `frames` frames; returns the exact number written."""
+    rng = np.random.default_rng(seed)
+    streams = log_streams()
     total_hz = sum(s[1] for s in streams)
     duration_s = frames / total_hz
     t0 = 1_700_000_000_000_000_000

@@ -24,7 +24,8 @@ SWITCHES = {
     "ATEN_CPU_CAPABILITY=avx2": {"ATEN_CPU_CAPABILITY": "avx2"},
     "MKL_CBWR=AVX2": {"MKL_CBWR": "AVX2"},
     "ONEDNN_MAX_CPU_ISA=AVX2": {"ONEDNN_MAX_CPU_ISA": "AVX2"},
-    "all three (the stages)": {"ATEN_CPU_CAPABILITY": "avx2", "MKL_CBWR": "AVX2", "ONEDNN_MAX_CPU_ISA": "AVX2"},
+    "all three (the stages)": {"ATEN_CPU_CAPABILITY": "avx2", "MKL_CBWR": "AVX2",
+                               "ONEDNN_MAX_CPU_ISA": "AVX2"},
 }
 NETS = ("lstm5", "conv_lstm", "conv", "vision")
 _KEYS = ("ATEN_CPU_CAPABILITY", "MKL_CBWR", "ONEDNN_MAX_CPU_ISA")

@@ -49,7 +49,7 @@ class DecodeOutcome:
     """What a decode run did: frames read, the decoder's summary_dict, and one ParseReport per input.
 
     `warnings` are fit_warnings' lines (DBC and log do not fit); the summary's `warnings` list holds the
-    decoder's warnings followed by these.
+    decoder's warnings followed by these. `totals` are the decoder's running totals (pipeline.dbc.decode).
     """
 
     frames: int
@@ -57,6 +57,7 @@ class DecodeOutcome:
     reports: list[ParseReport]
     written: dict[str, Path]
     warnings: list[str] = field(default_factory=list)
+    totals: Any = None  # the decoder's DecodeTotals (what can_quality_streams takes as `decoded`)
 
 
 class FrameCounts:
@@ -284,10 +285,14 @@ def _prefetch(items: Iterator, depth: int = 1) -> Iterator:
 def decode_files(paths: list[Path], dbcs, out_dir: Path, *, fmt: str = "auto", period_s: float | None = None,
                  tz: str = "UTC", j1939: bool = False, source: str | None = None,
                  progress: Callable[[str], None] | None = None,
-                 chunk_frames: int | None = DEFAULT_CHUNK_FRAMES) -> DecodeOutcome:
+                 chunk_frames: int | None = DEFAULT_CHUNK_FRAMES,
+                 on_chunk: Callable[[Any], None] | None = None) -> DecodeOutcome:
     """Read, decode and write `out_dir/<MESSAGE>.parquet`; `progress(step: str)` is called between steps.
 
     `chunk_frames` bounds the frames held in memory at once for candump logs (None: whole files).
+    `on_chunk(item)` sees every chunk before it is decoded (a list of GroupedFrames for a candump log, else
+    a frames table), so that other passes over the frames (the CAN quality section) share this one read;
+    it must copy what it keeps.
     """
     from pipeline.dbc.decode import FrameDecoder, summary_dict
     from pipeline.dbc.write import MessageFiles
@@ -306,6 +311,8 @@ def decode_files(paths: list[Path], dbcs, out_dir: Path, *, fmt: str = "auto", p
     with MessageFiles(out_dir, dbc_sha256=dbcs.sha256, source=label) as files:
         for i, frames in enumerate(_prefetch(tables())):
             tick(f"decode chunk {i + 1}")
+            if on_chunk is not None:
+                on_chunk(frames)
             if isinstance(frames, list):  # GroupedFrames parts of a candump log
                 counts.add_grouped(frames)
                 decoder.decode_grouped(frames, sink=files.add)
@@ -320,4 +327,4 @@ def decode_files(paths: list[Path], dbcs, out_dir: Path, *, fmt: str = "auto", p
     summary = summary_dict(decoder.totals)
     summary["warnings"] = [*summary["warnings"], *warnings]
     return DecodeOutcome(frames=decoder.totals.frames, summary=summary, reports=reports, written=written,
-                         warnings=warnings)
+                         warnings=warnings, totals=decoder.totals)

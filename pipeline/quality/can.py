@@ -5,6 +5,9 @@
                                            checksum failures, magic-byte mismatches, short/long frames;
                                            plus unknown IDs, unparsable lines, remote/error frames and a
                                            ledger that balances the frames table against the decode.
+  can_quality_streams(streams, ...)        the same from frames held as CanStreams: a table (TableStreams),
+                                           or what pipeline.quality.can_drive.FrameStreams kept of a log
+                                           while the decode read it in chunks (one read for both).
 
 Integrity rules (DBC attributes, defined once in pipeline.dbc.rules, which the simulator's encoder fills):
 N2cRole "counter" signals must advance by 1 modulo their wrap (DBC max + 1, else 2**length) from one frame
@@ -24,8 +27,8 @@ from __future__ import annotations
 
 import math
 import os
-from collections.abc import Mapping, Sequence
-from typing import Any
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -61,17 +64,25 @@ def stale_s_from_vehicle(vehicle: Any) -> dict[str, float]:
     return out
 
 
-def _integrity(frames: pl.DataFrame, msg: Any, length: int, roles: Any, assumed: bool) -> dict[str, Any]:
-    """Counter, checksum and magic checks over one (bus, id) stream (sorted by time), whole columns."""
-    from pipeline.dbc.decode import payload_buffers, payload_matrix
-    from pipeline.dbc.rules import CHECKSUMS, constant_raw, counter_modulus, field_bits, field_mask, field_raw
+def role_width(msg: Any, length: int, roles: Any) -> int:
+    """Payload bytes a message's integrity checks read: its DBC length, or up to its last role bit."""
+    from pipeline.dbc.rules import field_bits
 
-    t = frames["t_ns"].to_numpy()
-    starts, ends, vals = payload_buffers(frames["data"])
-    lens = ends - starts
     role_signals = [n for n in (roles.counter, roles.checksum, *roles.constants) if n is not None]
     last_byte = max((b for n in role_signals for b, _ in field_bits(msg.get_signal_by_name(n))), default=0)
-    mat = payload_matrix(starts, lens, vals, max(length, last_byte + 1))
+    return max(length, last_byte + 1)
+
+
+def _integrity(t: np.ndarray, lens: np.ndarray, payload: Callable[[int], np.ndarray], msg: Any, length: int,
+               roles: Any, assumed: bool) -> dict[str, Any]:
+    """Counter, checksum and magic checks over one (bus, id) stream sorted by time, whole columns.
+
+    `t`, `lens` (int64 payload byte counts): the stream's frames; `payload(width)`: their first `width`
+    bytes as a zero-padded uint8 matrix (from a frames table, or from what FrameStreams kept of a log).
+    """
+    from pipeline.dbc.rules import CHECKSUMS, constant_raw, counter_modulus, field_bits, field_mask, field_raw
+
+    mat = payload(role_width(msg, length, roles))
     full = lens >= length
     out: dict[str, Any] = {"counter": None, "checksum": None, "magic": None}
 
@@ -160,9 +171,11 @@ def _cantools_message(mt: Any) -> Any:
 
 
 def _per_id_timing(frames: pl.DataFrame, keys: pl.DataFrame) -> pl.DataFrame:
-    """Per (bus, id): short/long frames against the DBC length and gaps over the staleness limit."""
+    """Per (bus, id): short/long frames against the DBC length and gaps over the staleness limit.
+
+    `frames`: bus, id, t_ns and `nbytes` (each payload's byte count) of every frame, in any row order."""
     per = (
-        frames.select("bus", "id", "t_ns", pl.col("data").bin.size().alias("nbytes"))
+        frames.select("bus", "id", "t_ns", pl.col("nbytes").cast(pl.UInt32))
         .join(keys, on=["bus", "id"], how="left")
         .sort("bus", "id", "t_ns", maintain_order=True)
         .with_columns(dt=pl.col("t_ns").diff().over("bus", "id"))
@@ -192,6 +205,62 @@ def _bus_dbcs(dbcs_or_db: Any) -> Any:
     return as_bus_dbcs(dbcs_or_db)
 
 
+class CanStreams(Protocol):
+    """The frames can_quality reads, however they are held: a frames table (`TableStreams`), or what
+    `pipeline.quality.can_drive.FrameStreams` kept of a log while it was decoded in chunks."""
+
+    height: int
+
+    def buses(self) -> list[str]:
+        """The buses of the frames, sorted."""
+
+    def first_extended(self) -> pl.DataFrame:
+        """Per (bus, id), sorted: `extended` of its first frame by time (by file order among equal times)."""
+
+    def stream(self, bus: str, fid: int) -> tuple[np.ndarray, np.ndarray, Callable[[int], np.ndarray]]:
+        """One (bus, id) stream in time order (stable): t_ns, int64 payload byte counts, payload(width)."""
+
+    def tables(self) -> Iterator[pl.DataFrame]:
+        """t_ns, bus, id, extended, dlc and nbytes of every frame (row order free), called last: one table,
+        or several that each hold whole (bus, id) streams, at least two of them (see can_quality_streams)."""
+
+
+class TableStreams:
+    """CanStreams over a frames table (pipeline.frames.schema) held whole."""
+
+    def __init__(self, frames: pl.DataFrame) -> None:
+        self.frames = frames
+        self.height = int(frames.height)
+        self._parts: dict[tuple[str, int], pl.DataFrame] | None = None
+
+    def buses(self) -> list[str]:
+        """The buses of the table, sorted."""
+        return sorted(set(self.frames["bus"].unique().to_list())) if self.height else []
+
+    def first_extended(self) -> pl.DataFrame:
+        """Per (bus, id), sorted: the extended flag of its first row."""
+        return (self.frames.group_by("bus", "id", maintain_order=True).agg(pl.col("extended").first())
+                .sort("bus", "id"))
+
+    def stream(self, bus: str, fid: int) -> tuple[np.ndarray, np.ndarray, Callable[[int], np.ndarray]]:
+        """The rows of one (bus, id), stable-sorted by t_ns, with their payloads."""
+        from pipeline.dbc.decode import payload_buffers, payload_matrix
+
+        if self._parts is None:
+            by_time = self.frames.sort("t_ns", maintain_order=True)
+            self._parts = by_time.partition_by("bus", "id", as_dict=True)
+        f = self._parts[(bus, fid)]
+        starts, ends, vals = payload_buffers(f["data"])
+        lens = ends - starts
+        return f["t_ns"].to_numpy(), lens, lambda width: payload_matrix(starts, lens, vals, width)
+
+    def tables(self) -> Iterator[pl.DataFrame]:
+        """The table's timing columns, with nbytes = the payload's byte count (one table)."""
+        self._parts = None  # the streams' sorted copy: not held while the timing statistics run
+        yield self.frames.select("t_ns", "bus", "id", "extended", "dlc",
+                                 pl.col("data").bin.size().alias("nbytes"))
+
+
 def can_quality(
     frames: pl.DataFrame,
     parse_report: ParseReport | Sequence[ParseReport] | None,
@@ -210,17 +279,35 @@ def can_quality(
     DecodeResult of these frames) to avoid decoding twice.
     """
     from pipeline.dbc import decode_frames
-    from pipeline.dbc.rules import RoleError, checksum_assumed, message_roles
 
     bus_dbcs = _bus_dbcs(dbcs_or_db)
     result = decoded if decoded is not None else decode_frames(frames, bus_dbcs)
+    return can_quality_streams(TableStreams(frames), parse_report, bus_dbcs,
+                               stale_s_by_message=stale_s_by_message, decoded=result)
+
+
+def can_quality_streams(
+    streams: CanStreams,
+    parse_report: ParseReport | Sequence[ParseReport] | None,
+    dbcs_or_db: Any,
+    *,
+    decoded: Any,
+    stale_s_by_message: Mapping[str, float] | None = None,
+) -> dict[str, Any]:
+    """can_quality over frames held as CanStreams, with their decode (`decoded`: a DecodeResult, or the
+    DecodeTotals of a chunked decode): the same section can_quality gives for the same frames."""
+    from pipeline.dbc.rules import RoleError, checksum_assumed, message_roles
+
+    bus_dbcs = _bus_dbcs(dbcs_or_db)
+    result = decoded
     stale_by = dict(stale_s_by_message or {})
     reports = _reports(parse_report)
     warnings: list[str] = list(result.warnings)
+    height = streams.height
 
     # which message each (bus, id) decodes as, with its DBC facts
     index = _message_index(result)
-    ids = frames.group_by("bus", "id", maintain_order=True).agg(pl.col("extended").first()).sort("bus", "id")
+    ids = streams.first_extended()
     rows: list[dict[str, Any]] = []
     resolved: dict[tuple[str, int], Any] = {}
     for bus, fid, ext in ids.iter_rows():
@@ -257,8 +344,53 @@ def can_quality(
         },
     )
     names = {(r["bus"], r["id"]): r["message"] for r in rows}
-    stats = frame_stats(frames, names) if frames.height else None
-    timing = _per_id_timing(frames, keys.select("bus", "id", "length", "stale_ns"))
+
+    # integrity checks, one (bus, id) stream at a time (whole columns inside); before the timing table,
+    # so that FrameStreams can let go of what it kept for them
+    integrity: dict[tuple[str, int], dict[str, Any]] = {}
+    assumptions: list[dict[str, Any]] = []
+    seen_assumed: set[str] = set()
+    for (bus, fid), mt in resolved.items():
+        msg = _cantools_message(mt)
+        try:
+            roles = message_roles(msg)
+        except RoleError as exc:
+            warnings.append(f"{mt.name}: integrity roles unreadable, not checked: {exc}")
+            continue
+        if roles.counter is None and roles.checksum is None and not roles.constants:
+            continue
+        assumed = False
+        if roles.checksum is not None:
+            sig = msg.get_signal_by_name(roles.checksum)
+            comment = sig.comment or ""
+            assumed = checksum_assumed(sig)
+            if assumed and mt.name not in seen_assumed:
+                seen_assumed.add(mt.name)
+                assumptions.append(
+                    {
+                        "message": mt.name,
+                        "signal": roles.checksum,
+                        "algorithm": roles.checksum_algorithm,
+                        "dbc_comment": comment,
+                    }
+                )
+        t, lens, payload = streams.stream(bus, fid)
+        integrity[(bus, fid)] = _integrity(t, lens, payload, msg, int(mt.plan.length), roles, assumed)
+
+    # per-(bus, id) timing over tables of whole streams. polars gives a stream the same period mean and
+    # jitter whichever other streams share its table, but not when it is alone in one (measured, polars 2.2:
+    # 1 ulp apart), so a table holds at least two streams unless it is the only one
+    buses = streams.buses()
+    timing_keys = keys.select("bus", "id", "length", "stale_ns")
+    stats_parts, timing_parts = [], []
+    for frames in streams.tables():
+        if frames.height:
+            stats_parts.append(frame_stats(frames, names))
+        timing_parts.append(_per_id_timing(frames, timing_keys))
+        del frames
+    stats = (stats_parts[0] if len(stats_parts) == 1 else pl.concat(stats_parts).sort("bus", "id")
+             ) if height else None
+    timing = timing_parts[0] if len(timing_parts) == 1 else pl.concat(timing_parts)
     table = (
         stats.drop("message")
         .join(keys, on=["bus", "id"], how="left")
@@ -266,38 +398,6 @@ def can_quality(
         if stats is not None
         else None
     )
-
-    # integrity checks, one (bus, id) stream at a time (whole columns inside)
-    integrity: dict[tuple[str, int], dict[str, Any]] = {}
-    assumptions: list[dict[str, Any]] = []
-    seen_assumed: set[str] = set()
-    if resolved:
-        parts = frames.sort("t_ns", maintain_order=True).partition_by("bus", "id", as_dict=True)
-        for (bus, fid), mt in resolved.items():
-            msg = _cantools_message(mt)
-            try:
-                roles = message_roles(msg)
-            except RoleError as exc:
-                warnings.append(f"{mt.name}: integrity roles unreadable, not checked: {exc}")
-                continue
-            if roles.counter is None and roles.checksum is None and not roles.constants:
-                continue
-            assumed = False
-            if roles.checksum is not None:
-                sig = msg.get_signal_by_name(roles.checksum)
-                comment = sig.comment or ""
-                assumed = checksum_assumed(sig)
-                if assumed and mt.name not in seen_assumed:
-                    seen_assumed.add(mt.name)
-                    assumptions.append(
-                        {
-                            "message": mt.name,
-                            "signal": roles.checksum,
-                            "algorithm": roles.checksum_algorithm,
-                            "dbc_comment": comment,
-                        }
-                    )
-            integrity[(bus, fid)] = _integrity(parts[(bus, fid)], msg, int(mt.plan.length), roles, assumed)
 
     per_id: list[dict[str, Any]] = []
     for r in table.iter_rows(named=True) if table is not None else []:
@@ -341,7 +441,7 @@ def can_quality(
         for b, i, e, n in result.unknown.select("bus", "id", "extended", "frames").iter_rows()
     ]
     parse = _parse_section(reports)
-    totals = _can_totals(frames, per_id, unknown, parse, result)
+    totals = _can_totals(height, per_id, unknown, parse, result)
     decoded_frames = int(result.decoded_frames)
     short_dropped = (
         0 if result.allow_truncated else sum(int(m.counts.short) for m in result.messages.values())
@@ -352,17 +452,17 @@ def can_quality(
         "remote_frames": parse["remote_frames"],
         "error_frames": parse["error_frames"],
         "frames_reported_by_readers": parse["frames"],
-        "frames_in_table": int(frames.height),
+        "frames_in_table": height,
         "decoded_frames": decoded_frames,
         "unknown_id_frames": totals["unknown_id_frames"],
         "short_frames_dropped": short_dropped,
         # frames in the table = decoded + unknown id + dropped as too short
-        "balanced": decoded_frames + totals["unknown_id_frames"] + short_dropped == frames.height,
+        "balanced": decoded_frames + totals["unknown_id_frames"] + short_dropped == height,
     }
     return jsonable(
         {
-            "frames": int(frames.height),
-            "buses": sorted(set(frames["bus"].unique().to_list())) if frames.height else [],
+            "frames": height,
+            "buses": buses,
             "accounting": accounting,
             "totals": totals,
             "checksum_assumptions": assumptions,
@@ -405,7 +505,7 @@ def _check_sum(per_id: list[dict[str, Any]], check: str, field: str, *, assumed:
 
 
 def _can_totals(
-    frames: pl.DataFrame,
+    height: int,
     per_id: list[dict[str, Any]],
     unknown: list[dict[str, Any]],
     parse: dict[str, Any],
@@ -413,7 +513,7 @@ def _can_totals(
 ) -> dict[str, Any]:
     longest = [r["longest_gap_s"] for r in per_id if r["longest_gap_s"] is not None]
     return {
-        "frames": int(frames.height),
+        "frames": height,
         "ids": len(per_id),
         "known_ids": sum(1 for r in per_id if r["message"] is not None),
         "unknown_ids": len(unknown),
