@@ -18,8 +18,6 @@ stages:
       - pipeline/core/startup.py
       - pipeline/dbc
       - pipeline/frames/__init__.py
-      - pipeline/frames/common.py
-      - pipeline/frames/mcap_frames.py
       - pipeline/frames/schema.py
       - pipeline/project/__init__.py
       - pipeline/project/dataset_config.py
@@ -57,6 +55,8 @@ stages:
         - pipeline/ingest/decode_files.py
         - pipeline/ingest/drive.py
         - pipeline/ingest/inspect.py
+        - pipeline/project/__init__.py
+        - pipeline/project/dataset_config.py
         - pipeline/quality
         - pipeline/vehicle/__init__.py
         - pipeline/vehicle/dbcs.py
@@ -78,19 +78,10 @@ stages:
         - stages/timeline.py
         - pipeline/__init__.py
         - pipeline/core/__init__.py
-        - pipeline/core/arrow_capsule.py
         - pipeline/core/atomic.py
         - pipeline/core/startup.py
-        - pipeline/dbc/__init__.py
-        - pipeline/dbc/cache.py
-        - pipeline/dbc/decode.py
-        - pipeline/dbc/dialects.py
-        - pipeline/dbc/errors.py
-        - pipeline/dbc/ids.py
-        - pipeline/dbc/load.py
-        - pipeline/dbc/plan.py
-        - pipeline/dbc/rules.py
-        - pipeline/dbc/write.py
+        - pipeline/project/__init__.py
+        - pipeline/project/dataset_config.py
         - pipeline/timeline/__init__.py
         - pipeline/timeline/channels.py
         - pipeline/timeline/drive.py
@@ -117,9 +108,10 @@ stages:
         - stages/camera_frames.py
         - pipeline/__init__.py
         - pipeline/core/__init__.py
-        - pipeline/core/arrow_capsule.py
         - pipeline/core/atomic.py
         - pipeline/core/startup.py
+        - pipeline/project/__init__.py
+        - pipeline/project/dataset_config.py
         - pipeline/video/__init__.py
         - pipeline/video/codec.py
         - pipeline/video/frame_store.py
@@ -138,19 +130,10 @@ stages:
         - stages/udacity_timeline.py
         - pipeline/__init__.py
         - pipeline/core/__init__.py
-        - pipeline/core/arrow_capsule.py
         - pipeline/core/atomic.py
         - pipeline/core/startup.py
-        - pipeline/dbc/__init__.py
-        - pipeline/dbc/cache.py
-        - pipeline/dbc/decode.py
-        - pipeline/dbc/dialects.py
-        - pipeline/dbc/errors.py
-        - pipeline/dbc/ids.py
-        - pipeline/dbc/load.py
-        - pipeline/dbc/plan.py
-        - pipeline/dbc/rules.py
-        - pipeline/dbc/write.py
+        - pipeline/project/__init__.py
+        - pipeline/project/dataset_config.py
         - pipeline/timeline/__init__.py
         - pipeline/timeline/channels.py
         - pipeline/timeline/resample.py
@@ -184,30 +167,14 @@ stages:
         - stages/udacity_camera_frames.py
         - pipeline/__init__.py
         - pipeline/core/__init__.py
-        - pipeline/core/arrow_capsule.py
         - pipeline/core/atomic.py
         - pipeline/core/startup.py
-        - pipeline/dbc/__init__.py
-        - pipeline/dbc/cache.py
-        - pipeline/dbc/decode.py
-        - pipeline/dbc/dialects.py
-        - pipeline/dbc/errors.py
-        - pipeline/dbc/ids.py
-        - pipeline/dbc/load.py
-        - pipeline/dbc/plan.py
-        - pipeline/dbc/rules.py
-        - pipeline/dbc/write.py
-        - pipeline/timeline/__init__.py
-        - pipeline/timeline/channels.py
-        - pipeline/timeline/resample.py
+        - pipeline/project/__init__.py
+        - pipeline/project/dataset_config.py
         - pipeline/udacity/__init__.py
-        - pipeline/udacity/bagdump.py
         - pipeline/udacity/export.py
         - pipeline/udacity/format.py
-        - pipeline/udacity/geodesy.py
         - pipeline/udacity/rosbag_read.py
-        - pipeline/vehicle/__init__.py
-        - pipeline/vehicle/signal_map.py
         - pipeline/video/__init__.py
         - pipeline/video/frame_store.py
         - ${item.raw}
@@ -227,7 +194,6 @@ stages:
         - stages/windows.py
         - pipeline/__init__.py
         - pipeline/core/__init__.py
-        - pipeline/core/arrow_capsule.py
         - pipeline/core/atomic.py
         - pipeline/core/startup.py
         - pipeline/dataset/__init__.py
@@ -235,16 +201,8 @@ stages:
         - pipeline/dataset/norm.py
         - pipeline/dataset/splits.py
         - pipeline/dataset/windows.py
-        - pipeline/dbc/__init__.py
-        - pipeline/dbc/cache.py
-        - pipeline/dbc/decode.py
-        - pipeline/dbc/dialects.py
-        - pipeline/dbc/errors.py
-        - pipeline/dbc/ids.py
-        - pipeline/dbc/load.py
-        - pipeline/dbc/plan.py
-        - pipeline/dbc/rules.py
-        - pipeline/dbc/write.py
+        - pipeline/project/__init__.py
+        - pipeline/project/dataset_config.py
         - pipeline/timeline/__init__.py
         - pipeline/timeline/channels.py
         - pipeline/timeline/resample.py
@@ -267,34 +225,11 @@ stages:
       - stages/quality.py
       - pipeline/__init__.py
       - pipeline/core/__init__.py
-      - pipeline/core/arrow_capsule.py
       - pipeline/core/atomic.py
       - pipeline/core/startup.py
-      - pipeline/dbc/__init__.py
-      - pipeline/dbc/cache.py
-      - pipeline/dbc/decode.py
-      - pipeline/dbc/dialects.py
-      - pipeline/dbc/errors.py
-      - pipeline/dbc/ids.py
-      - pipeline/dbc/load.py
-      - pipeline/dbc/plan.py
-      - pipeline/dbc/rules.py
-      - pipeline/dbc/write.py
       - pipeline/frames/__init__.py
-      - pipeline/frames/candump.py
-      - pipeline/frames/candump_common.py
-      - pipeline/frames/candump_console.py
-      - pipeline/frames/candump_fast.py
-      - pipeline/frames/candump_groups.py
-      - pipeline/frames/candump_input.py
-      - pipeline/frames/common.py
-      - pipeline/frames/gvret.py
-      - pipeline/frames/mcap_frames.py
-      - pipeline/frames/pycan_formats.py
-      - pipeline/frames/read.py
       - pipeline/frames/schema.py
       - pipeline/ingest/__init__.py
-      - pipeline/ingest/decode_files.py
       - pipeline/ingest/inspect.py
       - pipeline/project/__init__.py
       - pipeline/project/dataset_config.py
@@ -324,9 +259,10 @@ stages:
         - stages/drive_plots.py
         - pipeline/__init__.py
         - pipeline/core/__init__.py
-        - pipeline/core/arrow_capsule.py
         - pipeline/core/atomic.py
         - pipeline/core/startup.py
+        - pipeline/project/__init__.py
+        - pipeline/project/dataset_config.py
         - pipeline/report/__init__.py
         - pipeline/report/drive_plots.py
         - pipeline/video/__init__.py
@@ -353,40 +289,26 @@ stages:
       - stages/train.py
       - pipeline/__init__.py
       - pipeline/core/__init__.py
-      - pipeline/core/arrow_capsule.py
       - pipeline/core/atomic.py
       - pipeline/core/startup.py
       - pipeline/dataset/__init__.py
-      - pipeline/dataset/image_data.py
       - pipeline/dataset/norm.py
       - pipeline/dataset/sequence_batches.py
       - pipeline/dataset/splits.py
       - pipeline/dataset/windows.py
-      - pipeline/dbc/__init__.py
-      - pipeline/dbc/cache.py
-      - pipeline/dbc/decode.py
-      - pipeline/dbc/dialects.py
-      - pipeline/dbc/errors.py
-      - pipeline/dbc/ids.py
-      - pipeline/dbc/load.py
-      - pipeline/dbc/plan.py
-      - pipeline/dbc/rules.py
-      - pipeline/dbc/write.py
       - pipeline/learn/__init__.py
       - pipeline/learn/jobs.py
       - pipeline/learn/loop.py
       - pipeline/learn/parallel.py
       - pipeline/models
-      - pipeline/scale/__init__.py
-      - pipeline/scale/engine.py
+      - pipeline/project/__init__.py
+      - pipeline/project/dataset_config.py
       - pipeline/timeline/__init__.py
       - pipeline/timeline/channels.py
       - pipeline/timeline/resample.py
       - pipeline/timeline/runs.py
       - pipeline/vehicle/__init__.py
       - pipeline/vehicle/signal_map.py
-      - pipeline/video/__init__.py
-      - pipeline/video/frame_store.py
       - data/windows/${item.dataset}
     params:
       - train.seed
@@ -424,36 +346,21 @@ stages:
       - stages/train_image.py
       - pipeline/__init__.py
       - pipeline/core/__init__.py
-      - pipeline/core/arrow_capsule.py
       - pipeline/core/atomic.py
       - pipeline/core/startup.py
       - pipeline/dataset/__init__.py
       - pipeline/dataset/image_data.py
       - pipeline/dataset/norm.py
-      - pipeline/dataset/sequence_batches.py
       - pipeline/dataset/splits.py
-      - pipeline/dataset/windows.py
-      - pipeline/dbc/__init__.py
-      - pipeline/dbc/cache.py
-      - pipeline/dbc/decode.py
-      - pipeline/dbc/dialects.py
-      - pipeline/dbc/errors.py
-      - pipeline/dbc/ids.py
-      - pipeline/dbc/load.py
-      - pipeline/dbc/plan.py
-      - pipeline/dbc/rules.py
-      - pipeline/dbc/write.py
       - pipeline/learn/__init__.py
       - pipeline/learn/jobs.py
       - pipeline/learn/loop.py
       - pipeline/learn/parallel.py
       - pipeline/models
-      - pipeline/scale/__init__.py
-      - pipeline/scale/engine.py
+      - pipeline/project/__init__.py
+      - pipeline/project/dataset_config.py
       - pipeline/timeline/__init__.py
       - pipeline/timeline/channels.py
-      - pipeline/timeline/resample.py
-      - pipeline/timeline/runs.py
       - pipeline/vehicle/__init__.py
       - pipeline/vehicle/signal_map.py
       - pipeline/video/__init__.py
@@ -497,32 +404,20 @@ stages:
         - stages/baselines.py
         - pipeline/__init__.py
         - pipeline/core/__init__.py
-        - pipeline/core/arrow_capsule.py
         - pipeline/core/atomic.py
         - pipeline/core/startup.py
         - pipeline/dataset/__init__.py
         - pipeline/dataset/image_data.py
         - pipeline/dataset/norm.py
-        - pipeline/dataset/sequence_batches.py
         - pipeline/dataset/splits.py
         - pipeline/dataset/windows.py
-        - pipeline/dbc/__init__.py
-        - pipeline/dbc/cache.py
-        - pipeline/dbc/decode.py
-        - pipeline/dbc/dialects.py
-        - pipeline/dbc/errors.py
-        - pipeline/dbc/ids.py
-        - pipeline/dbc/load.py
-        - pipeline/dbc/plan.py
-        - pipeline/dbc/rules.py
-        - pipeline/dbc/write.py
         - pipeline/learn/__init__.py
         - pipeline/learn/jobs.py
         - pipeline/learn/loop.py
         - pipeline/learn/parallel.py
         - pipeline/models
-        - pipeline/scale/__init__.py
-        - pipeline/scale/engine.py
+        - pipeline/project/__init__.py
+        - pipeline/project/dataset_config.py
         - pipeline/timeline/__init__.py
         - pipeline/timeline/channels.py
         - pipeline/timeline/resample.py
@@ -550,26 +445,17 @@ stages:
         - pipeline/__init__.py
         - pipeline/control
         - pipeline/core/__init__.py
-        - pipeline/core/arrow_capsule.py
         - pipeline/core/atomic.py
         - pipeline/core/startup.py
         - pipeline/dataset/__init__.py
         - pipeline/dataset/image_data.py
         - pipeline/dataset/norm.py
         - pipeline/dataset/splits.py
-        - pipeline/dbc/__init__.py
-        - pipeline/dbc/cache.py
-        - pipeline/dbc/decode.py
-        - pipeline/dbc/dialects.py
-        - pipeline/dbc/errors.py
-        - pipeline/dbc/ids.py
-        - pipeline/dbc/load.py
-        - pipeline/dbc/plan.py
-        - pipeline/dbc/rules.py
-        - pipeline/dbc/write.py
         - pipeline/evaluate/__init__.py
         - pipeline/evaluate/predict.py
         - pipeline/models
+        - pipeline/project/__init__.py
+        - pipeline/project/dataset_config.py
         - pipeline/timeline/__init__.py
         - pipeline/timeline/channels.py
         - pipeline/timeline/resample.py
@@ -598,28 +484,19 @@ stages:
         - pipeline/__init__.py
         - pipeline/control
         - pipeline/core/__init__.py
-        - pipeline/core/arrow_capsule.py
         - pipeline/core/atomic.py
         - pipeline/core/startup.py
         - pipeline/dataset/__init__.py
         - pipeline/dataset/image_data.py
         - pipeline/dataset/norm.py
         - pipeline/dataset/splits.py
-        - pipeline/dbc/__init__.py
-        - pipeline/dbc/cache.py
-        - pipeline/dbc/decode.py
-        - pipeline/dbc/dialects.py
-        - pipeline/dbc/errors.py
-        - pipeline/dbc/ids.py
-        - pipeline/dbc/load.py
-        - pipeline/dbc/plan.py
-        - pipeline/dbc/rules.py
-        - pipeline/dbc/write.py
         - pipeline/evaluate/__init__.py
         - pipeline/evaluate/metrics.py
         - pipeline/evaluate/open_loop.py
         - pipeline/evaluate/predict.py
         - pipeline/models
+        - pipeline/project/__init__.py
+        - pipeline/project/dataset_config.py
         - pipeline/timeline/__init__.py
         - pipeline/timeline/channels.py
         - pipeline/timeline/resample.py
@@ -652,25 +529,16 @@ stages:
         - pipeline/__init__.py
         - pipeline/control
         - pipeline/core/__init__.py
-        - pipeline/core/arrow_capsule.py
         - pipeline/core/atomic.py
         - pipeline/core/startup.py
         - pipeline/dataset/__init__.py
         - pipeline/dataset/norm.py
         - pipeline/dataset/splits.py
-        - pipeline/dbc/__init__.py
-        - pipeline/dbc/cache.py
-        - pipeline/dbc/decode.py
-        - pipeline/dbc/dialects.py
-        - pipeline/dbc/errors.py
-        - pipeline/dbc/ids.py
-        - pipeline/dbc/load.py
-        - pipeline/dbc/plan.py
-        - pipeline/dbc/rules.py
-        - pipeline/dbc/write.py
         - pipeline/evaluate/__init__.py
         - pipeline/evaluate/closed_loop.py
         - pipeline/models
+        - pipeline/project/__init__.py
+        - pipeline/project/dataset_config.py
         - pipeline/sim
         - pipeline/timeline/__init__.py
         - pipeline/timeline/channels.py
@@ -699,7 +567,6 @@ stages:
       - stages/report.py
       - pipeline/__init__.py
       - pipeline/core/__init__.py
-      - pipeline/core/arrow_capsule.py
       - pipeline/core/atomic.py
       - pipeline/core/startup.py
       - pipeline/project/__init__.py
