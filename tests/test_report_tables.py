@@ -92,6 +92,24 @@ def test_all_columns_in_component_order_without_a_column_list():
     assert lines[5].split() == ["kia", "mean", "none", "9", MISSING, MISSING]
 
 
+@pytest.mark.parametrize("hash_seed", ["0", "1", "2"])
+def test_dot_free_noise_keys_sort_by_value_whatever_the_hash_seed(hash_seed):
+    """The evaluation's keys are dot-free (0.05 -> sigma0p05): they sort by value, and a tie can never fall
+    back to set order, which changes with PYTHONHASHSEED from one process to the next."""
+    import subprocess
+    import sys
+
+    code = ("from pipeline.report.tables import TableSpec, render_terminal\n"
+            "spec = TableSpec(name='noise', title='Noise', row_depth=3,\n"
+            "                 row_header=('dataset', 'net', 'loss'))\n"
+            "keys = ('1', '0p5', '0p05', '0p1', '0', '0p2')\n"
+            "m = {f'kia.lstm5.huber.sigma{s}.rmse.mean': 1 for s in keys}\n"
+            "print(render_terminal(spec, m).splitlines()[1])")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                         env={**__import__("os").environ, "PYTHONHASHSEED": hash_seed})
+    assert out.stdout.split() == ["sigma0", "sigma0p05", "sigma0p1", "sigma0p2", "sigma0p5", "sigma1"]
+
+
 def test_the_shipped_specs_render_the_paper_block():
     text = render_terminal(SPECS[0], {})
     assert "(no values)" in text and "0.05593" in text.split(PAPER_BLOCK)[1]

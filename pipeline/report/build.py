@@ -21,8 +21,8 @@ README_HEADER = """# n2c results
 Every table below is rendered from `reports/metrics/<table>.json` (DVC metrics: `dvc metrics show`,
 `dvc metrics diff HEAD~1`, `n2c report diff HEAD~1 HEAD`) by the `report` stage, and every number in
 those files is recomputed from the prediction files under `data/predictions/` and `data/evaluation/`
-(`evaluate/metrics.py`). Units: throttle and brake in [0, 1], steering torque in [-1, 1]; speed in m/s,
-steering angle in rad. The paper's numbers, where shown, were measured on the authors' data, not ours.
+(`pipeline/evaluate/metrics.py`). Units: throttle and brake in [0, 1], steering torque in [-1, 1]; speed
+in m/s, steering angle in rad. The paper's numbers, where shown, were measured on the authors' data, not ours.
 
 Profile: **{profile}**. {profile_note}
 """

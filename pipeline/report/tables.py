@@ -39,7 +39,7 @@ DEFAULT_LABELS = {
     "steer_rad": "steering (rad)", "pid": "PID",
 }
 _SPLIT = re.compile(r"(?<!\d)\.|\.(?!\d)")  # a dot, unless between two digits
-_NUMBER = re.compile(r"\d+(?:\.\d+)?")
+_NUMBER = re.compile(r"\d+(?:[.p]\d+)?")  # 0p05: a dot-free key's 0.05 (evaluate.open_loop.sigma_key)
 
 
 @dataclass(frozen=True)
@@ -101,11 +101,11 @@ def split_key(key: str) -> list[str]:
 
 
 def _natural(s: str) -> tuple:
-    """Sort key that orders embedded numbers by value (`sigma_0.05` < `sigma_0.5` < `sigma_2`)."""
+    """Sort key that orders embedded numbers by value (`sigma_0.05` < `sigma_0.5` < `sigma_2`; 0p05: 0.05)."""
     out: list = []
     pos = 0
     for m in _NUMBER.finditer(s):
-        out += [(0, s[pos:m.start()]), (1, float(m.group()))]
+        out += [(0, s[pos:m.start()]), (1, float(m.group().replace("p", ".")))]
         pos = m.end()
     out.append((0, s[pos:]))
     return tuple(out)
@@ -156,7 +156,7 @@ def _layout(spec: TableSpec, metrics: Mapping[str, object]) -> _Layout:
 
     def row_key(row: tuple[str, ...]) -> tuple:
         base = [spec.baselines.index(c) for c in row if c in spec.baselines]
-        return (bool(base), min(base, default=0), tuple(_rank(c, spec.rows) for c in row))
+        return (bool(base), min(base, default=0), tuple(_rank(c, spec.rows) for c in row), row)
 
     def col_key(col: tuple[str, str]) -> tuple:
         group, sub = col
@@ -164,7 +164,7 @@ def _layout(spec: TableSpec, metrics: Mapping[str, object]) -> _Layout:
             sub_key: tuple = (spec.columns.index(sub),)
         else:
             sub_key = tuple(_rank(c, spec.column_order) for c in split_key(sub))
-        return (_rank(group, spec.groups), sub_key)
+        return (_rank(group, spec.groups), sub_key, col)  # the name last: no tie left to set order
 
     rows = sorted({r for r, _ in cells}, key=row_key)
     found = {c for _, c in cells}
