@@ -21,14 +21,21 @@ simulate:
   kia_vehicle: dbc/kia_soul_ev      # vehicle folder (DBC + signal map + constants) the simulated testbed uses
   dt_s: 0.01                        # simulator integration step (s)
   kia:                              # simulated KIA Soul EV drives (data/sim/kia/<name>/): name -> scenario, seeds, duration,
-                                    # outages: CAN logger off for [{start_s, duration_s}] (train_02: a 0.8 s gap)
-    train_01: {scenario: train, seed: 11, duration_s: 150, start_utc: "2020-06-01T09:00:00Z", style: normal, lighting: sunny}
-    train_02: {scenario: train, seed: 12, duration_s: 120, start_utc: "2020-06-01T10:00:00Z", road_seed: 1101, style: calm, lighting: overcast, outages: [{start_s: 60.0, duration_s: 0.8}]}
-    test_01: {scenario: test, seed: 21, duration_s: 120, start_utc: "2020-06-02T09:00:00Z", style: normal, lighting: overcast}
+                                    # outages: CAN logger off for [{start_s, duration_s}] (train_02: a 0.8 s gap).
+                                    # Every drive is the `mixed` road scenario (pipeline/sim/road.py SCENARIOS: urban
+                                    # corners and suburban sweepers, 30-60 km/h limits, stops), each on its own road
+                                    # (road_seed): the test road is another road of the kind the training drives cover.
+                                    # Driven part: train 30-60 km/h limits, bends both ways, stops; test_01 (3014) 30-60
+                                    # km/h, ~3.9 rad of heading change, curvature to 0.031 1/m both ways, a light and a
+                                    # stop sign (tests/test_sim_routes.py checks all of this from the road itself)
+    train_01: {scenario: mixed, seed: 11, duration_s: 150, start_utc: "2020-06-01T09:00:00Z", road_seed: 3104, style: normal, lighting: sunny}
+    train_02: {scenario: mixed, seed: 12, duration_s: 120, start_utc: "2020-06-01T10:00:00Z", road_seed: 3218, style: calm, lighting: overcast, outages: [{start_s: 60.0, duration_s: 0.8}]}
+    test_01: {scenario: mixed, seed: 21, duration_s: 120, start_utc: "2020-06-02T09:00:00Z", road_seed: 3014, style: normal, lighting: overcast}
   udacity_vehicle: dbc/lincoln_mkz  # vehicle folder whose constants the simulated Udacity car uses
-  udacity:                          # simulated Udacity-format drives (steering.csv, camera.csv, center/*.jpg, ...)
-    train_01: {scenario: train, seed: 31, duration_s: 120, start_utc: "2016-11-18T19:00:00Z", road_seed: 1801, style: sporty, lighting: sunny}
-    test_01: {scenario: test, seed: 32, duration_s: 90, start_utc: "2016-11-19T19:00:00Z", road_seed: 2302, style: normal, lighting: sunny}
+  udacity:                          # simulated Udacity-format drives (steering.csv, camera.csv, center/*.jpg, ...);
+                                    # the `mixed` scenario too, so the test drive curves (steering std ~0.5 rad)
+    train_01: {scenario: mixed, seed: 31, duration_s: 120, start_utc: "2016-11-18T19:00:00Z", road_seed: 3307, style: sporty, lighting: sunny}
+    test_01: {scenario: mixed, seed: 32, duration_s: 90, start_utc: "2016-11-19T19:00:00Z", road_seed: 3011, style: normal, lighting: sunny}
   udacity_export:                   # the Udacity export's streams (udacity-driving-reader bagdump layout)
     camera: {width: 200, height: 66}  # center camera size (real Udacity: 640 x 480)
     camera_hz: 20.0                 # camera rate (Hz)

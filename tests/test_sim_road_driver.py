@@ -19,7 +19,7 @@ from pipeline.sim.vehicle import VehicleParams
 
 @pytest.fixture(scope="module")
 def roads():
-    return {"train": generate_road("train"), "test": generate_road("test")}
+    return {"train": generate_road("train"), "test": generate_road("test"), "mixed": generate_road("mixed")}
 
 
 @pytest.fixture(scope="module")
@@ -37,7 +37,7 @@ def suburban_drive():
 # ---------------------------------------------------------------------------------------------- roads
 
 
-@pytest.mark.parametrize("scenario", ["train", "test"])
+@pytest.mark.parametrize("scenario", ["train", "test", "mixed"])
 def test_road_geometry_is_a_consistent_curvature_continuous_centre_line(roads, scenario: str) -> None:
     r = roads[scenario]
     cfg = SCENARIOS[scenario]
@@ -72,7 +72,7 @@ def test_road_geometry_is_a_consistent_curvature_continuous_centre_line(roads, s
     assert r.length_m >= cfg.length_m - 1.0
 
 
-@pytest.mark.parametrize("scenario", ["train", "test"])
+@pytest.mark.parametrize("scenario", ["train", "test", "mixed"])
 def test_stops_sit_on_straights_with_durations_of_their_kind(roads, scenario: str) -> None:
     r, cfg = roads[scenario], SCENARIOS[scenario]
     assert len(r.stop_s_m) >= 3

@@ -66,6 +66,18 @@ SCENARIOS: dict[str, ScenarioConfig] = {
         lane_width_m=(3.5, 3.75), stop_spacing_m=900.0, p_stop_sign=0.2,
         light_stop_s=(10.0, 40.0), sign_stop_s=(1.5, 4.0),
     ),
+    # Mixed town: urban corners and suburban sweepers on one road, 30-60 km/h, stops every few hundred
+    # metres with short waits. The default data's training AND test drives all use it (other road seeds),
+    # so the test drives lie inside the training distribution (roads, speeds, stops) and the split stays
+    # by drive; every stretch of a few hundred metres bends both ways.
+    "mixed": ScenarioConfig(
+        name="mixed", seed=3003, length_m=6000.0,
+        straight_m=(30.0, 140.0), radius_m=(15.0, 180.0), turn_deg=(25.0, 95.0),
+        transition_per_radius=(0.3, 0.8), transition_m=(8.0, 60.0),
+        p_curve=0.5, p_sbend=0.3, speed_limits_kmh=(30.0, 40.0, 50.0, 60.0), p_limit_change=0.4,
+        lane_width_m=(3.25, 3.5, 3.75), stop_spacing_m=350.0, p_stop_sign=0.5,
+        light_stop_s=(6.0, 20.0), sign_stop_s=(1.5, 4.0),
+    ),
 }
 
 
@@ -223,7 +235,7 @@ class RoadTracker:
 
 
 def scenario_config(scenario: str) -> ScenarioConfig:
-    """The generator settings of a named scenario ('train' urban campus, 'test' suburban mix)."""
+    """The generator settings of a named scenario ('train' urban campus, 'test' suburban, 'mixed' both)."""
     try:
         return SCENARIOS[scenario]
     except KeyError:
