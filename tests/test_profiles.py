@@ -134,7 +134,7 @@ def test_paper_then_tiny_equals_tiny_on_fresh_smoke(repo, tmp_path_factory):
     expected = merge_params(BASE, tiny) | {"profile": "tiny"}
     assert yaml.safe_load(only_tiny) == expected
     assert yaml.safe_load(stacked) == expected  # paper's drives train_03.. and its sizes are gone
-    assert "train_03:" not in stacked and "width: 1440" not in stacked and "road_seed: 1001" not in stacked
+    assert "train_03:" not in stacked and "width: 1440" not in stacked and "road_seed: 3401" not in stacked
     assert stacked == only_tiny
 
 
