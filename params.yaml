@@ -25,17 +25,17 @@ simulate:
                                     # Every drive is the `mixed` road scenario (pipeline/sim/road.py SCENARIOS: urban
                                     # corners and suburban sweepers, 30-60 km/h limits, stops), each on its own road
                                     # (road_seed): the test road is another road of the kind the training drives cover.
-                                    # Driven part: train 30-60 km/h limits, bends both ways, stops; test_01 (3014) 30-60
-                                    # km/h, ~3.9 rad of heading change, curvature to 0.031 1/m both ways, a light and a
-                                    # stop sign (tests/test_sim_routes.py checks all of this from the road itself)
-    train_01: {scenario: mixed, seed: 11, duration_s: 150, start_utc: "2020-06-01T09:00:00Z", road_seed: 3104, style: normal, lighting: sunny}
-    train_02: {scenario: mixed, seed: 12, duration_s: 120, start_utc: "2020-06-01T10:00:00Z", road_seed: 3218, style: calm, lighting: overcast, outages: [{start_s: 60.0, duration_s: 0.8}]}
-    test_01: {scenario: mixed, seed: 21, duration_s: 120, start_utc: "2020-06-02T09:00:00Z", road_seed: 3014, style: normal, lighting: overcast}
+                                    # Driven part: train 30-60 km/h limits, bends both ways, stops; test_01 (3002) 30-60
+                                    # km/h, ~4.6 rad of heading change, curvature to 0.028 1/m left and 0.032 right, a
+                                    # stop sign and a light (tests/test_sim_routes.py checks this from the road itself)
+    train_01: {scenario: mixed, seed: 11, duration_s: 150, start_utc: "2020-06-01T09:00:00Z", road_seed: 3106, style: normal, lighting: sunny}
+    train_02: {scenario: mixed, seed: 12, duration_s: 120, start_utc: "2020-06-01T10:00:00Z", road_seed: 3213, style: calm, lighting: overcast, outages: [{start_s: 60.0, duration_s: 0.8}]}
+    test_01: {scenario: mixed, seed: 21, duration_s: 120, start_utc: "2020-06-02T09:00:00Z", road_seed: 3002, style: normal, lighting: overcast}
   udacity_vehicle: dbc/lincoln_mkz  # vehicle folder whose constants the simulated Udacity car uses
   udacity:                          # simulated Udacity-format drives (steering.csv, camera.csv, center/*.jpg, ...);
-                                    # the `mixed` scenario too, so the test drive curves (steering std ~0.5 rad)
-    train_01: {scenario: mixed, seed: 31, duration_s: 120, start_utc: "2016-11-18T19:00:00Z", road_seed: 3307, style: sporty, lighting: sunny}
-    test_01: {scenario: mixed, seed: 32, duration_s: 90, start_utc: "2016-11-19T19:00:00Z", road_seed: 3011, style: normal, lighting: sunny}
+                                    # the `mixed` scenario too, so the test drive curves (steering std ~0.4 rad)
+    train_01: {scenario: mixed, seed: 31, duration_s: 120, start_utc: "2016-11-18T19:00:00Z", road_seed: 3302, style: sporty, lighting: sunny}
+    test_01: {scenario: mixed, seed: 32, duration_s: 90, start_utc: "2016-11-19T19:00:00Z", road_seed: 3015, style: normal, lighting: sunny}
   udacity_export:                   # the Udacity export's streams (udacity-driving-reader bagdump layout)
     camera: {width: 200, height: 66}  # center camera size (real Udacity: 640 x 480)
     camera_hz: 20.0                 # camera rate (Hz)

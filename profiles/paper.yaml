@@ -8,17 +8,17 @@ datasets:
     drives: [train_01, train_02, train_03, train_04, train_05, train_06, train_07, train_08, test_01, test_02, test_03]
 simulate:
   kia:
-    train_01: {scenario: mixed, seed: 11, duration_s: 1250, start_utc: "2020-06-01T09:00:00Z", road_seed: 3104, length_m: 16000, style: normal, lighting: sunny}
-    train_02: {scenario: mixed, seed: 12, duration_s: 1250, start_utc: "2020-06-01T10:00:00Z", road_seed: 3218, length_m: 16000, style: calm, lighting: shadows}
+    train_01: {scenario: mixed, seed: 11, duration_s: 1250, start_utc: "2020-06-01T09:00:00Z", road_seed: 3106, length_m: 16000, style: normal, lighting: sunny}
+    train_02: {scenario: mixed, seed: 12, duration_s: 1250, start_utc: "2020-06-01T10:00:00Z", road_seed: 3213, length_m: 16000, style: calm, lighting: shadows}
     train_03: {scenario: mixed, seed: 13, duration_s: 1250, start_utc: "2020-06-02T09:00:00Z", road_seed: 3401, length_m: 16000, style: sporty, lighting: overcast}
     train_04: {scenario: mixed, seed: 14, duration_s: 1250, start_utc: "2020-06-02T10:00:00Z", road_seed: 3402, length_m: 16000, style: normal, lighting: shadows}
     train_05: {scenario: mixed, seed: 15, duration_s: 1250, start_utc: "2020-06-03T09:00:00Z", road_seed: 3403, length_m: 16000, style: calm, lighting: sunny}
     train_06: {scenario: mixed, seed: 16, duration_s: 1250, start_utc: "2020-06-03T10:00:00Z", road_seed: 3404, length_m: 16000, style: sporty, lighting: sunny}
     train_07: {scenario: mixed, seed: 17, duration_s: 1250, start_utc: "2020-06-04T09:00:00Z", road_seed: 3405, length_m: 16000, style: normal, lighting: overcast}
     train_08: {scenario: mixed, seed: 18, duration_s: 1250, start_utc: "2020-06-04T10:00:00Z", road_seed: 3406, length_m: 16000, style: calm, lighting: shadows}
-    test_01: {scenario: mixed, seed: 21, duration_s: 1150, start_utc: "2020-06-05T09:00:00Z", road_seed: 3014, length_m: 14000, style: normal, lighting: overcast}
-    test_02: {scenario: mixed, seed: 22, duration_s: 1150, start_utc: "2020-06-05T10:00:00Z", road_seed: 3003, length_m: 14000, style: calm, lighting: sunny}
-    test_03: {scenario: mixed, seed: 23, duration_s: 1150, start_utc: "2020-06-06T09:00:00Z", road_seed: 3011, length_m: 14000, style: sporty, lighting: shadows}
+    test_01: {scenario: mixed, seed: 21, duration_s: 1150, start_utc: "2020-06-05T09:00:00Z", road_seed: 3002, length_m: 14000, style: normal, lighting: overcast}
+    test_02: {scenario: mixed, seed: 22, duration_s: 1150, start_utc: "2020-06-05T10:00:00Z", road_seed: 3011, length_m: 14000, style: calm, lighting: sunny}
+    test_03: {scenario: mixed, seed: 23, duration_s: 1150, start_utc: "2020-06-06T09:00:00Z", road_seed: 3018, length_m: 14000, style: sporty, lighting: shadows}
   recording:
     camera: {width: 1440, height: 1080}
 camera_frames:

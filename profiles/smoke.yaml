@@ -7,12 +7,12 @@ datasets:
     drives: [train_01, train_02, test_01]
 simulate:
   kia:
-    train_01: {scenario: mixed, seed: 11, duration_s: 150, start_utc: "2020-06-01T09:00:00Z", road_seed: 3104, style: normal, lighting: sunny}
-    train_02: {scenario: mixed, seed: 12, duration_s: 120, start_utc: "2020-06-01T10:00:00Z", road_seed: 3218, style: calm, lighting: overcast, outages: [{start_s: 60.0, duration_s: 0.8}]}
-    test_01: {scenario: mixed, seed: 21, duration_s: 120, start_utc: "2020-06-02T09:00:00Z", road_seed: 3014, style: normal, lighting: overcast}
+    train_01: {scenario: mixed, seed: 11, duration_s: 150, start_utc: "2020-06-01T09:00:00Z", road_seed: 3106, style: normal, lighting: sunny}
+    train_02: {scenario: mixed, seed: 12, duration_s: 120, start_utc: "2020-06-01T10:00:00Z", road_seed: 3213, style: calm, lighting: overcast, outages: [{start_s: 60.0, duration_s: 0.8}]}
+    test_01: {scenario: mixed, seed: 21, duration_s: 120, start_utc: "2020-06-02T09:00:00Z", road_seed: 3002, style: normal, lighting: overcast}
   udacity:
-    train_01: {scenario: mixed, seed: 31, duration_s: 120, start_utc: "2016-11-18T19:00:00Z", road_seed: 3307, style: sporty, lighting: sunny}
-    test_01: {scenario: mixed, seed: 32, duration_s: 90, start_utc: "2016-11-19T19:00:00Z", road_seed: 3011, style: normal, lighting: sunny}
+    train_01: {scenario: mixed, seed: 31, duration_s: 120, start_utc: "2016-11-18T19:00:00Z", road_seed: 3302, style: sporty, lighting: sunny}
+    test_01: {scenario: mixed, seed: 32, duration_s: 90, start_utc: "2016-11-19T19:00:00Z", road_seed: 3015, style: normal, lighting: sunny}
   udacity_export:
     camera: {width: 200, height: 66}
   recording:

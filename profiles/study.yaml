@@ -10,13 +10,13 @@ datasets:
     drives: [train_01, train_02, train_03, train_04, train_05, test_01, test_02]
 simulate:
   kia:
-    train_01: {scenario: mixed, seed: 11, duration_s: 600, start_utc: "2020-06-01T09:00:00Z", road_seed: 3104, length_m: 9000, style: normal, lighting: sunny}
-    train_02: {scenario: mixed, seed: 12, duration_s: 600, start_utc: "2020-06-01T10:00:00Z", road_seed: 3218, length_m: 9000, style: calm, lighting: shadows}
+    train_01: {scenario: mixed, seed: 11, duration_s: 600, start_utc: "2020-06-01T09:00:00Z", road_seed: 3106, length_m: 9000, style: normal, lighting: sunny}
+    train_02: {scenario: mixed, seed: 12, duration_s: 600, start_utc: "2020-06-01T10:00:00Z", road_seed: 3213, length_m: 9000, style: calm, lighting: shadows}
     train_03: {scenario: mixed, seed: 13, duration_s: 600, start_utc: "2020-06-02T09:00:00Z", road_seed: 3401, length_m: 9000, style: sporty, lighting: overcast}
     train_04: {scenario: mixed, seed: 14, duration_s: 600, start_utc: "2020-06-02T10:00:00Z", road_seed: 3402, length_m: 9000, style: normal, lighting: shadows}
     train_05: {scenario: mixed, seed: 15, duration_s: 600, start_utc: "2020-06-03T09:00:00Z", road_seed: 3403, length_m: 9000, style: calm, lighting: sunny}
-    test_01: {scenario: mixed, seed: 21, duration_s: 300, start_utc: "2020-06-05T09:00:00Z", road_seed: 3014, style: normal, lighting: overcast}
-    test_02: {scenario: mixed, seed: 22, duration_s: 300, start_utc: "2020-06-05T10:00:00Z", road_seed: 3003, style: sporty, lighting: sunny}
+    test_01: {scenario: mixed, seed: 21, duration_s: 300, start_utc: "2020-06-05T09:00:00Z", road_seed: 3002, style: normal, lighting: overcast}
+    test_02: {scenario: mixed, seed: 22, duration_s: 300, start_utc: "2020-06-05T10:00:00Z", road_seed: 3011, style: sporty, lighting: sunny}
 train:
   controller:
     epochs: 60                      # LSTM-5 converges well before (early stopping below)

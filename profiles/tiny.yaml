@@ -3,12 +3,12 @@
 # Roads: the `mixed` scenario and road seeds of params.yaml, as 600 m roads.
 simulate:
   kia:
-    train_01: {scenario: mixed, seed: 11, duration_s: 25, start_utc: "2020-06-01T09:00:00Z", road_seed: 3104, length_m: 600}
-    train_02: {scenario: mixed, seed: 12, duration_s: 20, start_utc: "2020-06-01T10:00:00Z", road_seed: 3218, length_m: 600, outages: [{start_s: 10.0, duration_s: 0.8}]}
-    test_01: {scenario: mixed, seed: 21, duration_s: 20, start_utc: "2020-06-02T09:00:00Z", road_seed: 3014, length_m: 600}
+    train_01: {scenario: mixed, seed: 11, duration_s: 25, start_utc: "2020-06-01T09:00:00Z", road_seed: 3106, length_m: 600}
+    train_02: {scenario: mixed, seed: 12, duration_s: 20, start_utc: "2020-06-01T10:00:00Z", road_seed: 3213, length_m: 600, outages: [{start_s: 10.0, duration_s: 0.8}]}
+    test_01: {scenario: mixed, seed: 21, duration_s: 20, start_utc: "2020-06-02T09:00:00Z", road_seed: 3002, length_m: 600}
   udacity:
-    train_01: {scenario: mixed, seed: 31, duration_s: 20, start_utc: "2016-11-18T19:00:00Z", road_seed: 3307, length_m: 600}
-    test_01: {scenario: mixed, seed: 32, duration_s: 15, start_utc: "2016-11-19T19:00:00Z", road_seed: 3011, length_m: 600}
+    train_01: {scenario: mixed, seed: 31, duration_s: 20, start_utc: "2016-11-18T19:00:00Z", road_seed: 3302, length_m: 600}
+    test_01: {scenario: mixed, seed: 32, duration_s: 15, start_utc: "2016-11-19T19:00:00Z", road_seed: 3015, length_m: 600}
   udacity_export:
     camera: {width: 64, height: 32}
   recording:

@@ -43,6 +43,7 @@ class ScenarioConfig:
     light_stop_s: tuple[float, float]  # red-light waiting time
     sign_stop_s: tuple[float, float]  # stop-sign waiting time
     max_heading_deg: float = 75.0
+    p_alternate: float | None = None  # chance that a curve turns against the previous one (None: side 50/50)
     start_straight_m: float = 60.0
     end_straight_m: float = 80.0
 
@@ -67,16 +68,17 @@ SCENARIOS: dict[str, ScenarioConfig] = {
         light_stop_s=(10.0, 40.0), sign_stop_s=(1.5, 4.0),
     ),
     # Mixed town: urban corners and suburban sweepers on one road, 30-60 km/h, stops every few hundred
-    # metres with short waits. The default data's training AND test drives all use it (other road seeds),
-    # so the test drives lie inside the training distribution (roads, speeds, stops) and the split stays
-    # by drive; every stretch of a few hundred metres bends both ways.
+    # metres with short waits, curves mostly turning against the previous one (so a drive of a minute or
+    # two bends both ways). The default data's training AND test drives all use it, each on its own road
+    # seed, so the test drives lie inside the training distribution (roads, speeds, stops) and the split
+    # stays by drive.
     "mixed": ScenarioConfig(
         name="mixed", seed=3003, length_m=6000.0,
-        straight_m=(30.0, 140.0), radius_m=(15.0, 180.0), turn_deg=(25.0, 95.0),
+        straight_m=(20.0, 110.0), radius_m=(14.0, 120.0), turn_deg=(25.0, 95.0),
         transition_per_radius=(0.3, 0.8), transition_m=(8.0, 60.0),
         p_curve=0.5, p_sbend=0.3, speed_limits_kmh=(30.0, 40.0, 50.0, 60.0), p_limit_change=0.4,
-        lane_width_m=(3.25, 3.5, 3.75), stop_spacing_m=350.0, p_stop_sign=0.5,
-        light_stop_s=(6.0, 20.0), sign_stop_s=(1.5, 4.0),
+        lane_width_m=(3.25, 3.5, 3.75), stop_spacing_m=300.0, p_stop_sign=0.5,
+        light_stop_s=(6.0, 20.0), sign_stop_s=(1.5, 4.0), p_alternate=0.75,
     ),
 }
 
@@ -294,6 +296,14 @@ def generate_road(
         s += length
         heading += _heading_change(new)
 
+    last_sign = 1.0  # side of the last curve (an S-bend's exit)
+
+    def side(u: float) -> float:
+        """The side (+1 left, -1 right) the next curve turns to, from one uniform draw."""
+        if cfg.p_alternate is None:
+            return 1.0 if u < 0.5 else -1.0
+        return -last_sign if u < cfg.p_alternate else last_sign
+
     add("straight", [(cfg.start_straight_m, 0.0, 0.0)], math.inf)
     last_kind = "straight"
     while s < total - cfg.end_straight_m:
@@ -311,7 +321,7 @@ def generate_road(
         elif kind == "curve":
             radius = math.exp(rng.uniform(math.log(cfg.radius_m[0]), math.log(cfg.radius_m[1])))
             turn = math.radians(rng.uniform(*cfg.turn_deg))
-            sign = 1.0 if rng.uniform() < 0.5 else -1.0
+            sign = side(rng.uniform())
             if abs(heading + sign * turn) > hmax:  # turn the other way (or less) to stay inside the band
                 sign = -sign
             if abs(heading + sign * turn) > hmax:
@@ -319,11 +329,12 @@ def generate_road(
             if turn < math.radians(5.0):
                 continue
             add("curve", _curve_pieces(rng, cfg, sign, turn, radius), radius)
+            last_sign = sign
         else:
             r1 = math.exp(rng.uniform(math.log(cfg.radius_m[0] * 1.5), math.log(cfg.radius_m[1])))
             r2 = r1 * rng.uniform(0.8, 1.25)
             turn1 = math.radians(rng.uniform(15.0, 45.0))
-            sign = 1.0 if rng.uniform() < 0.5 else -1.0
+            sign = side(rng.uniform())
             if abs(heading + sign * turn1) > hmax:
                 sign = -sign
             if abs(heading + sign * turn1) > hmax:
@@ -341,6 +352,7 @@ def generate_road(
             arc2 = max((-sign * turn2 - 0.5 * k2 * ((1.0 - f) * lrev + lt2)) / k2, 0.0)
             pcs = [(lt1, 0.0, k1), (arc1, k1, k1), (lrev, k1, k2), (arc2, k2, k2), (lt2, k2, 0.0)]
             add("s_bend", pcs, min(r1, r2))
+            last_sign = -sign
         last_kind = kind
     add("straight", [(max(total - s, cfg.end_straight_m), 0.0, 0.0)], math.inf)
     road_len = s
