@@ -389,7 +389,7 @@ def parse_utc(text: str) -> int:
 class DriveSpec:
     """One simulated drive (params.yaml `simulate.kia.<drive>`)."""
 
-    scenario: str  # train | test road generator (pipeline.sim.road.SCENARIOS)
+    scenario: str  # road generator: train | test | mixed (pipeline.sim.road.SCENARIOS)
     seed: int  # driver noise and sensor seed
     duration_s: float  # simulated time
     start_utc: str  # wall-clock start of the recording (UTC)
