@@ -1,6 +1,7 @@
 """DVC stage `closed_loop@<dataset>` (simulated datasets): every controller pair drives each test drive's
-route in the simulator; the simulated human on the same route is the reference ->
-reports/evaluation/closed_loop_<dataset>.json and data/closed_loop/<dataset>/<drive>/ (runs, paths.png)."""
+route in the simulator, the PID gains tuned in closed loop on the training drives' routes; the simulated
+human on the same route is the reference -> reports/evaluation/closed_loop_<dataset>.json and
+data/closed_loop/<dataset>/<drive>/ (runs, paths.png, route.png)."""
 
 import json
 import sys
@@ -17,13 +18,12 @@ if not spec.simulated:
                      "drives the simulator on a simulated drive's route (its truth.parquet is the reference)")
 train_drives, test_drives = split_by_drive(list(spec.drives), test_drives=list(spec.test_drives))
 metrics = closed_loop_dataset(ROOT / spec.raw, ROOT / "models" / spec.name,
-                              ROOT / "data/timeline" / spec.name,
                               ROOT / "data/closed_loop" / spec.name, vehicle_map=ROOT / spec.vehicle,
                               train_drives=train_drives,
                               test_drives=test_drives, settings=p["closed_loop"],
                               tracker_params=p["evaluate"]["pairs"]["trackers"])
 write_text_atomic(json.dumps(metrics, indent=1) + "\n",
                   ROOT / "reports/evaluation" / f"closed_loop_{spec.name}.json")
-done = sum(v for k, v in metrics.items() if k.endswith(".completed"))
-runs = sum(1 for k in metrics if k.endswith(".completed"))
+done = sum(v for k, v in metrics.items() if k.endswith(".completed") and not k.startswith("gains."))
+runs = sum(1 for k in metrics if k.endswith(".completed") and not k.startswith("gains."))
 print(f"{spec.name}: {int(done)} of {runs} closed-loop runs completed the route", file=sys.stderr)

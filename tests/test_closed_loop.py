@@ -77,7 +77,7 @@ def test_stiff_pid_completes_close_to_the_human_path(route, tracker):
     m = closed_loop_metrics(res, route)
     assert res.completed and res.fail_reason == "" and m["completed"] == 1.0
     assert m["fail_s_m"] is None and m["fail_t_s"] is None
-    assert m["distance_m"] > route.length_m - 3.0
+    assert m["distance_m"] > route.length_m - 6.0  # completed within the look-ahead (4 m) + 1 m
     assert m["cross_track_rms_m"] < (0.4 if tracker == "pp" else 0.1)  # PP cuts the bend (4 m + v x 1 s)
     assert m["cross_track_max_m"] < (0.8 if tracker == "pp" else 0.2)
     assert m["lane_offset_max_m"] < 1.0
@@ -170,7 +170,7 @@ def test_run_all_keys_and_plot(route, tmp_path):
     png = plot_paths({**out.results, "broken": broken}, route, tmp_path / "plots" / "paths.png")
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert model_key("models/kia/lstm5-huber.pt") == "lstm5.huber"
-    with pytest.raises(ValueError, match="train_timelines"):
+    with pytest.raises(ValueError, match="train_routes"):
         run_all(route, pairs=("mpc_pid",))
 
 
@@ -205,3 +205,122 @@ def test_nn_pair_runs_and_is_deterministic(route):
     b = _drive(route, controller=ctrl, max_time_s=3.0)  # reset() between runs: same outputs
     assert len(a.t_s) == 150 and np.array_equal(a.throttle, b.throttle) and np.array_equal(a.x_m, b.x_m)
     assert ((a.throttle >= 0) & (a.throttle <= 1) & (a.brake >= 0) & (a.brake <= 1)).all()
+
+
+# ------------------------------------------------------------------ time-indexed reference, tuned PIDs
+
+KIA_TRAIN = ROOT / "data/sim/kia/train_02"
+
+
+def test_virtual_leader_waits_as_long_as_the_human():
+    from pipeline.control.reference import VirtualLeader
+
+    # the human drives 10 m at 1 m/s, stands 5 s, then drives on at 2 m/s
+    t = np.arange(0.0, 25.0, 0.02)
+    v = np.where(t < 10.0, 1.0, np.where(t < 15.0, 0.0, 2.0))
+    s = np.r_[0.0, np.cumsum(v[1:] * 0.02)]
+    lead = VirtualLeader(t, s, v, k_gap_per_s=0.5, dv_max_mps=2.0)
+    c = lead.command(5.0, s_car_m=float(np.interp(5.0, t, s)), speed_mps=1.0)
+    assert c.v_cmd_mps == pytest.approx(1.0) and not c.hold  # on the leader: its speed
+    assert lead.command(5.0, 0.0, 0.0).v_cmd_mps == pytest.approx(3.0)  # 5 m behind: + clipped 2 m/s
+    for tt in (10.5, 12.0, 14.9):  # standing behind the standing leader: hold, command 0
+        c = lead.command(tt, 9.8, 0.0)
+        assert c.hold and c.v_cmd_mps == 0.0
+    c = lead.command(15.5, 10.0, 0.0)  # the human moved off: release
+    assert not c.hold and c.v_cmd_mps > 1.0
+    assert not lead.command(12.0, 5.0, 0.0).hold  # 5 m short of the stop: close the gap first
+
+
+def _truth_stops(truth, v_stop=0.05, min_s=3.0):
+    """(start, end) times of the human's standstills longer than min_s, from the truth table."""
+    t, v = truth["t_s"].to_numpy(), truth["speed_mps"].to_numpy()
+    stopped = np.r_[False, v < v_stop, False]
+    edges = np.flatnonzero(np.diff(stopped.astype(int)))
+    out = [(t[a] - t[0], t[min(b, len(t) - 1)] - t[0]) for a, b in zip(edges[::2], edges[1::2], strict=True)]
+    return [(a, b) for a, b in out if b - a > min_s]
+
+
+@pytest.mark.skipif(not (KIA_TEST / "meta.yaml").exists(), reason="no simulated kia test drive")
+def test_time_indexed_reference_waits_at_the_stops_and_finishes_like_the_human():
+    import polars as pl
+
+    r = reference_route(KIA_TEST, ROOT / "dbc/kia_soul_ev")
+    truth = pl.read_parquet(KIA_TEST / "truth.parquet")
+    res = _drive(r, "pp")
+    assert res.completed
+    stops = _truth_stops(truth)
+    assert stops, "the test drive has no stop"
+    for a, b in stops:
+        if b >= float(truth["t_s"][-1] - truth["t_s"][0]) - 0.1:
+            continue  # the final standstill: the run has completed by then
+        inside = (res.t_s > a + 2.0) & (res.t_s < b - 0.5)
+        assert np.all(res.speed_mps[inside] < 0.2), "the car must wait while the human stands"
+        assert np.all(res.brake[inside] > 0.0)  # held with the brake, not by luck
+        after = (res.t_s > b + 3.0) & (res.t_s < b + 6.0)
+        assert after.any() and np.all(res.speed_mps[after] > 0.5), "and move off after the human's wait"
+    s_truth = truth["s_m"].to_numpy() - float(truth["s_m"][0])
+    t_truth = truth["t_s"].to_numpy() - float(truth["t_s"][0])
+    t_human = t_truth[np.flatnonzero(s_truth >= s_truth[-1] - 5.0)[0]]  # the human at the same margin
+    assert res.duration_s == pytest.approx(t_human, rel=0.15)
+
+
+@pytest.mark.skipif(not (KIA_TRAIN / "meta.yaml").exists(), reason="no simulated kia training drive")
+@pytest.mark.parametrize("tracker", ["pp", "mpc"])
+def test_gains_tuned_in_closed_loop_drive_a_training_route(tracker):
+    """Tuned (small budget) on train_02's route, the PID pair completes it inside the lane: checked
+    against the road geometry rebuilt from meta.yaml (Road.project), not the loop's own metrics."""
+    from pipeline.evaluate.closed_loop import pid_pedals
+    from pipeline.evaluate.closed_loop_tune import tune_closed_loop
+
+    r = reference_route(KIA_TRAIN, ROOT / "dbc/kia_soul_ev")
+    tuned = tune_closed_loop([r], tracker=tracker, tracker_params=DEFAULT_TRACKER_PARAMS[tracker], seed=0,
+                             budget=3)
+    assert tuned.n_evaluated == 3 and tuned.cost < 1000.0
+    assert tuned.gains["lateral"].kp > 0.05  # the open-loop NNLS fit finds ~0 here (issue 22)
+    trk = make_tracker(tracker, r.geometry, tuned.tracker_params)  # pure pursuit's look-ahead is tuned too
+    res = drive_closed_loop(r, tracker=trk, controller=pid_pedals(r, tuned))
+    assert res.completed
+    proj = r.road.project(res.x_m, res.y_m)
+    offset = np.abs(proj["lateral_error_m"])
+    assert offset.max() < 0.5
+    # distance driven along the road: from the start to within 5 m + tolerance of the human's end
+    s_road = np.asarray(proj["s_m"])
+    s_end = float(r.road.project(r.x_m[-1:], r.y_m[-1:])["s_m"][0])
+    assert s_road[-1] > s_end - 6.5
+    # never both pedals (the PID splits one signed command)
+    assert not np.any((res.throttle > 0.01) & (res.brake > 0.01))
+
+
+def test_both_pedals_share_and_comma_cost_by_hand():
+    from pipeline.evaluate.closed_loop_metrics import both_pedals_share, comma_costs
+
+    assert both_pedals_share([0.2, 0.2, 0.0, 0.005], [0.1, 0.0, 0.3, 0.5]) == pytest.approx(0.25)
+    # a steady circle at 10 m/s, kappa 0.01: target = actual = 1 m/s^2, no jerk
+    n = 100
+    assert comma_costs(np.full(n, 10.0), np.full(n, 1.0), np.full(n, 0.01), 0.02) == pytest.approx((0, 0, 0))
+    # 0.5 m/s^2 short of the target everywhere: 100 x 0.25 = 25, comma = 50 x 25
+    lat, jerk, total = comma_costs(np.full(n, 10.0), np.full(n, 0.5), np.full(n, 0.01), 0.02)
+    assert (lat, jerk, total) == pytest.approx((25.0, 0.0, 1250.0))
+
+
+def test_n2c_pid_pedals_add_feedback_and_never_press_both(monkeypatch):
+    import pipeline.control.n2c_controller as n2c
+    from pipeline.control.pedals import N2CPIDPedals
+
+    monkeypatch.setattr(n2c, "N2CController", _StubN2C)
+    ctrl = N2CPIDPedals(_StubN2C(), {"longitudinal": PIDGains(0.5), "lateral": PIDGains(1.0)})
+    ctrl.reset()
+    # the stub answers torque 0.1, throttle 0.2, brake 0.3: net signed pedal -0.1
+    thr, brk, tq = ctrl.step(5.0, 0.2, 5.0, 0.0, 0.02)  # on speed, 0.2 rad of steering short
+    assert (thr, brk) == (0.0, pytest.approx(0.1)) and tq == pytest.approx(0.1 + 0.2)
+    thr, brk, _ = ctrl.step(6.0, 0.0, 5.0, 0.0, 0.02)  # 1 m/s slow: -0.1 + 0.5 -> throttle 0.4
+    assert thr == pytest.approx(0.4) and brk == 0.0
+
+
+def test_pedal_noise_follows_the_pedal_travel(route):
+    noise = {"throttle": 0.02, "brake": 0.01, "torque": 0.0125}
+    res = _drive(route, seed=1, noise_rms=noise)
+    assert res.completed
+    released = res.throttle == 0.0
+    assert not np.any((res.throttle > 0.0) & (res.brake > 0.0))  # a released pedal gets no noise
+    assert released.any() and (~released).any()

@@ -4,29 +4,36 @@ The paper's pairs (PP+NN, MPC+NN, PP+PID, MPC+PID) are only compared open loop o
 pipeline.control.pairs; here they actually drive. Per control step (dt_s, 50 Hz like the timelines the
 nets were trained on):
 
-1. the tracker (pure pursuit or MPC) gets the simulated car's TRUE pose (rear axle, the kinematic
-   bicycle's reference point), its speed and steering-wheel angle, and follows the simulated human's
-   trajectory of the same route (rear-axle path and speed profile) -> (v_cmd, omega) -> steering-wheel
-   command steer_cmd (omega_to_steering_wheel, as the open-loop pairs);
-2. the controller turns the commands into normalised throttle [0, 1], brake [0, 1], torque [-1, 1]:
-   N2C gets (v_cmd, steer_cmd) as its (speed_mps, steer_rad) inputs -- the net maps (speed, steering)
-   to the pedals and torque that produce them, so fed the commands it is the paper's PP+NN; the PIDs get
-   setpoints = the commands and measured = the car's speed and steering-wheel angle;
-3. the normalised commands are scaled to the simulator's physical inputs with the vehicle map's own
+1. the speed reference is a virtual leader (pipeline.control.reference.VirtualLeader): the human's run
+   replayed in TIME, so the car waits at a stop as long as the human did and moves off with it; while
+   the leader stands and the car has stopped behind it the loop holds the brake (HOLD_BRAKE);
+   reference="arc" keeps the old arc-length speed (which deadlocks at stops);
+2. the tracker (pure pursuit or MPC) gets the simulated car's TRUE pose (rear axle, the kinematic
+   bicycle's reference point), its speed and steering-wheel angle, and follows the geometry of the
+   simulated human's rear-axle path -> omega -> steering-wheel command steer_cmd
+   (omega_to_steering_wheel, as the open-loop pairs);
+3. the controller (pipeline.control.pedals) turns the commands into normalised throttle [0, 1], brake
+   [0, 1], torque [-1, 1]: N2C alone gets (v_cmd, steer_cmd) as its (speed_mps, steer_rad) inputs (the
+   paper's PP+NN); the PIDs (gains tuned IN CLOSED LOOP on the training routes,
+   pipeline.evaluate.closed_loop_tune) get setpoints = the commands and measured = the car's speed and
+   steering-wheel angle, plus the vehicle model's steady-state column torque as lateral feedforward;
+   N2C + PID adds the PIDs' feedback to the net's command;
+4. the normalised commands are scaled to the simulator's physical inputs with the vehicle map's own
    channels (`Channel.denormalise`: brake 0..1 -> 0..150 bar, torque -1..1 -> -8..8 N m on the Kia) and
    applied to `SimVehicle` for `sim_substeps` physics steps (default 2 x 0.01 s, the human drive's rate).
 
-A run ends at the route's end (completed), at max_time_s (failed: "timeout"), when it has not advanced
-for stall_s (failed: "stalled"), or when the car's centre of gravity is more than fail_offset_m from the
-lane centre (failed: "lane_departure"); a failure records the arc length and time where. Metrics are
-computed the same way for the simulated human (the reference), so a table can show it next to the pairs.
-Everything is deterministic: same inputs and seed -> identical results (the seed drives only the
-optional actuator noise).
+A run ends within completion_margin_m (the pure pursuit look-ahead at rest + 1 m) of the route's end
+(completed), at max_time_s (failed: "timeout"), when it has not advanced for stall_s while the leader
+did (failed: "stalled"), or when the car's centre of gravity is more than fail_offset_m from the lane
+centre (failed: "lane_departure"); a failure records the arc length and time where. Metrics
+(pipeline.evaluate.closed_loop_metrics) are computed the same way for the simulated human (the
+reference, cut at the same completion point), so a table can show it next to the pairs. Everything is
+deterministic: same inputs and seed -> identical results (the seed drives only the optional actuator
+noise).
 
-Known limits: the trackers take the path's speed by arc length, so a car never waits at a stop as the
-human did (it rolls through, slowly); its duration is not the human's. A net fed a constant commanded
-speed while standing reads it as cruising at that speed, and may answer with both pedals (see
-pipeline.control.pairs: the commands are the net's inputs by design).
+Known limits: a net alone, fed a constant commanded speed while standing, reads it as cruising at that
+speed and may answer with both pedals (the commands are the net's inputs by design); the N2C + PID pairs
+close that loop with the measured state.
 
 Conventions: ISO 8855 signs (left positive), the road's local ENU plane, SI units; arc lengths `s_m`
 are along the human's centre-of-gravity path from its start.
@@ -45,7 +52,15 @@ from typing import Any, Protocol
 import numpy as np
 
 from pipeline.control.path import ReferencePath, VehicleGeometry
+from pipeline.control.pedals import N2CPIDPedals, NNPedals, PIDPedals, column_torque_feedforward
 from pipeline.control.pure_pursuit import omega_to_steering_wheel
+from pipeline.control.reference import VirtualLeader, geometry_path
+from pipeline.evaluate.closed_loop_metrics import METRIC_NAMES as METRIC_NAMES
+from pipeline.evaluate.closed_loop_metrics import PEDAL_THRESHOLD as PEDAL_THRESHOLD
+from pipeline.evaluate.closed_loop_metrics import closed_loop_metrics
+from pipeline.evaluate.closed_loop_metrics import pedal_switches as pedal_switches
+from pipeline.evaluate.closed_loop_plots import plot_paths as plot_paths
+from pipeline.sim.driver import BRAKE_NOISE_FULL_PA, THROTTLE_NOISE_FULL
 from pipeline.sim.road import Road, RoadTracker
 from pipeline.sim.vehicle import SimVehicle, VehicleParams
 
@@ -54,17 +69,12 @@ DEFAULT_TRACKER_PARAMS: dict[str, dict[str, Any]] = {
     "pp": {"k": 1.0, "lfc_m": 4.0},  # the evaluation default (params.yaml evaluate.pairs.trackers.pp)
     "mpc": {"horizon": 20, "dt_s": 0.1, "q_ey": 1.0, "q_epsi": 2.0, "r": 0.5, "r_rate": 20.0},
 }
-PAIRS: tuple[str, ...] = ("pp_nn", "mpc_nn", "pp_pid", "mpc_pid")
-PEDAL_THRESHOLD = 0.01  # a pedal counts as pressed above this normalised value (switch counting)
-END_MARGIN_M = 2.0  # the route is completed this close to the reference's end (arc length): a tracker
-#   whose speed command fades to the human's final standstill halts short of the very last point
+PAIRS: tuple[str, ...] = ("pp_nn", "mpc_nn", "pp_pid", "mpc_pid", "pp_nnpid", "mpc_nnpid")
+END_MARGIN_M = 2.0  # the least completion margin (arc length before the reference's end)
+LOOKAHEAD_MARGIN_M = 1.0  # ... and the margin beyond the tracker's look-ahead at rest (lfc_m + this)
 STALL_S = 30.0  # a run that has not advanced STALL_PROGRESS_M along the route for this long has stalled
 STALL_PROGRESS_M = 0.5
-METRIC_NAMES: tuple[str, ...] = (
-    "cross_track_rms_m", "cross_track_max_m", "lane_offset_max_m", "speed_error_rms_mps",
-    "jerk_lon_rms_mps3", "jerk_lat_rms_mps3", "pedal_switches_per_min", "completed", "fail_s_m",
-    "fail_t_s", "duration_s", "distance_m",
-)
+HOLD_BRAKE = 0.08  # normalised brake held at a standstill (the simulated human holds 12 bar of 150)
 
 
 # ---------------------------------------------------------------------------------------------- route
@@ -233,68 +243,18 @@ def reference_route(sim_drive_dir: str | os.PathLike[str], vehicle_map: str | os
     return route_from_truth(truth, name=str(meta.get("drive", d.name)), road=road_from_meta(meta),
                             vehicle=params, scale=scale, dt_s=dt_s, lane_half_width_m=lane_half_width_m,
                             meta={"dataset": meta.get("dataset"), "drive": meta.get("drive"),
-                                  "seed": meta.get("seed"), "duration_s": meta.get("duration_s")})
-
-
-# ---------------------------------------------------------------------------------------- controllers
+                                  "seed": meta.get("seed"), "duration_s": meta.get("duration_s"),
+                                  "noise_floor_rms": meta.get("noise_floor_rms_normalised")})
 
 
 class PedalController(Protocol):
-    """What the closed loop needs of a controller: normalised (throttle, brake, torque) per step."""
+    """What the closed loop needs of a controller (pipeline.control.pedals): normalised (throttle,
+    brake, torque) per step; hold() is called on the steps where the loop holds the brake."""
 
     def reset(self) -> None: ...
 
     def step(self, v_cmd_mps: float, steer_cmd_rad: float, speed_mps: float, steer_rad: float,
              dt_s: float) -> tuple[float, float, float]: ...
-
-
-class NNPedals:
-    """N2C behind a tracker (PP+NN / MPC+NN): the commands are the net's (speed_mps, steer_rad) inputs;
-    the measured state is not used (the net was trained on measured (speed, steering) -> pedals/torque)."""
-
-    def __init__(self, model: Any):
-        """model: an N2CController, a pipeline.models LoadedModel, or a model path."""
-        from pipeline.control.n2c_controller import N2CController
-
-        self.n2c = model if isinstance(model, N2CController) else N2CController(model)
-        if sorted(self.n2c.inputs) != ["speed_mps", "steer_rad"]:
-            raise ValueError(f"closed loop feeds (speed_mps, steer_rad); the model takes {self.n2c.inputs}")
-        try:
-            self._order = [self.n2c.targets.index(t) for t in ("throttle", "brake", "torque")]
-        except ValueError:
-            raise ValueError(f"the model's targets {self.n2c.targets} are not throttle, brake, "
-                             "torque") from None
-
-    def reset(self) -> None:
-        self.n2c.reset()
-
-    def step(self, v_cmd_mps: float, steer_cmd_rad: float, speed_mps: float, steer_rad: float,
-             dt_s: float) -> tuple[float, float, float]:
-        out = self.n2c.step(speed_mps=v_cmd_mps, steer_rad=steer_cmd_rad)
-        i, j, k = self._order
-        return out[i], out[j], out[k]
-
-
-class PIDPedals:
-    """The conventional controllers (PP+PID / MPC+PID): LongitudinalPID on speed, LateralPID on the
-    steering-wheel angle, setpoints = the tracker's commands, measured = the car's state."""
-
-    def __init__(self, gains: Mapping[str, Any], *, deadband: float = 0.02):
-        """gains: {"longitudinal", "lateral"} -> PIDGains / TuneResult / dict (pairs.tune_gains' output)."""
-        from pipeline.control.pairs import _gains
-        from pipeline.control.pid import LateralPID, LongitudinalPID
-
-        self.lon = LongitudinalPID(_gains(gains, "longitudinal"), deadband=deadband)
-        self.lat = LateralPID(_gains(gains, "lateral"))
-
-    def reset(self) -> None:
-        self.lon.reset()
-        self.lat.reset()
-
-    def step(self, v_cmd_mps: float, steer_cmd_rad: float, speed_mps: float, steer_rad: float,
-             dt_s: float) -> tuple[float, float, float]:
-        thr, brk = self.lon.step(v_cmd_mps, speed_mps, dt_s)
-        return thr, brk, self.lat.step(steer_cmd_rad, steer_rad, dt_s)
 
 
 # ------------------------------------------------------------------------------------------ the loop
@@ -384,26 +344,43 @@ def actuator_noise(n: int, rms: Mapping[str, float] | None, dt_s: float, seed: i
     return out
 
 
+def completion_margin_m(tracker: Any) -> float:
+    """How close (arc length) to the reference's end a run counts as completed: the tracker's look-ahead
+    at rest (pure pursuit's lfc_m) plus LOOKAHEAD_MARGIN_M, at least END_MARGIN_M (a look-ahead point past
+    the path's end would otherwise halt the car short of it)."""
+    return max(END_MARGIN_M, float(getattr(tracker, "lfc_m", 0.0)) + LOOKAHEAD_MARGIN_M)
+
+
 def drive_closed_loop(route: Route, *, tracker: Any, controller: PedalController,
                       vehicle: VehicleParams | None = None, dt_s: float | None = None, seed: int = 0,
                       max_time_s: float | None = None, lane_half_width_m: float | None = None,
                       fail_offset_m: float | None = None, sim_substeps: int = 2,
                       noise_rms: Mapping[str, float] | None = None, v_min_mps: float = 0.5,
-                      end_margin_m: float = END_MARGIN_M, stall_s: float | None = STALL_S,
+                      end_margin_m: float | None = None, stall_s: float | None = STALL_S,
+                      reference: str = "time", hold_brake: float = HOLD_BRAKE,
                       name: str = "run") -> ClosedLoopResult:
     """Drive `route` with one tracker + controller pair from the human's start pose; deterministic.
 
     tracker: a PurePursuit / MPCPathFollower (reset() and step(path, x, y, yaw, v, steer)) given the
-    car's true rear-axle pose; controller: NNPedals / PIDPedals (or anything with that step()). vehicle:
-    the simulated car (default: the route's). dt_s: control period (default the route's, 0.02 s); the
-    car is integrated in `sim_substeps` equal steps per control step. max_time_s: default 1.5 x the
+    car's true rear-axle pose; controller: pipeline.control.pedals' NNPedals / PIDPedals / N2CPIDPedals
+    (or anything with that step()). reference: "time" (default): the speed command is the VirtualLeader's
+    (the human's run replayed in time, pipeline.control.reference), the tracker steers on the path's
+    geometry, and while the leader stands and the car has stopped behind it the loop holds the brake at
+    `hold_brake` (throttle 0; controller.hold() is called) until the human moves off; "arc": the legacy
+    reference, the path's speed by arc length as the tracker reads it (deadlocks at stops).
+    vehicle: the simulated car (default: the route's). dt_s: control period (default the route's, 0.02 s);
+    the car is integrated in `sim_substeps` equal steps per control step. max_time_s: default 1.5 x the
     human's duration + 20 s. lane_half_width_m: overrides the road's lane width (default: the road's, or
     the route's where it has no road). fail_offset_m: the CG's distance from the lane centre beyond which
     the run fails (default: the half lane width, i.e. the car's centre crosses the lane line).
-    noise_rms: optional actuator noise (normalised RMS per output), drawn from `seed`. end_margin_m: the
-    run is completed this close (arc length) to the human path's end. stall_s: a run that has not advanced
-    STALL_PROGRESS_M along the route in that long fails as "stalled" (None: never; the trackers follow the
-    path's speed by arc length, so they do not wait at stops as the human did: a standing car is stuck)."""
+    noise_rms: optional actuator noise (normalised RMS per output), drawn from `seed`; pedal noise scales
+    with the pedal's travel up to the simulated driver's THROTTLE_NOISE_FULL / BRAKE_NOISE_FULL_PA (none on
+    a released pedal), so the meta's noise_floor_rms is the same noise the human drove with. end_margin_m: the
+    run is completed this close (arc length) to the human path's end (default completion_margin_m).
+    stall_s: a run that has not advanced STALL_PROGRESS_M along the route in that long (not counting
+    steps where the leader stands) fails as "stalled" (None: never)."""
+    if reference not in ("time", "arc"):
+        raise ValueError(f"reference must be 'time' or 'arc', got {reference!r}")
     dt = float(route.dt_s if dt_s is None else dt_s)
     if not dt > 0 or sim_substeps < 1:
         raise ValueError(f"need dt_s > 0 and sim_substeps >= 1, got {dt}, {sim_substeps}")
@@ -418,15 +395,22 @@ def drive_closed_loop(route: Route, *, tracker: Any, controller: PedalController
                      steering_wheel_angle_rad=float(route.steer_rad[0]))
     progress = _Progress(route.path)
     lane = _lane_offset(route)
-    path, end_s = route.tracker_path, route.length_m - float(end_margin_m)
+    margin = completion_margin_m(tracker) if end_margin_m is None else float(end_margin_m)
+    leader = VirtualLeader.from_path(route.path) if reference == "time" else None
+    path = route.tracker_path if leader is None else geometry_path(route.tracker_path)
+    end_s = route.length_m - margin
     stall_steps = None if stall_s is None else max(int(round(float(stall_s) / dt)), 1)
     s_hist: list[float] = []
     tracker.reset()
     controller.reset()
+    on_hold = getattr(controller, "hold", None)
     scale = route.scale
+    thr_full = THROTTLE_NOISE_FULL
+    brk_full = float(scale.to_normalised(0.0, BRAKE_NOISE_FULL_PA, 0.0)[1])
     sub_dt = dt / sim_substeps
     rows: list[tuple[float, ...]] = []
     completed, reason, fail_s, fail_t = False, "timeout", None, None
+    lead_hist: list[float] = []  # the leader's arc length per step (a car waiting with it has not stalled)
     t0 = time.perf_counter()
     for k in range(n_max):
         t = k * dt
@@ -443,22 +427,34 @@ def drive_closed_loop(route: Route, *, tracker: Any, controller: PedalController
             completed, reason = True, ""
             break
         s_hist.append(s)
-        if stall_steps is not None and k >= stall_steps and s - s_hist[k - stall_steps] < STALL_PROGRESS_M:
+        s_lead = leader.at(t)[0] if leader is not None else math.inf
+        lead_hist.append(s_lead)
+        if (stall_steps is not None and k >= stall_steps and s - s_hist[k - stall_steps] < STALL_PROGRESS_M
+                and s_lead - lead_hist[k - stall_steps] >= STALL_PROGRESS_M):
             reason, fail_s, fail_t = "stalled", s, t
             break
         xr, yr = x - b * math.cos(yaw), y - b * math.sin(yaw)
         cmd = tracker.step(path, xr, yr, yaw, v, th)
         steer_cmd = omega_to_steering_wheel(cmd.v_cmd_mps, cmd.omega_cmd_radps, geo.wheelbase_m,
                                             geo.steering_ratio, geo.max_road_wheel_angle_rad, v_min_mps)
-        thr, brk, tq = controller.step(cmd.v_cmd_mps, steer_cmd, v, th, dt)
-        nz = noise[k]
-        thr = min(max(thr + nz[0], 0.0), 1.0)
-        brk = min(max(brk + nz[1], 0.0), 1.0)
+        hold = False
+        v_cmd = cmd.v_cmd_mps
+        if leader is not None:
+            lead = leader.command(t, s, v)
+            v_cmd, hold = lead.v_cmd_mps, lead.hold
+        thr, brk, tq = controller.step(v_cmd, steer_cmd, v, th, dt)
+        if hold:
+            thr, brk = 0.0, max(brk, float(hold_brake))
+            if on_hold is not None:
+                on_hold()
+        nz = noise[k]  # pedal noise grows with the pedal's travel, as the simulated driver's (none released)
+        thr = min(max(thr + min(thr / thr_full, 1.0) * nz[0], 0.0), 1.0)
+        brk = min(max(brk + min(brk / brk_full, 1.0) * nz[1], 0.0), 1.0)
         tq = min(max(tq + nz[2], -1.0), 1.0)
         thr_p, brk_pa, tq_nm = scale.to_physical(thr, brk, tq)
         for _ in range(sim_substeps):
             veh.step(thr_p, brk_pa, tq_nm, sub_dt)
-        rows.append((t, x, y, yaw, v, th, thr, brk, tq, cmd.v_cmd_mps, steer_cmd, veh.ax, veh.ay, s, e, off))
+        rows.append((t, x, y, yaw, v, th, thr, brk, tq, v_cmd, steer_cmd, veh.ax, veh.ay, s, e, off))
     else:
         x, y = veh.x, veh.y
         fail_s, fail_t = progress(x, y)[0], n_max * dt
@@ -475,70 +471,29 @@ def drive_closed_loop(route: Route, *, tracker: Any, controller: PedalController
     )
 
 
-def human_result(route: Route) -> ClosedLoopResult:
+def human_result(route: Route, end_margin_m: float | None = None) -> ClosedLoopResult:
     """The simulated human's run of the route as a ClosedLoopResult (projected like a closed-loop run),
-    so closed_loop_metrics gives the reference row of the table."""
+    so closed_loop_metrics gives the reference row of the table. end_margin_m: cut the run where it first
+    comes within this arc length of the path's end, as a closed-loop run completes (None: the whole run,
+    standstill at the end included)."""
     progress = _Progress(route.path)
     lane = _lane_offset(route)
     se = np.array([progress(x, y) for x, y in zip(route.x_m.tolist(), route.y_m.tolist(), strict=True)])
-    off = np.array([lane(x, y, s, e)[0] for x, y, (s, e) in zip(route.x_m.tolist(), route.y_m.tolist(),
-                                                                 se.tolist(), strict=True)])
+    n = len(route.t_s)
+    if end_margin_m is not None:
+        done = np.flatnonzero(se[:, 0] >= route.length_m - float(end_margin_m))
+        n = int(done[0]) if len(done) else n
+    se = se[:n]
+    xy = zip(route.x_m[:n].tolist(), route.y_m[:n].tolist(), se.tolist(), strict=True)
+    off = np.array([lane(x, y, s, e)[0] for x, y, (s, e) in xy])
     return ClosedLoopResult(
-        name="human", t_s=route.t_s, x_m=route.x_m, y_m=route.y_m, yaw_rad=route.yaw_rad,
-        speed_mps=route.speed_mps, steer_rad=route.steer_rad, throttle=route.throttle, brake=route.brake,
-        torque=route.torque, v_cmd_mps=route.speed_mps, steer_cmd_rad=route.steer_rad,
-        ax_mps2=route.ax_mps2, ay_mps2=route.ay_mps2, s_m=se[:, 0], cross_track_m=se[:, 1],
+        name="human", t_s=route.t_s[:n], x_m=route.x_m[:n], y_m=route.y_m[:n], yaw_rad=route.yaw_rad[:n],
+        speed_mps=route.speed_mps[:n], steer_rad=route.steer_rad[:n], throttle=route.throttle[:n],
+        brake=route.brake[:n], torque=route.torque[:n], v_cmd_mps=route.speed_mps[:n],
+        steer_cmd_rad=route.steer_rad[:n], ax_mps2=route.ax_mps2[:n], ay_mps2=route.ay_mps2[:n],
+        s_m=se[:, 0], cross_track_m=se[:, 1],
         lane_offset_m=off, completed=True, fail_reason="", fail_s_m=None, fail_t_s=None,
     )
-
-
-# ------------------------------------------------------------------------------------------- metrics
-
-
-def pedal_switches(throttle: Any, brake: Any, threshold: float = PEDAL_THRESHOLD) -> int:
-    """Throttle -> brake and brake -> throttle transitions: a pedal is pressed above `threshold`; coasting
-    (neither pressed) keeps the last pedal, so throttle, coast, brake counts one switch; both pressed at
-    once counts as the larger one."""
-    thr = np.asarray(throttle, dtype=np.float64)
-    brk = np.asarray(brake, dtype=np.float64)
-    state = np.where((brk > threshold) & (brk >= thr), -1, np.where(thr > threshold, 1, 0))
-    active = state[state != 0]
-    return int(np.count_nonzero(np.diff(active))) if len(active) > 1 else 0
-
-
-def _rms(x: np.ndarray) -> float:
-    x = x[np.isfinite(x)]
-    return float(np.sqrt(np.mean(x * x))) if len(x) else math.nan
-
-
-def closed_loop_metrics(result: ClosedLoopResult, route: Route, *,
-                        pedal_threshold: float = PEDAL_THRESHOLD) -> dict[str, float | None]:
-    """A run's metrics (METRIC_NAMES): cross-track error against the human's path (RMS, max |.|), the
-    largest offset from the lane centre, speed error RMS against the human's speed at the same arc length,
-    RMS longitudinal / lateral jerk (first difference of the body-frame CG acceleration over the step),
-    pedal switches per minute (pedal_switches), completed (1/0), fail_s_m / fail_t_s (None if completed),
-    simulated duration and distance along the route."""
-    n = len(result.t_s)
-    dt = float(result.t_s[1] - result.t_s[0]) if n > 1 else route.dt_s
-    duration = n * dt
-    ct = np.abs(result.cross_track_m)
-    jerk_lon = np.diff(result.ax_mps2) / dt
-    jerk_lat = np.diff(result.ay_mps2) / dt
-    switches = pedal_switches(result.throttle, result.brake, pedal_threshold)
-    return {
-        "cross_track_rms_m": _rms(result.cross_track_m),
-        "cross_track_max_m": float(ct.max()) if n else math.nan,
-        "lane_offset_max_m": float(np.abs(result.lane_offset_m).max()) if n else math.nan,
-        "speed_error_rms_mps": _rms(result.speed_mps - route.human_speed_at(result.s_m)),
-        "jerk_lon_rms_mps3": _rms(jerk_lon),
-        "jerk_lat_rms_mps3": _rms(jerk_lat),
-        "pedal_switches_per_min": switches / (duration / 60.0) if duration > 0 else math.nan,
-        "completed": 1.0 if result.completed else 0.0,
-        "fail_s_m": result.fail_s_m,
-        "fail_t_s": result.fail_t_s,
-        "duration_s": duration,
-        "distance_m": float(result.s_m[-1] - result.s_m[0]) if n else 0.0,
-    }
 
 
 # -------------------------------------------------------------------------------------------- run all
@@ -547,8 +502,8 @@ def closed_loop_metrics(result: ClosedLoopResult, route: Route, *,
 @dataclass(frozen=True, eq=False)
 class ClosedLoopRuns:
     """run_all's output: flat metrics {"<model>.<pair>.<metric>", "pid.<pair>.<metric>",
-    "human.reference.<metric>"}, the runs by "<model>.<pair>" / "pid.<pair>" / "human.reference", the
-    route and the PID gains used per tracker."""
+    "pid.noise<seed>.<pair>.<metric>", "human.reference.<metric>"}, the runs by those keys, the route and
+    the PID gains used per tracker."""
 
     metrics: dict[str, float | None]
     results: dict[str, ClosedLoopResult]
@@ -561,24 +516,41 @@ def model_key(model: str | os.PathLike[str]) -> str:
     return Path(model).stem.replace("-", ".")
 
 
+def _torque_full_nm(route: Route) -> float:
+    return float(route.scale.to_physical(0.0, 0.0, 1.0)[2])
+
+
+def pid_pedals(route: Route, gains: Mapping[str, Any], deadband: float = 0.02) -> PIDPedals:
+    """The closed loop's PID controller of a route: the gains plus the route car's column-torque
+    feedforward."""
+    return PIDPedals(gains, deadband=deadband,
+                     feedforward=column_torque_feedforward(route.vehicle, _torque_full_nm(route)))
+
+
 def run_all(sim_drive_dir: str | os.PathLike[str] | Route, models: Mapping[str, Any] | Sequence[Any] = (),
-            train_timelines: Sequence[Any] = (), *, vehicle_map: str | os.PathLike[str] | None = None,
+            train_routes: Sequence[Route] = (), *, vehicle_map: str | os.PathLike[str] | None = None,
             gains: Mapping[str, Mapping[str, Any]] | None = None,
             pairs: Sequence[str] = PAIRS, tracker_params: Mapping[str, Mapping[str, Any]] | None = None,
             dt_s: float = 0.02, seed: int = 0, max_time_s: float | None = None,
             fail_offset_m: float | None = None, noise_rms: Mapping[str, float] | None = None,
-            stall_s: float | None = STALL_S, deadband: float = 0.02,
+            noise_seeds: Sequence[int] = (), stall_s: float | None = STALL_S, deadband: float = 0.02,
+            tune: Mapping[str, Any] | None = None,
             progress: Callable[[str, ClosedLoopResult], None] | None = None) -> ClosedLoopRuns:
     """Every pair on the route of a simulated drive (or a Route), plus the human reference.
 
     vehicle_map: the dataset's vehicle folder (needed for a drive folder; a Route carries its vehicle).
     models: {key: model path / LoadedModel / N2CController} or a list of paths (keys by model_key), each
-    driving the *_nn pairs; the *_pid pairs use `gains` {"pp": ..., "mpc": ...} (pairs.tune_gains output
-    per tracker) or, where missing, gains tuned here on `train_timelines` behind that tracker.
-    tracker_params: per tracker ("pp", "mpc") constructor overrides (default DEFAULT_TRACKER_PARAMS: pure
-    pursuit k = 1.0 s, lfc = 4.0 m). max_time_s bounds each run's simulated time (and so its cost);
-    the other options go to drive_closed_loop. progress(key, result) is called after each run."""
-    from pipeline.control.pairs import make_tracker, tune_gains
+    driving the *_nn pairs (N2C alone) and the *_nnpid pairs (N2C feedforward + PID feedback); the *_pid
+    and *_nnpid pairs use `gains` {"pp": ..., "mpc": ...} or, where missing, gains tuned here IN CLOSED
+    LOOP on `train_routes` (pipeline.evaluate.closed_loop_tune.tune_closed_loop; `tune`: its seed, budget).
+    tracker_params: per tracker ("pp", "mpc") constructor overrides (default DEFAULT_TRACKER_PARAMS): what
+    the N2C-alone pairs drive with (the paper's); the PID and N2C + PID pairs use the tuned tracker
+    parameters (TunedGains.tracker_params: pure pursuit's look-ahead is searched with the gains).
+    max_time_s bounds each run's simulated time; noise_rms: actuator noise on every run (None: none);
+    noise_seeds: each *_pid pair again with noise at the route's noise floor (meta noise_floor_rms, else
+    noise_rms) per seed; the other options go to drive_closed_loop. progress(key, result) after each run."""
+    from pipeline.control.pairs import make_tracker
+    from pipeline.evaluate.closed_loop_tune import tune_closed_loop
 
     if isinstance(sim_drive_dir, Route):
         route = sim_drive_dir
@@ -606,80 +578,47 @@ def run_all(sim_drive_dir: str | os.PathLike[str] | Route, models: Mapping[str, 
         if progress is not None:
             progress(key, res)
 
-    record("human.reference", human_result(route))
-    common = {"dt_s": dt_s, "seed": seed, "max_time_s": max_time_s, "fail_offset_m": fail_offset_m,
-              "noise_rms": noise_rms, "stall_s": stall_s}
-    for mkey, model in model_map.items():
-        ctrl = NNPedals(model)
-        for pair in (p for p in pairs if p.endswith("_nn")):
-            trk = pair.split("_")[0]
-            key = f"{mkey}.{pair}"
-            record(key, drive_closed_loop(route, tracker=make_tracker(trk, geo, tparams[trk]),
-                                          controller=ctrl, name=key, **common))
-    for pair in (p for p in pairs if p.endswith("_pid")):
-        trk = pair.split("_")[0]
+    trackers = sorted({p.split("_")[0] for p in pairs if not p.endswith("_nn")})
+    for trk in trackers:
         if trk not in used_gains:
-            if not train_timelines:
-                raise ValueError(f"pair {pair} needs gains[{trk!r}] or train_timelines to tune them on")
-            tune_params = {k: v for k, v in tparams[trk].items() if k != "control_dt_s"}
-            used_gains[trk] = tune_gains(train_timelines, tracker=trk, geometry=geo,
-                                         tracker_params=tune_params, deadband=deadband)
-        key = f"pid.{pair}"
-        record(key, drive_closed_loop(route, tracker=make_tracker(trk, geo, tparams[trk]),
-                                      controller=PIDPedals(used_gains[trk], deadband=deadband), name=key,
-                                      **common))
+            if not train_routes:
+                raise ValueError(f"tracker {trk} needs gains[{trk!r}] or train_routes to tune them on")
+            t = dict(tune or {})
+            used_gains[trk] = tune_closed_loop(train_routes, tracker=trk, tracker_params=tparams[trk],
+                                               seed=int(t.get("seed", 0)), budget=int(t.get("budget", 24)),
+                                               deadband=deadband)
+    # the PID pairs and N2C + PID drive with the tuned tracker parameters; N2C alone with the paper's
+    pid_tparams = {trk: dict(getattr(used_gains.get(trk), "tracker_params", None) or tparams[trk])
+                   for trk in tparams}
+    pid_tparams["mpc"].setdefault("control_dt_s", dt_s)
+    margin = max(completion_margin_m(make_tracker("pp", geo, p)) for p in (tparams["pp"], pid_tparams["pp"]))
+    record("human.reference", human_result(route, margin))
+    common = {"dt_s": dt_s, "seed": seed, "max_time_s": max_time_s, "fail_offset_m": fail_offset_m,
+              "noise_rms": noise_rms, "stall_s": stall_s, "end_margin_m": margin}
+    for pair in pairs:
+        trk, kind = pair.split("_")
+        if kind == "pid":
+            key = f"pid.{pair}"
+            record(key, drive_closed_loop(route, tracker=make_tracker(trk, geo, pid_tparams[trk]),
+                                          controller=pid_pedals(route, used_gains[trk], deadband), name=key,
+                                          **common))
+            floor = route.meta.get("noise_floor_rms") or noise_rms
+            for ns in noise_seeds:
+                key = f"pid.noise{int(ns)}.{pair}"
+                record(key, drive_closed_loop(route, tracker=make_tracker(trk, geo, pid_tparams[trk]),
+                                              controller=pid_pedals(route, used_gains[trk], deadband),
+                                              name=key, **{**common, "seed": int(ns), "noise_rms": floor}))
+            continue
+        for mkey, model in model_map.items():
+            if kind == "nn":
+                ctrl: PedalController = NNPedals(model)
+                trk_params = tparams[trk]
+            else:
+                ctrl, trk_params = N2CPIDPedals(model, used_gains[trk], deadband=deadband), pid_tparams[trk]
+            key = f"{mkey}.{pair}"
+            record(key, drive_closed_loop(route, tracker=make_tracker(trk, geo, trk_params),
+                                          controller=ctrl, name=key, **common))
     return ClosedLoopRuns(metrics=metrics, results=results, route=route, gains=used_gains)
-
-
-# ----------------------------------------------------------------------------------------------- plot
-
-
-def plot_paths(results: Mapping[str, ClosedLoopResult], route: Route,
-               path_png: str | os.PathLike[str]) -> Path:
-    """The driven paths over the human's reference (top; lane edges where the route has a road) and each
-    run's cross-track error along the route (bottom); failures marked with an x where they happened.
-    Written atomically (pipeline.core.atomic.write_atomic)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from pipeline.core.atomic import write_atomic
-
-    fig, (ax_p, ax_e) = plt.subplots(2, 1, figsize=(10.0, 7.5), gridspec_kw={"height_ratios": [2, 1]})
-    ax_p.plot(route.x_m, route.y_m, color="0.6", lw=4.0, alpha=0.6, label="human (reference)", zorder=1)
-    if route.road is not None:
-        r = route.road
-        sel = (r.s_m >= 0) & (r.s_m <= route.road.project(route.x_m[-1], route.y_m[-1])["s_m"][0] + 20.0)
-        nx, ny = -np.sin(r.heading_rad[sel]), np.cos(r.heading_rad[sel])
-        half = 0.5 * r.lane_width_m[sel]
-        for sign in (-1.0, 1.0):
-            ax_p.plot(r.x_m[sel] + sign * half * nx, r.y_m[sel] + sign * half * ny, color="0.3", lw=0.6,
-                      ls="--", zorder=0)
-    runs = [(k, r) for k, r in results.items() if not k.startswith("human")]
-    cmap = plt.get_cmap("tab10" if len(runs) <= 10 else "tab20")
-    for j, (key, res) in enumerate(runs):
-        colour = cmap(j % cmap.N)
-        ax_p.plot(res.x_m, res.y_m, lw=1.0, color=colour,
-                  label=key + ("" if res.completed else f" (failed: {res.fail_reason})"))
-        ax_e.plot(res.s_m, res.cross_track_m, lw=0.8, color=colour, label=key)
-        if not res.completed and len(res.t_s):
-            ax_p.plot(res.x_m[-1], res.y_m[-1], "x", ms=10, mew=2, color=colour)
-            ax_e.plot(res.s_m[-1], res.cross_track_m[-1], "x", ms=8, mew=2, color=colour)
-    ax_p.set_xlabel("x (m, east)")
-    ax_p.set_ylabel("y (m, north)")
-    ax_p.set_aspect("equal", adjustable="datalim")
-    ax_p.set_title(f"closed loop on {route.name}: driven paths over the human's")
-    ax_p.legend(fontsize=7, loc="best")
-    ax_e.axhline(0.0, color="0.6", lw=1.0)
-    ax_e.set_xlabel("arc length along the human's path (m)")
-    ax_e.set_ylabel("cross-track error (m, + left)")
-    fig.tight_layout()
-    out = Path(path_png)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    write_atomic(out, lambda tmp: fig.savefig(tmp, format="png", dpi=110, metadata={"Software": None}))
-    plt.close(fig)
-    return out
 
 
 # ------------------------------------------------------------------------------------ the stage
@@ -695,34 +634,60 @@ def _key(run_key: str) -> str:
     return f"{'-'.join(model)}.{pair}"
 
 
-def closed_loop_dataset(sim_root: Path, models_dir: Path, timeline_root: Path, out_dir: Path, *,
+ROUTE_FIGURE_PAIRS = ("pid.pp_pid", "pid.mpc_pid")  # always in the per-route figure, with the best N2C+PID
+
+
+def _finite(v: Any) -> bool:
+    return v is not None and not (isinstance(v, float) and math.isnan(v))
+
+
+def closed_loop_dataset(sim_root: Path, models_dir: Path, out_dir: Path, *,
                         vehicle_map: Path, train_drives: Sequence[str], test_drives: Sequence[str],
                         settings: Mapping[str, Any],
                         tracker_params: Mapping[str, Mapping[str, Any]]) -> dict[str, float]:
-    """What the `closed_loop@<dataset>` stage runs: every pair and model on every test drive's route
-    (`run_all`), the runs written as Parquet (t, pose, speed, commands, pedals) beside a plot of the driven
-    paths -> metrics as flat keys `<drive>.<model>.<pair>.<metric>` (numbers only: a completed run has no
-    fail_s_m); runs and paths.png under out_dir/<drive>/."""
+    """What the `closed_loop@<dataset>` stage runs: the PID gains tuned in closed loop on the TRAINING
+    drives' routes (settings["tune"]: seed, budget), then every pair and model on every test drive's route
+    (`run_all`; settings["noise_seeds"]: the PID pairs again with actuator noise at the noise floor), the
+    runs written as Parquet (t, pose, speed, commands, pedals) beside paths.png (every run) and route.png
+    (the PID pairs and each tracker's best N2C+PID pair) -> metrics as flat keys
+    `<drive>.<model>.<pair>.<metric>` (numbers only: a completed run has no fail_s_m) and the tuned gains
+    as `gains.<tracker>.<longitudinal|lateral>.<kp|ki|kd>` / `gains.<tracker>.search.<cost|...>`."""
     import polars as pl
 
     from pipeline.core.atomic import write_table_atomic
+    from pipeline.evaluate.closed_loop_plots import plot_paths, plot_route
     from pipeline.models import load
 
+    dt_s = float(settings["dt_s"])
     models = {p.stem.replace("-", "."): load(p) for p in sorted(models_dir.glob("*-*.pt"))}
-    train = [pl.read_parquet(timeline_root / f"drive={d}" / "part.parquet") for d in train_drives]
+    train = [reference_route(sim_root / d, vehicle_map, dt_s=dt_s) for d in sorted(train_drives)]
+    tune = dict(settings.get("tune") or {})
     metrics: dict[str, float] = {}
-    gains = None
+    gains: dict[str, Any] | None = None
     for drive in sorted(test_drives):
         runs = run_all(sim_root / drive, models, train, vehicle_map=vehicle_map, gains=gains,
-                       tracker_params=tracker_params, dt_s=float(settings["dt_s"]),
-                       seed=int(settings["seed"]), max_time_s=settings.get("max_time_s"))
+                       tracker_params=tracker_params, dt_s=dt_s, seed=int(settings["seed"]),
+                       max_time_s=settings.get("max_time_s"),
+                       noise_seeds=[int(s) for s in settings.get("noise_seeds") or ()], tune=tune)
         gains = runs.gains  # tuned once, on the training drives
         for k, v in runs.metrics.items():
-            if v is not None and not (isinstance(v, float) and math.isnan(v)):
+            if _finite(v):
                 run_key, metric = k.rsplit(".", 1)
                 metrics[f"{drive}.{_key(run_key)}.{metric}"] = float(v)
         for key, res in runs.results.items():
             cols = {c: np.asarray(getattr(res, c), dtype=np.float64) for c in RUN_COLUMNS}
             write_table_atomic(pl.DataFrame(cols).to_arrow(), out_dir / drive / f"{_key(key)}.parquet")
-        plot_paths(runs.results, runs.route, out_dir / drive / "paths.png")
+        plot_paths({k: r for k, r in runs.results.items() if ".noise" not in k}, runs.route,
+                   out_dir / drive / "paths.png")
+        chosen = {k: runs.results[k] for k in ROUTE_FIGURE_PAIRS if k in runs.results}
+        for trk in ("pp", "mpc"):
+            done = [(runs.metrics[f"{k}.cross_track_rms_m"], k) for k, r in runs.results.items()
+                    if k.endswith(f".{trk}_nnpid") and r.completed]
+            if done:
+                best = min(done)[1]
+                chosen[best] = runs.results[best]
+        plot_route(chosen, runs.route, out_dir / drive / "route.png")
+    for trk, g in (gains or {}).items():
+        if hasattr(g, "as_metrics"):
+            metrics |= g.as_metrics(f"gains.{trk}")
     return dict(sorted(metrics.items()))

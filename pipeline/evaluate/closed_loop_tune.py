@@ -1,0 +1,174 @@
+"""PID gains tuned IN CLOSED LOOP on the training routes: a seeded search over the gains of the
+longitudinal (kp, ki) and lateral (kp, ki, kd) PIDs of pipeline.control.pedals.PIDPedals (with the
+column-torque feedforward) and, behind pure pursuit, its look-ahead (k, lfc_m: with the true pose in the
+simulator there is no GNSS noise to filter, and the open-loop default's 4 m + 1 s x v cuts every bend),
+each candidate driving every training route behind the tracker it is tuned for
+(pipeline.evaluate.closed_loop.drive_closed_loop, time-indexed reference), scored by `run_cost`.
+
+This replaces, for the closed loop, the open-loop NNLS fit of pipeline.control.pid (which identifies a
+feedback law from data in which the human closed the loop, and so finds the human's hold-torque
+feedforward instead: lateral kp ~ 0). That fit stays only behind the paper's open-loop pair tables.
+
+Search (deterministic for a seed): candidate 0 is the centre of the box (the geometric mean of each
+gain's bounds); then half the budget draws log-uniformly in the box; the other half perturbs the best
+so far (log-normal, sigma LOCAL_SIGMA, clipped to the box). A candidate that fails a route is not driven
+on the next ones (its cost is already a failure's).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from pipeline.control.pid import PIDGains
+
+# (name, low, high): the search box, log-uniform; normalised command per m/s (lon) and per rad of
+# steering-wheel angle (lat); ki per unit error second, kd per unit error per second
+SEARCH_BOX: tuple[tuple[str, float, float], ...] = (
+    ("lon_kp", 0.05, 2.0), ("lon_ki", 0.01, 1.0),
+    ("lat_kp", 0.1, 6.0), ("lat_ki", 0.01, 4.0), ("lat_kd", 0.001, 0.3),
+)
+# the trackers' own parameters searched with the gains (pure pursuit: look-ahead k s, lfc_m m)
+TRACKER_BOX: dict[str, tuple[tuple[str, float, float], ...]] = {
+    "pp": (("k", 0.1, 1.5), ("lfc_m", 1.5, 6.0)),
+    "mpc": (),
+}
+LOCAL_SIGMA = 0.35  # log-space step of the local half of the search
+FAIL_COST = 1000.0  # a failed run costs this plus FAIL_COST x the share of the route left undriven
+# weights of the cost terms of a completed run (each divided by a "good enough" scale)
+COST_SCALES: dict[str, float] = {
+    "cross_track_rms_m": 0.05, "cross_track_max_m": 0.5, "speed_error_rms_mps": 0.5,
+    "jerk_lon_rms_mps3": 5.0, "jerk_lat_rms_mps3": 5.0, "pedal_switches_per_min": 10.0,
+    "both_pedals_share": 0.01,
+}
+
+
+def gains_from_vector(x: Sequence[float]) -> dict[str, PIDGains]:
+    """A search vector (SEARCH_BOX order, then any TRACKER_BOX entries) -> {"longitudinal", "lateral"}
+    PIDGains."""
+    lon_kp, lon_ki, lat_kp, lat_ki, lat_kd = (float(v) for v in x[:len(SEARCH_BOX)])
+    return {"longitudinal": PIDGains(lon_kp, lon_ki, 0.0), "lateral": PIDGains(lat_kp, lat_ki, lat_kd)}
+
+
+def tracker_params_from_vector(tracker: str, x: Sequence[float],
+                               base: Mapping[str, Any]) -> dict[str, Any]:
+    """The tracker's parameters: `base` with the searched ones (TRACKER_BOX[tracker]) from x."""
+    out = dict(base)
+    for (name, _, _), v in zip(TRACKER_BOX.get(tracker, ()), x[len(SEARCH_BOX):], strict=True):
+        out[name] = float(v)
+    return out
+
+
+def run_cost(metrics: Mapping[str, Any], route_length_m: float) -> float:
+    """The cost of one run's metrics (closed_loop_metrics): a failure costs FAIL_COST plus FAIL_COST x
+    the share of the route left; a completed run the sum of its COST_SCALES-normalised terms."""
+    if not metrics["completed"]:
+        left = 1.0 - min(max(float(metrics["distance_m"]) / max(route_length_m, 1e-9), 0.0), 1.0)
+        return FAIL_COST * (1.0 + left)
+    return float(sum(float(metrics[k]) / s for k, s in COST_SCALES.items()))
+
+
+@dataclass(frozen=True)
+class TunedGains:
+    """The search's result: gains ({"longitudinal", "lateral"} PIDGains), the tracker's parameters (the
+    searched ones included), its cost (sum over the training routes), the tracker, seed, budget, the
+    number of candidates driven and the wall time."""
+
+    gains: dict[str, PIDGains]
+    tracker_params: dict[str, Any]
+    cost: float
+    tracker: str
+    seed: int
+    budget: int
+    n_evaluated: int
+    wall_s: float
+    history: list[float] = field(default_factory=list)
+
+    def __getitem__(self, key: str) -> PIDGains:  # so PIDPedals(tuned) reads it like a gains mapping
+        return self.gains[key]
+
+    def __contains__(self, key: object) -> bool:
+        return key in self.gains
+
+    def as_metrics(self, prefix: str) -> dict[str, float]:
+        """Flat keys `<prefix>.<longitudinal|lateral>.<kp|ki|kd>`, `<prefix>.tracker.<name>` (the searched
+        tracker parameters) and `<prefix>.search.<cost|seed|budget|n_evaluated|wall_s>` for the report."""
+        out = {f"{prefix}.{loop}.{k}": float(getattr(g, k)) for loop, g in self.gains.items()
+               for k in ("kp", "ki", "kd")}
+        out |= {f"{prefix}.tracker.{name}": float(self.tracker_params[name])
+                for name, _, _ in TRACKER_BOX.get(self.tracker, ())}
+        out |= {f"{prefix}.search.{k}": float(getattr(self, k))
+                for k in ("cost", "seed", "budget", "n_evaluated", "wall_s")}
+        return out
+
+
+def _candidates(seed: int, budget: int, box: Sequence[tuple[str, float, float]]):
+    """The search's candidate generator: send() it each candidate's cost, it yields the next vector."""
+    rng = np.random.default_rng([int(seed), 0x7E5E])
+    lo = np.log([b[1] for b in box])
+    hi = np.log([b[2] for b in box])
+    best_x, best_c = 0.5 * (lo + hi), math.inf
+    n_random = max(budget // 2, 1)
+    for i in range(budget):
+        if i == 0:
+            x = 0.5 * (lo + hi)
+        elif i < n_random:
+            x = rng.uniform(lo, hi)
+        else:
+            x = np.clip(best_x + rng.normal(0.0, LOCAL_SIGMA, len(lo)), lo, hi)
+        c = yield np.exp(x)
+        if c < best_c:
+            best_x, best_c = x, c
+
+
+def tune_closed_loop(train_routes: Sequence[Any], *, tracker: str, tracker_params: Mapping[str, Any],
+                     seed: int = 0, budget: int = 24, deadband: float = 0.02,
+                     max_time_s: float | None = None) -> TunedGains:
+    """Search PIDPedals gains (and the TRACKER_BOX parameters) behind `tracker` ("pp" / "mpc", built by
+    pairs.make_tracker with tracker_params) on the TRAINING routes (pipeline.evaluate.closed_loop.Route);
+    lowest summed run_cost wins (ties: the earlier candidate)."""
+    from pipeline.control.pairs import make_tracker
+    from pipeline.control.pedals import PIDPedals, column_torque_feedforward
+    from pipeline.evaluate.closed_loop import drive_closed_loop
+    from pipeline.evaluate.closed_loop_metrics import closed_loop_metrics
+
+    if not train_routes:
+        raise ValueError("tune_closed_loop needs at least one training route")
+    if budget < 1:
+        raise ValueError(f"budget must be >= 1, got {budget}")
+    t0 = time.perf_counter()
+    gen = _candidates(seed, budget, SEARCH_BOX + TRACKER_BOX.get(tracker, ()))
+    x = next(gen)
+    best: tuple[float, np.ndarray] = (math.inf, x)
+    history: list[float] = []
+    while True:
+        gains = gains_from_vector(x)
+        tparams = tracker_params_from_vector(tracker, x, tracker_params)
+        cost = 0.0
+        for route in train_routes:
+            ff = column_torque_feedforward(route.vehicle, route.scale.to_physical(0.0, 0.0, 1.0)[2])
+            res = drive_closed_loop(route, tracker=make_tracker(tracker, route.geometry, tparams),
+                                    controller=PIDPedals(gains, deadband=deadband, feedforward=ff),
+                                    max_time_s=max_time_s, name=f"tune.{tracker}")
+            c = run_cost(closed_loop_metrics(res, route), route.length_m)
+            cost += c
+            if c >= FAIL_COST:  # a failure: the other routes cannot make it a winner
+                cost += FAIL_COST * 2.0 * (len(train_routes) - 1)
+                break
+        history.append(cost)
+        if cost < best[0]:
+            best = (cost, x)
+        try:
+            x = gen.send(cost)
+        except StopIteration:
+            break
+    return TunedGains(gains=gains_from_vector(best[1]),
+                      tracker_params=tracker_params_from_vector(tracker, best[1], tracker_params),
+                      cost=float(best[0]), tracker=tracker, seed=int(seed),
+                      budget=int(budget), n_evaluated=len(history), wall_s=time.perf_counter() - t0,
+                      history=history)
