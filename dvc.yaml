@@ -670,6 +670,9 @@ stages:
         - pipeline/dbc/write.py
         - pipeline/evaluate/__init__.py
         - pipeline/evaluate/closed_loop.py
+        - pipeline/evaluate/closed_loop_metrics.py
+        - pipeline/evaluate/closed_loop_plots.py
+        - pipeline/evaluate/closed_loop_tune.py
         - pipeline/models
         - pipeline/sim
         - pipeline/timeline/__init__.py
@@ -680,7 +683,6 @@ stages:
         - pipeline/vehicle/signal_map.py
         - ${item.vehicle}
         - models/${key}
-        - data/timeline/${key}
         - data/sim/${key}
       params:
         - datasets.${key}.drives

@@ -156,7 +156,7 @@ closed_loop:                        # every pair drives the test route in the si
   dt_s: 0.02                        # control period (s); the simulator steps at 0.01 s
   seed: 0                           # seeds the (optional) actuator noise
   max_time_s: null                  # cap on each run's simulated time (null: 1.5 x the human's + 20 s)
-  tune: {seed: 0, budget: 16}       # PID gains searched IN CLOSED LOOP on the training routes (candidates per tracker)
+  tune: {seed: 0, budget: 12}       # PID gains searched IN CLOSED LOOP on the training routes (candidates per tracker)
   noise_seeds: [1, 2, 3]            # the PID pairs again with actuator noise at the noise floor, per seed
 
 report:                             # reports/metrics, reports/plots, reports/README.md (stage report)

@@ -101,8 +101,9 @@ def training_runs(train_timelines: Sequence[pl.DataFrame], *, tracker: str = "pp
 def tune_gains(train_timelines: Sequence[pl.DataFrame], *, tracker: str = "pp",
                geometry: VehicleGeometry | None = None, tracker_params: Mapping[str, Any] | None = None,
                deadband: float = 0.02) -> dict[str, TuneResult]:
-    """{"longitudinal", "lateral"}: PID gains tuned on TRAINING drives behind `tracker` (pipeline.control
-    .pid's least-squares procedure), for pair_predictions(gains=...)."""
+    """{"longitudinal", "lateral"}: PID gains fitted OPEN LOOP on TRAINING drives behind `tracker`
+    (pipeline.control.pid's least-squares procedure), for the paper's open-loop tables
+    (pair_predictions(gains=...)); the closed loop tunes its own (pipeline.evaluate.closed_loop_tune)."""
     lon, lat = training_runs(train_timelines, tracker=tracker, geometry=geometry,
                              tracker_params=tracker_params)
     return {"longitudinal": tune_longitudinal(lon, deadband=deadband), "lateral": tune_lateral(lat)}

@@ -5,6 +5,11 @@ PID: u = kp e + I - kd dm/dt (derivative on the measurement: no kick on setpoint
 term (output units) += ki e dt, bounded to +-i_limit and frozen while the output saturates in the
 direction the error pushes (clamping + conditional integration), u clipped to [out_min, out_max].
 
+OPEN-LOOP fit, kept only for the paper's open-loop pair tables (pipeline.control.pairs.tune_gains ->
+pipeline.evaluate.open_loop): it identifies a feedback law from data in which the human closed the loop,
+so it finds the human's hold-torque feedforward rather than feedback (lateral kp ~ 0) and does not drive;
+the closed loop uses gains tuned in closed loop (pipeline.evaluate.closed_loop_tune).
+
 Tuning (`tune_longitudinal`, `tune_lateral`), deterministic: the open-loop question "which gains best
 reproduce the human's commands from (setpoint - measured)". Per run the features [e, integral of e dt,
 -dm/dt] are formed exactly as the PID forms them (integral from the run start, derivative 0 at its first

@@ -643,8 +643,8 @@ def _finite(v: Any) -> bool:
 
 def closed_loop_dataset(sim_root: Path, models_dir: Path, out_dir: Path, *,
                         vehicle_map: Path, train_drives: Sequence[str], test_drives: Sequence[str],
-                        settings: Mapping[str, Any],
-                        tracker_params: Mapping[str, Mapping[str, Any]]) -> dict[str, float]:
+                        settings: Mapping[str, Any], tracker_params: Mapping[str, Mapping[str, Any]],
+                        progress: Callable[[str, ClosedLoopResult], None] | None = None) -> dict[str, float]:
     """What the `closed_loop@<dataset>` stage runs: the PID gains tuned in closed loop on the TRAINING
     drives' routes (settings["tune"]: seed, budget), then every pair and model on every test drive's route
     (`run_all`; settings["noise_seeds"]: the PID pairs again with actuator noise at the noise floor), the
@@ -653,11 +653,13 @@ def closed_loop_dataset(sim_root: Path, models_dir: Path, out_dir: Path, *,
     `<drive>.<model>.<pair>.<metric>` (numbers only: a completed run has no fail_s_m) and the tuned gains
     as `gains.<tracker>.<longitudinal|lateral>.<kp|ki|kd>` / `gains.<tracker>.search.<cost|...>`."""
     import polars as pl
+    import torch
 
     from pipeline.core.atomic import write_table_atomic
     from pipeline.evaluate.closed_loop_plots import plot_paths, plot_route
     from pipeline.models import load
 
+    torch.set_num_threads(1)  # a net step is a chain of tiny ops: more threads only synchronise
     dt_s = float(settings["dt_s"])
     models = {p.stem.replace("-", "."): load(p) for p in sorted(models_dir.glob("*-*.pt"))}
     train = [reference_route(sim_root / d, vehicle_map, dt_s=dt_s) for d in sorted(train_drives)]
@@ -668,7 +670,8 @@ def closed_loop_dataset(sim_root: Path, models_dir: Path, out_dir: Path, *,
         runs = run_all(sim_root / drive, models, train, vehicle_map=vehicle_map, gains=gains,
                        tracker_params=tracker_params, dt_s=dt_s, seed=int(settings["seed"]),
                        max_time_s=settings.get("max_time_s"),
-                       noise_seeds=[int(s) for s in settings.get("noise_seeds") or ()], tune=tune)
+                       noise_seeds=[int(s) for s in settings.get("noise_seeds") or ()], tune=tune,
+                       progress=progress)
         gains = runs.gains  # tuned once, on the training drives
         for k, v in runs.metrics.items():
             if _finite(v):

@@ -30,15 +30,16 @@ from pipeline.control.pid import PIDGains
 # (name, low, high): the search box, log-uniform; normalised command per m/s (lon) and per rad of
 # steering-wheel angle (lat); ki per unit error second, kd per unit error per second
 SEARCH_BOX: tuple[tuple[str, float, float], ...] = (
-    ("lon_kp", 0.05, 2.0), ("lon_ki", 0.01, 1.0),
-    ("lat_kp", 0.1, 6.0), ("lat_ki", 0.01, 4.0), ("lat_kd", 0.001, 0.3),
+    ("lon_kp", 0.08, 1.2), ("lon_ki", 0.02, 0.5),
+    ("lat_kp", 0.2, 3.0), ("lat_ki", 0.05, 1.0), ("lat_kd", 0.003, 0.1),
 )
 # the trackers' own parameters searched with the gains (pure pursuit: look-ahead k s, lfc_m m)
 TRACKER_BOX: dict[str, tuple[tuple[str, float, float], ...]] = {
-    "pp": (("k", 0.1, 1.5), ("lfc_m", 1.5, 6.0)),
+    "pp": (("k", 0.1, 1.0), ("lfc_m", 1.5, 5.0)),
     "mpc": (),
 }
 LOCAL_SIGMA = 0.35  # log-space step of the local half of the search
+TIME_FACTOR, TIME_SLACK_S = 1.25, 10.0  # a tuning run is cut (failed: timeout) past 1.25 x the human + 10 s
 FAIL_COST = 1000.0  # a failed run costs this plus FAIL_COST x the share of the route left undriven
 # weights of the cost terms of a completed run (each divided by a "good enough" scale)
 COST_SCALES: dict[str, float] = {
@@ -127,14 +128,15 @@ def _candidates(seed: int, budget: int, box: Sequence[tuple[str, float, float]])
 
 
 def tune_closed_loop(train_routes: Sequence[Any], *, tracker: str, tracker_params: Mapping[str, Any],
-                     seed: int = 0, budget: int = 24, deadband: float = 0.02,
+                     seed: int = 0, budget: int = 12, deadband: float = 0.02,
                      max_time_s: float | None = None) -> TunedGains:
     """Search PIDPedals gains (and the TRACKER_BOX parameters) behind `tracker` ("pp" / "mpc", built by
     pairs.make_tracker with tracker_params) on the TRAINING routes (pipeline.evaluate.closed_loop.Route);
-    lowest summed run_cost wins (ties: the earlier candidate)."""
+    lowest summed run_cost wins (ties: the earlier candidate). max_time_s: each tuning run's cap (None:
+    TIME_FACTOR x the human's time to the completion point + TIME_SLACK_S: a car that slow has failed)."""
     from pipeline.control.pairs import make_tracker
     from pipeline.control.pedals import PIDPedals, column_torque_feedforward
-    from pipeline.evaluate.closed_loop import drive_closed_loop
+    from pipeline.evaluate.closed_loop import completion_margin_m, drive_closed_loop
     from pipeline.evaluate.closed_loop_metrics import closed_loop_metrics
 
     if not train_routes:
@@ -146,15 +148,24 @@ def tune_closed_loop(train_routes: Sequence[Any], *, tracker: str, tracker_param
     x = next(gen)
     best: tuple[float, np.ndarray] = (math.inf, x)
     history: list[float] = []
+    def time_cap(route: Any, trk: Any) -> float:
+        """max_time_s, else TIME_FACTOR x the human's time to the completion point + TIME_SLACK_S."""
+        if max_time_s is not None:
+            return float(max_time_s)
+        done = np.flatnonzero(route.path.s_m >= route.length_m - completion_margin_m(trk))
+        t_done = float(route.t_s[done[0]]) if len(done) else float(route.t_s[-1])
+        return TIME_FACTOR * t_done + TIME_SLACK_S
+
     while True:
         gains = gains_from_vector(x)
         tparams = tracker_params_from_vector(tracker, x, tracker_params)
         cost = 0.0
         for route in train_routes:
             ff = column_torque_feedforward(route.vehicle, route.scale.to_physical(0.0, 0.0, 1.0)[2])
-            res = drive_closed_loop(route, tracker=make_tracker(tracker, route.geometry, tparams),
+            trk = make_tracker(tracker, route.geometry, tparams)
+            res = drive_closed_loop(route, tracker=trk,
                                     controller=PIDPedals(gains, deadband=deadband, feedforward=ff),
-                                    max_time_s=max_time_s, name=f"tune.{tracker}")
+                                    max_time_s=time_cap(route, trk), name=f"tune.{tracker}")
             c = run_cost(closed_loop_metrics(res, route), route.length_m)
             cost += c
             if c >= FAIL_COST:  # a failure: the other routes cannot make it a winner

@@ -81,12 +81,18 @@ def build_reports(evaluation_dir: Path, predictions_root: Path, reports_dir: Pat
             raise FileNotFoundError(f"{f}: no evaluation metrics for dataset {ds} (run evaluate@{ds})")
         per[ds] = json.loads(f.read_text(encoding="utf-8"))
     tables = build_tables(per) | dict(extra_tables or {})
-    closed = {}
+    closed, gains = {}, {}
     for f in sorted(evaluation_dir.glob("closed_loop_*.json")):
         ds = f.stem.removeprefix("closed_loop_")
-        closed |= {f"{ds}.{k}": v for k, v in json.loads(f.read_text(encoding="utf-8")).items()}
+        for k, v in json.loads(f.read_text(encoding="utf-8")).items():
+            if k.startswith("gains."):  # the PID gains tuned in closed loop: their own table
+                gains[f"{ds}.{k.removeprefix('gains.')}"] = v
+            else:
+                closed[f"{ds}.{k}"] = v
     if closed:
         tables["closed_loop"] = closed
+    if gains:
+        tables["closed_loop_gains"] = gains
 
     def metrics(tmp: Path) -> None:
         for name, t in tables.items():
@@ -100,6 +106,9 @@ def build_reports(evaluation_dir: Path, predictions_root: Path, reports_dir: Pat
             ds, drive = png.parent.parent.name, png.parent.name
             (tmp / "figures").mkdir(parents=True, exist_ok=True)
             shutil.copyfile(png, tmp / "figures" / f"closed_loop_{ds}_{drive}.png")
+            route_png = png.parent / "route.png"  # path over the road, speed vs reference, commands
+            if route_png.is_file():
+                shutil.copyfile(route_png, tmp / "figures" / f"closed_loop_route_{ds}_{drive}.png")
 
     replace_dir_atomic(reports_dir / "plots", plots)
     header = README_HEADER.format(profile=profile, profile_note=PROFILE_NOTES.get(profile, ""))

@@ -344,7 +344,9 @@ def write_reports_readme(specs: Iterable[TableSpec], metrics_dir: str | Path, pl
 _PAIRS = ("human", "pp_nn", "pp_pid", "mpc_nn", "mpc_pid")
 _NETS = ("lstm5", "conv_lstm", "conv", "pid")  # the PID pairs are one row `pid` (no net in them)
 _MEAN_NOTE = ("Each cell: the mean over throttle, brake and torque of the per-target score; the baselines "
-              "(zero, mean, and the simulator's noise floor on simulated data) at the bottom.")
+              "(zero, mean, and the simulator's noise floor on simulated data) at the bottom. PID here: "
+              "the gains fitted OPEN LOOP to the human's recorded commands (as the paper); they do not "
+              "drive: the closed-loop tables use gains tuned in closed loop.")
 
 
 def _specs() -> tuple[TableSpec, ...]:
@@ -378,20 +380,41 @@ def _specs() -> tuple[TableSpec, ...]:
                   paper=PAPER["table6"]),
         TableSpec(name="closed_loop", title="Closed loop: each pair drives the test route in the simulator "
                   "(the simulated human is the reference)", row_depth=4, group_depth=0,
-                  rows=("kia", "human", "lstm5-huber", "lstm5-mse", "conv_lstm-huber", "conv_lstm-mse",
-                        "conv-huber", "conv-mse", "pid", "reference", "pp_nn", "mpc_nn", "pp_pid", "mpc_pid"),
+                  rows=("kia", "human", "pid", "pid-noise1", "pid-noise2", "pid-noise3", "lstm5-huber",
+                        "lstm5-mse", "conv_lstm-huber", "conv_lstm-mse", "conv-huber", "conv-mse",
+                        "reference", "pp_pid", "mpc_pid", "pp_nnpid", "mpc_nnpid", "pp_nn", "mpc_nn"),
                   columns=("completed", "fail_s_m", "cross_track_rms_m", "cross_track_max_m",
-                           "speed_error_rms_mps", "jerk_lon_rms_mps3", "jerk_lat_rms_mps3",
-                           "pedal_switches_per_min", "duration_s"),
+                           "lane_offset_max_m", "speed_error_rms_mps", "jerk_lon_rms_mps3",
+                           "jerk_lat_rms_mps3", "pedal_switches_per_min", "both_pedals_share", "comma_cost",
+                           "duration_s"),
                   row_header=("dataset", "drive", "controller", "pair"),
                   labels={"completed": "completed", "fail_s_m": "failed at (m)",
                           "cross_track_rms_m": "cross-track RMS (m)",
                           "cross_track_max_m": "cross-track max (m)",
+                          "lane_offset_max_m": "lane offset max (m)",
                           "speed_error_rms_mps": "speed error RMS (m/s)", "jerk_lon_rms_mps3": "jerk lon RMS",
                           "jerk_lat_rms_mps3": "jerk lat RMS",
-                          "pedal_switches_per_min": "pedal switches/min", "duration_s": "duration (s)"},
-                  note="completed: 1 if the run reached the route's end; a run that left the lane (or "
-                  "stalled) failed at the arc length given. Jerk in m/s^3. Pure pursuit k = 1 s, lfc = 4 m."),
+                          "pedal_switches_per_min": "pedal switches/min", "both_pedals_share": "both pedals",
+                          "comma_cost": "comma cost", "duration_s": "duration (s)",
+                          "pp_nnpid": "PP+NN+PID", "mpc_nnpid": "MPC+NN+PID"},
+                  note="completed: 1 if the run reached the route's end (within the look-ahead + 1 m); a run "
+                  "that left the lane (or stalled) failed at the arc length given. Speed reference: the "
+                  "human's run replayed in time (a virtual leader), the brake held at stops. PID: gains (and "
+                  "pure pursuit's look-ahead) tuned in closed loop on the training routes, lateral torque "
+                  "feedforward from the vehicle model; pid-noiseN: the same with actuator noise at the "
+                  "simulator's noise floor, seed N. NN: the paper's N2C alone (PP k = 1 s, lfc = 4 m); "
+                  "NN+PID: the net's command as feedforward plus the tuned PIDs' feedback. Jerk in m/s^3; "
+                  "both pedals: share of steps with throttle and brake above 0.01; comma cost: 50 x "
+                  "lateral-acceleration cost + jerk cost at 10 Hz (commaai/controls_challenge)."),
+        TableSpec(name="closed_loop_gains", title="Closed loop: the PID gains tuned in closed loop on the "
+                  "training routes (a seeded search; not the open-loop NNLS fit of the paper's tables)",
+                  row_depth=2, group_depth=1, rows=("kia", "pp", "mpc"),
+                  groups=("longitudinal", "lateral", "tracker", "search"),
+                  row_header=("dataset", "tracker"),
+                  note="longitudinal: speed error (m/s) -> throttle - brake; lateral: steering-wheel angle "
+                  "error (rad) -> torque (normalised), on top of the steady-state column-torque feedforward. "
+                  "tracker: pure pursuit's look-ahead k (s) and lfc_m (m), searched with the gains. search: "
+                  "the summed cost on the training routes, seed, budget, candidates driven, wall time (s)."),
     )
 
 
