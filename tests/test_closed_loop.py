@@ -324,3 +324,25 @@ def test_pedal_noise_follows_the_pedal_travel(route):
     released = res.throttle == 0.0
     assert not np.any((res.throttle > 0.0) & (res.brake > 0.0))  # a released pedal gets no noise
     assert released.any() and (~released).any()
+
+
+def test_torque_feedforward_is_the_simulated_columns_steady_state_balance():
+    """The lateral feedforward (column_torque_feedforward) against the simulated column's own torque
+    balance in a steady turn: with the wheel held at the angle (step_angle) until the chassis settles,
+    driver torque tau balances aligning + centring torques through the assist: tau (1 + K_a) =
+    trail F_yf / ratio + c theta."""
+    from pipeline.control.pedals import column_torque_feedforward
+    from pipeline.sim.vehicle import SimVehicle
+
+    p = VehicleParams.from_dict(load_vehicle(ROOT / "dbc/kia_soul_ev").constants, ignore_unknown=True)
+    ff = column_torque_feedforward(p, 8.0)
+    for v0, theta in ((8.0, 0.6), (12.0, -0.3)):
+        car = SimVehicle(p, speed_mps=v0, steering_wheel_angle_rad=theta)
+        for _ in range(1500):  # 15 s: speed held by a stiff throttle loop, wheel held at theta
+            car.step_angle(min(max(0.3 + 0.5 * (v0 - car.vx), 0.0), 1.0), 0.0, theta, 0.01)
+        v = car.speed_mps  # steady (the throttle loop's offset does not matter: ff reads this speed)
+        assert abs(v - v0) < 1.0 and abs(car.ax) < 0.05
+        need = (p.trail_m * car.f_yf / p.steering_ratio + p.centring_stiffness_nmpr * theta) / (
+            1.0 + car.assist_gain(car.vx))
+        assert ff(v, theta) * 8.0 == pytest.approx(need, rel=0.05)
+        assert np.sign(ff(v, theta)) == np.sign(theta)
