@@ -98,13 +98,14 @@ class TunedGains:
 
     def as_metrics(self, prefix: str) -> dict[str, float]:
         """Flat keys `<prefix>.<longitudinal|lateral>.<kp|ki|kd>`, `<prefix>.tracker.<name>` (the searched
-        tracker parameters) and `<prefix>.search.<cost|seed|budget|n_evaluated|wall_s>` for the report."""
+        tracker parameters) and `<prefix>.search.<cost|seed|budget|n_evaluated>` for the report (not the
+        wall time: the stage's metrics are deterministic)."""
         out = {f"{prefix}.{loop}.{k}": float(getattr(g, k)) for loop, g in self.gains.items()
                for k in ("kp", "ki", "kd")}
         out |= {f"{prefix}.tracker.{name}": float(self.tracker_params[name])
                 for name, _, _ in TRACKER_BOX.get(self.tracker, ())}
         out |= {f"{prefix}.search.{k}": float(getattr(self, k))
-                for k in ("cost", "seed", "budget", "n_evaluated", "wall_s")}
+                for k in ("cost", "seed", "budget", "n_evaluated")}
         return out
 
 

@@ -410,13 +410,12 @@ def _specs() -> tuple[TableSpec, ...]:
                   "training routes (a seeded search; not the open-loop NNLS fit of the paper's tables)",
                   row_depth=2, group_depth=1, rows=("kia", "pp", "mpc"),
                   groups=("longitudinal", "lateral", "tracker", "search"),
-                  column_order=("kp", "ki", "kd", "k", "lfc_m", "cost", "seed", "budget", "n_evaluated",
-                                "wall_s"),
+                  column_order=("kp", "ki", "kd", "k", "lfc_m", "cost", "seed", "budget", "n_evaluated"),
                   row_header=("dataset", "tracker"),
                   note="longitudinal: speed error (m/s) -> throttle - brake; lateral: steering-wheel angle "
                   "error (rad) -> torque (normalised), on top of the steady-state column-torque feedforward. "
                   "tracker: pure pursuit's look-ahead k (s) and lfc_m (m), searched with the gains. search: "
-                  "the summed cost on the training routes, seed, budget, candidates driven, wall time (s)."),
+                  "the summed cost on the training routes, seed, budget, candidates driven."),
     )
 
 
