@@ -155,7 +155,7 @@ closed_loop:                        # every pair drives the test route in the si
   datasets: [kia]                   # simulated datasets: their test drives' truth is the route and the reference
   dt_s: 0.02                        # control period (s); the simulator steps at 0.01 s
   seed: 0                           # seeds the (optional) actuator noise
-  max_time_s: null                  # cap on each run's simulated time (null: 1.5 x the human's + 20 s)
+  max_time_s: null                  # cap on each run's simulated time (null: 1.25 x the human's time to the end + 10 s)
   tune: {seed: 0, budget: 12}       # PID gains searched IN CLOSED LOOP on the training routes (candidates per tracker)
   noise_seeds: [1, 2, 3]            # the PID pairs again with actuator noise at the noise floor, per seed
 

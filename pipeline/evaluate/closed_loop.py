@@ -74,6 +74,7 @@ END_MARGIN_M = 2.0  # the least completion margin (arc length before the referen
 LOOKAHEAD_MARGIN_M = 1.0  # ... and the margin beyond the tracker's look-ahead at rest (lfc_m + this)
 STALL_S = 30.0  # a run that has not advanced STALL_PROGRESS_M along the route for this long has stalled
 STALL_PROGRESS_M = 0.5
+TIME_FACTOR, TIME_SLACK_S = 1.25, 10.0  # default time limit: 1.25 x the human's time to the end + 10 s
 HOLD_BRAKE = 0.08  # normalised brake held at a standstill (the simulated human holds 12 bar of 150)
 
 
@@ -351,6 +352,14 @@ def completion_margin_m(tracker: Any) -> float:
     return max(END_MARGIN_M, float(getattr(tracker, "lfc_m", 0.0)) + LOOKAHEAD_MARGIN_M)
 
 
+def default_time_cap_s(route: Route, end_margin_m: float) -> float:
+    """A run's default time limit: TIME_FACTOR x the human's time to the completion point + TIME_SLACK_S
+    (a car that much slower than the human has failed: "timeout")."""
+    done = np.flatnonzero(route.path.s_m >= route.length_m - float(end_margin_m))
+    t_done = float(route.t_s[done[0]]) if len(done) else float(route.t_s[-1])
+    return TIME_FACTOR * t_done + TIME_SLACK_S
+
+
 def drive_closed_loop(route: Route, *, tracker: Any, controller: PedalController,
                       vehicle: VehicleParams | None = None, dt_s: float | None = None, seed: int = 0,
                       max_time_s: float | None = None, lane_half_width_m: float | None = None,
@@ -369,8 +378,9 @@ def drive_closed_loop(route: Route, *, tracker: Any, controller: PedalController
     `hold_brake` (throttle 0; controller.hold() is called) until the human moves off; "arc": the legacy
     reference, the path's speed by arc length as the tracker reads it (deadlocks at stops).
     vehicle: the simulated car (default: the route's). dt_s: control period (default the route's, 0.02 s);
-    the car is integrated in `sim_substeps` equal steps per control step. max_time_s: default 1.5 x the
-    human's duration + 20 s. lane_half_width_m: overrides the road's lane width (default: the road's, or
+    the car is integrated in `sim_substeps` equal steps per control step. max_time_s: default
+    default_time_cap_s (1.25 x the human's time to the completion point + 10 s). lane_half_width_m:
+    overrides the road's lane width (default: the road's, or
     the route's where it has no road). fail_offset_m: the CG's distance from the lane centre beyond which
     the run fails (default: the half lane width, i.e. the car's centre crosses the lane line).
     noise_rms: optional actuator noise (normalised RMS per output), drawn from `seed`; pedal noise scales
@@ -386,9 +396,6 @@ def drive_closed_loop(route: Route, *, tracker: Any, controller: PedalController
         raise ValueError(f"need dt_s > 0 and sim_substeps >= 1, got {dt}, {sim_substeps}")
     params = vehicle or route.vehicle
     geo = VehicleGeometry(params.wheelbase_m, params.steering_ratio, params.max_road_wheel_angle_rad)
-    horizon = float(max_time_s) if max_time_s is not None else 1.5 * float(route.t_s[-1]) + 20.0
-    n_max = max(int(math.floor(horizon / dt + 1e-9)), 1)
-    noise = actuator_noise(n_max, noise_rms, dt, seed).tolist()
     b = params.cg_to_rear_m
     veh = SimVehicle(params, x_m=float(route.x_m[0]), y_m=float(route.y_m[0]),
                      yaw_rad=float(route.yaw_rad[0]), speed_mps=float(route.speed_mps[0]),
@@ -399,6 +406,9 @@ def drive_closed_loop(route: Route, *, tracker: Any, controller: PedalController
     leader = VirtualLeader.from_path(route.path) if reference == "time" else None
     path = route.tracker_path if leader is None else geometry_path(route.tracker_path)
     end_s = route.length_m - margin
+    horizon = float(max_time_s) if max_time_s is not None else default_time_cap_s(route, margin)
+    n_max = max(int(math.floor(horizon / dt + 1e-9)), 1)
+    noise = actuator_noise(n_max, noise_rms, dt, seed).tolist()
     stall_steps = None if stall_s is None else max(int(round(float(stall_s) / dt)), 1)
     s_hist: list[float] = []
     tracker.reset()

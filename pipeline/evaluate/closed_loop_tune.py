@@ -39,7 +39,6 @@ TRACKER_BOX: dict[str, tuple[tuple[str, float, float], ...]] = {
     "mpc": (),
 }
 LOCAL_SIGMA = 0.35  # log-space step of the local half of the search
-TIME_FACTOR, TIME_SLACK_S = 1.25, 10.0  # a tuning run is cut (failed: timeout) past 1.25 x the human + 10 s
 FAIL_COST = 1000.0  # a failed run costs this plus FAIL_COST x the share of the route left undriven
 # weights of the cost terms of a completed run (each divided by a "good enough" scale)
 COST_SCALES: dict[str, float] = {
@@ -134,10 +133,10 @@ def tune_closed_loop(train_routes: Sequence[Any], *, tracker: str, tracker_param
     """Search PIDPedals gains (and the TRACKER_BOX parameters) behind `tracker` ("pp" / "mpc", built by
     pairs.make_tracker with tracker_params) on the TRAINING routes (pipeline.evaluate.closed_loop.Route);
     lowest summed run_cost wins (ties: the earlier candidate). max_time_s: each tuning run's cap (None:
-    TIME_FACTOR x the human's time to the completion point + TIME_SLACK_S: a car that slow has failed)."""
+    drive_closed_loop's default, 1.25 x the human's time to the completion point + 10 s)."""
     from pipeline.control.pairs import make_tracker
     from pipeline.control.pedals import PIDPedals, column_torque_feedforward
-    from pipeline.evaluate.closed_loop import completion_margin_m, drive_closed_loop
+    from pipeline.evaluate.closed_loop import drive_closed_loop
     from pipeline.evaluate.closed_loop_metrics import closed_loop_metrics
 
     if not train_routes:
@@ -149,14 +148,6 @@ def tune_closed_loop(train_routes: Sequence[Any], *, tracker: str, tracker_param
     x = next(gen)
     best: tuple[float, np.ndarray] = (math.inf, x)
     history: list[float] = []
-    def time_cap(route: Any, trk: Any) -> float:
-        """max_time_s, else TIME_FACTOR x the human's time to the completion point + TIME_SLACK_S."""
-        if max_time_s is not None:
-            return float(max_time_s)
-        done = np.flatnonzero(route.path.s_m >= route.length_m - completion_margin_m(trk))
-        t_done = float(route.t_s[done[0]]) if len(done) else float(route.t_s[-1])
-        return TIME_FACTOR * t_done + TIME_SLACK_S
-
     while True:
         gains = gains_from_vector(x)
         tparams = tracker_params_from_vector(tracker, x, tracker_params)
@@ -166,7 +157,7 @@ def tune_closed_loop(train_routes: Sequence[Any], *, tracker: str, tracker_param
             trk = make_tracker(tracker, route.geometry, tparams)
             res = drive_closed_loop(route, tracker=trk,
                                     controller=PIDPedals(gains, deadband=deadband, feedforward=ff),
-                                    max_time_s=time_cap(route, trk), name=f"tune.{tracker}")
+                                    max_time_s=max_time_s, name=f"tune.{tracker}")
             c = run_cost(closed_loop_metrics(res, route), route.length_m)
             cost += c
             if c >= FAIL_COST:  # a failure: the other routes cannot make it a winner
