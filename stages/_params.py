@@ -28,6 +28,13 @@ os.chdir(Path(__file__).resolve().parents[1])
 # in every stage; AVX2 and SSE4.2 were checked to give byte-identical raw data. NPY_DISABLE_CPU_FEATURES
 # set by the user wins.
 os.environ.setdefault("NPY_DISABLE_CPU_FEATURES", "X86_V4 AVX512_ICL AVX512_SPR AVX512F AVX512_SKX")
+# The same for the models (torch reads these when its CPU kernels, MKL and oneDNN first run, after this):
+# torch's own kernels on their AVX2 path, MKL's conditional numerical reproducibility on its AVX2 code path
+# (one path on every x86-64 CPU with AVX2, Intel or AMD), oneDNN without AVX-512/AMX kernels. What each
+# costs and changes: `python -m bench.determinism_bench`; the spread they close: docs/reproducibility.md.
+os.environ.setdefault("ATEN_CPU_CAPABILITY", "avx2")
+os.environ.setdefault("MKL_CBWR", "AVX2")
+os.environ.setdefault("ONEDNN_MAX_CPU_ISA", "AVX2")
 
 # Start-up hooks, once, before any stage imports cantools (pipeline.vehicle.signal_map does, at
 # module level): python-can is then imported only if cantools.tester is used, asammdf (with pandas and

@@ -115,3 +115,19 @@ def test_a_stage_outside_the_environment_says_what_to_run_in_one_line():
     assert len(lines) == 1 and "outside n2c's environment" in lines[0], out.stderr
     assert "make repro" in lines[0]
     assert "Traceback" not in out.stderr
+
+
+def test_stages_pin_the_cpu_code_paths_of_numpy_torch_mkl_and_onednn():
+    """Every stage imports stages/_params.py first, which pins the vector code paths (so the same commit
+    gives the same bytes on another x86-64 CPU); a value the user set wins."""
+    code = ("import sys; sys.path.insert(0, 'stages'); import _params, os; "
+            "print([os.environ.get(k) for k in ('ATEN_CPU_CAPABILITY', 'MKL_CBWR', 'ONEDNN_MAX_CPU_ISA')])")
+    env = {k: v for k, v in os.environ.items() if k not in ("ATEN_CPU_CAPABILITY", "MKL_CBWR")}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, check=True,
+                         env={**env, "MKL_CBWR": "COMPATIBLE"})
+    assert out.stdout.strip() == "['avx2', 'COMPATIBLE', 'AVX2']"
+    probe = ("import sys; sys.path.insert(0, 'stages'); import _params, torch; "
+             "print(torch.backends.cpu.get_cpu_capability())")
+    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, cwd=ROOT, check=True,
+                         env=env)
+    assert out.stdout.strip() == "AVX2"  # torch took the pinned path (where the CPU has AVX2 at all)
