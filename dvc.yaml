@@ -536,6 +536,9 @@ stages:
         - pipeline/dataset/splits.py
         - pipeline/evaluate/__init__.py
         - pipeline/evaluate/closed_loop.py
+        - pipeline/evaluate/closed_loop_metrics.py
+        - pipeline/evaluate/closed_loop_plots.py
+        - pipeline/evaluate/closed_loop_tune.py
         - pipeline/models
         - pipeline/project/__init__.py
         - pipeline/project/dataset_config.py
@@ -548,7 +551,6 @@ stages:
         - pipeline/vehicle/signal_map.py
         - ${item.vehicle}
         - models/${key}
-        - data/timeline/${key}
         - data/sim/${key}
       params:
         - datasets.${key}.drives

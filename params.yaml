@@ -21,14 +21,21 @@ simulate:
   kia_vehicle: dbc/kia_soul_ev      # vehicle folder (DBC + signal map + constants) the simulated testbed uses
   dt_s: 0.01                        # simulator integration step (s)
   kia:                              # simulated KIA Soul EV drives (data/sim/kia/<name>/): name -> scenario, seeds, duration,
-                                    # outages: CAN logger off for [{start_s, duration_s}] (train_02: a 0.8 s gap)
-    train_01: {scenario: train, seed: 11, duration_s: 150, start_utc: "2020-06-01T09:00:00Z", style: normal, lighting: sunny}
-    train_02: {scenario: train, seed: 12, duration_s: 120, start_utc: "2020-06-01T10:00:00Z", road_seed: 1101, style: calm, lighting: overcast, outages: [{start_s: 60.0, duration_s: 0.8}]}
-    test_01: {scenario: test, seed: 21, duration_s: 120, start_utc: "2020-06-02T09:00:00Z", style: normal, lighting: overcast}
+                                    # outages: CAN logger off for [{start_s, duration_s}] (train_02: a 0.8 s gap).
+                                    # Every drive is the `mixed` road scenario (pipeline/sim/road.py SCENARIOS: urban
+                                    # corners and suburban sweepers, 30-60 km/h limits, stops), each on its own road
+                                    # (road_seed): the test road is another road of the kind the training drives cover.
+                                    # Driven part: train 30-60 km/h limits, bends both ways, stops; test_01 (3002) 30-60
+                                    # km/h, ~4.6 rad of heading change, curvature to 0.028 1/m left and 0.032 right, a
+                                    # stop sign and a light (tests/test_sim_routes.py checks this from the road itself)
+    train_01: {scenario: mixed, seed: 11, duration_s: 150, start_utc: "2020-06-01T09:00:00Z", road_seed: 3106, style: normal, lighting: sunny}
+    train_02: {scenario: mixed, seed: 12, duration_s: 120, start_utc: "2020-06-01T10:00:00Z", road_seed: 3213, style: calm, lighting: overcast, outages: [{start_s: 60.0, duration_s: 0.8}]}
+    test_01: {scenario: mixed, seed: 21, duration_s: 120, start_utc: "2020-06-02T09:00:00Z", road_seed: 3002, style: normal, lighting: overcast}
   udacity_vehicle: dbc/lincoln_mkz  # vehicle folder whose constants the simulated Udacity car uses
-  udacity:                          # simulated Udacity-format drives (steering.csv, camera.csv, center/*.jpg, ...)
-    train_01: {scenario: train, seed: 31, duration_s: 120, start_utc: "2016-11-18T19:00:00Z", road_seed: 1801, style: sporty, lighting: sunny}
-    test_01: {scenario: test, seed: 32, duration_s: 90, start_utc: "2016-11-19T19:00:00Z", road_seed: 2302, style: normal, lighting: sunny}
+  udacity:                          # simulated Udacity-format drives (steering.csv, camera.csv, center/*.jpg, ...);
+                                    # the `mixed` scenario too, so the test drive curves (steering std ~0.4 rad)
+    train_01: {scenario: mixed, seed: 31, duration_s: 120, start_utc: "2016-11-18T19:00:00Z", road_seed: 3302, style: sporty, lighting: sunny}
+    test_01: {scenario: mixed, seed: 32, duration_s: 90, start_utc: "2016-11-19T19:00:00Z", road_seed: 3015, style: normal, lighting: sunny}
   udacity_export:                   # the Udacity export's streams (udacity-driving-reader bagdump layout)
     camera: {width: 200, height: 66}  # center camera size (real Udacity: 640 x 480)
     camera_hz: 20.0                 # camera rate (Hz)
@@ -155,7 +162,9 @@ closed_loop:                        # every pair drives the test route in the si
   datasets: [kia]                   # simulated datasets: their test drives' truth is the route and the reference
   dt_s: 0.02                        # control period (s); the simulator steps at 0.01 s
   seed: 0                           # seeds the (optional) actuator noise
-  max_time_s: null                  # cap on each run's simulated time (null: 1.5 x the human's + 20 s)
+  max_time_s: null                  # cap on each run's simulated time (null: 1.25 x the human's time to the end + 10 s)
+  tune: {seed: 0, budget: 12}       # PID gains searched IN CLOSED LOOP on the training routes (candidates per tracker)
+  noise_seeds: [1, 2, 3]            # the PID pairs again with actuator noise at the noise floor, per seed
 
 report:                             # reports/metrics, reports/plots, reports/README.md (stage report)
   series:                           # predicted-vs-recorded time series plotted for the first test drive
