@@ -5,6 +5,10 @@ the path-tracker pairs).
 Metrics are a flat dict of dotted keys, `<row...>.<column>.<metric>.<target>`:
   <net>.<loss>.human.rmse.mean          a controller on the recorded speed and steering (Tables I-III)
   zero.human.rmse.throttle              the trivial baselines, and noise_floor.human.rmse.* on simulated data
+  ridge_raw.human.rmse.mean             the linear baselines: ridge on the raw window, ridge_physics on
+                                        acceleration, speed, speed squared, steering angle (and its rate)
+  <net>.<loss>.human.vs_ridge.mean      the net's RMSE (mean) / the better ridge's: above 1, it loses to a
+                                        linear model
   <net>.<loss>.<pair>.mae.mean          pair = pp_nn | mpc_nn (the tracker's command into the net)
   pid.<pair>.rmse.mean                  pair = pp_pid | mpc_pid (the same for every net)
   <net>.<loss>.noise.sigma0p5.rmse.mean Gaussian noise of std sigma on the standardised inputs
@@ -26,7 +30,8 @@ from pipeline.evaluate.metrics import error_metrics
 
 CONTROLLER_TARGETS = ("throttle", "brake", "torque")
 IMAGE_TARGETS = ("speed_mps", "steer_rad")
-BASELINE_MODELS = ("zero", "mean")
+BASELINE_MODELS = ("zero", "mean", "ridge_raw", "ridge_physics")
+RIDGE_MODELS = ("ridge_raw", "ridge_physics")
 IMAGE_BASELINES = {"image_zero": "zero", "image_mean": "mean"}
 
 
@@ -47,6 +52,17 @@ def flat(prefix: str, m: Mapping[str, Any], targets: Sequence[str]) -> dict[str,
 def row_key(model: str) -> str:
     """Model file stem -> metric row: 'lstm5-huber' -> 'lstm5.huber' (baselines, image nets unchanged)."""
     return model.replace("-", ".")
+
+
+def vs_ridge(metrics: Mapping[str, float], rows: Iterable[str]) -> dict[str, float]:
+    """`<row>.human.vs_ridge.mean`: each row's RMSE (mean over the targets) over the better of the ridge
+    baselines' (RIDGE_MODELS) on the same drives; empty when no ridge was evaluated."""
+    ridges = [metrics[k] for k in (f"{r}.human.rmse.mean" for r in RIDGE_MODELS) if k in metrics]
+    best = min(ridges, default=math.nan)
+    if not ridges or not best > 0:
+        return {}
+    return {f"{r}.human.vs_ridge.mean": metrics[f"{r}.human.rmse.mean"] / best for r in rows
+            if f"{r}.human.rmse.mean" in metrics}
 
 
 def read_predictions(root: Path, model: str, drives: Iterable[str]) -> pl.DataFrame:
@@ -143,6 +159,7 @@ def evaluate_dataset(
         pred = read_predictions(predictions_root, model, drives)
         metrics |= flat(f"{row_key(model)}.human", error_metrics(pred, CONTROLLER_TARGETS),
                         CONTROLLER_TARGETS)
+    metrics |= vs_ridge(metrics, [row_key(m) for m in controllers])
     if sim_root is not None and (floor := noise_floor(sim_root, drives, CONTROLLER_TARGETS)):
         metrics |= floor
     for model in [*images, *IMAGE_BASELINES]:

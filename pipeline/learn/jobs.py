@@ -178,6 +178,26 @@ def controller_split(ds, val: Mapping[str, Any]) -> tuple[np.ndarray, np.ndarray
                             val_every=int(val["val_every"]), gap_s=gap_s)
 
 
+def dataset_params(c: Mapping[str, Any], dataset: str) -> dict[str, Any]:
+    """train.controller with its `by_dataset.<dataset>` overrides merged over it (a mapping value such as
+    `validation` or `augment` merged key by key); `by_dataset` itself is left out."""
+    out = {k: v for k, v in c.items() if k != "by_dataset"}
+    for k, v in ((c.get("by_dataset") or {}).get(dataset) or {}).items():
+        out[k] = {**out[k], **v} if isinstance(v, Mapping) and isinstance(out.get(k), Mapping) else v
+    return out
+
+
+def feature_config(features: Mapping[str, Any], X: np.ndarray, norm: Mapping[str, Any]) -> dict[str, Any]:
+    """The nets' `features` config from train.controller.features ({lags: [...]}): the lags and the
+    scale that gives each causal difference unit variance on the training windows X (physical units)."""
+    from pipeline.dataset.norm import mean_std
+    from pipeline.models.features import derivative_scale
+
+    lags = [int(v) for v in features.get("lags", [5])]
+    mu, sd = mean_std(norm, "inputs")
+    return {"lags": lags, "scale": derivative_scale((X - mu) / sd, lags)}
+
+
 def train_controller(windows_dir: str | Path, out: str | Path, *, dataset: str, net: str, loss: str,
                      params: Mapping[str, Any], live_dir: str | Path | None, checkpoint: str | Path,
                      on_epoch=None, timing_log: str | Path | None = None,
@@ -190,7 +210,7 @@ def train_controller(windows_dir: str | Path, out: str | Path, *, dataset: str, 
     `parallel: ray`); `shard` is set inside such a worker."""
     from pipeline.dataset.sequence_batches import SequenceAugment, SequenceBatches
 
-    windows_dir, c = Path(windows_dir), params["controller"]
+    windows_dir, c = Path(windows_dir), dataset_params(params["controller"], dataset)
     seed, workers = int(params["seed"]), int(params.get("workers") or 1)
     device = select_device(params.get("device", "auto"))
     if workers > 1 and shard is None:
@@ -214,6 +234,8 @@ def train_controller(windows_dir: str | Path, out: str | Path, *, dataset: str, 
     ds, norm = load_training_windows(windows_dir)
     train_idx, val_idx = controller_split(ds, c["validation"])
     config = {"n_in": len(ds.inputs), "n_out": len(ds.targets), **(c.get("net", {}).get(net) or {})}
+    if c.get("features"):  # the causal derivatives inside the net, scaled on the training windows
+        config["features"] = feature_config(c["features"], ds.X.numpy()[train_idx], norm)
     if (config["n_in"], config["n_out"]) != (len(ds.inputs), len(ds.targets)):
         raise ValueError(f"{windows_dir / 'train.parquet'}: windows of {len(ds.inputs)} inputs {ds.inputs} "
                          f"and {len(ds.targets)} targets {ds.targets}, but train.controller.net.{net} asks "
@@ -330,10 +352,13 @@ def train_image(timeline_root: str | Path, frames_root: str | Path, out: str | P
 
 
 def make_baselines(windows_dir: str | Path, out_dir: str | Path, *, dataset: str,
-                   image: Mapping[str, Any] | None = None) -> list[Path]:
+                   image: Mapping[str, Any] | None = None,
+                   validation: Mapping[str, Any] | None = None) -> list[Path]:
     """The zero and mean predictors as model files: `zero`, `mean` for the controllers (mean of the
-    training targets) and, with `image` = {timeline_root, frames_root, train_drives, targets}, `image_zero`,
-    `image_mean` for speed and steering (these output standardised targets, as the image nets do)."""
+    training targets), the ridge regressions `ridge_raw`, `ridge_physics` (fit_ridge_baselines; their
+    penalty chosen on the time-block `validation` windows of train.controller.validation) and, with
+    `image` = {timeline_root, frames_root, train_drives, targets}, `image_zero`, `image_mean` for speed
+    and steering (these output standardised targets, as the image nets do)."""
     windows_dir, out_dir = Path(windows_dir), Path(out_dir)
     ds, norm = load_training_windows(windows_dir)
     base = {"dataset": dataset, "kind": "controller", "inputs": ds.inputs, "targets": ds.targets,
@@ -344,6 +369,7 @@ def make_baselines(windows_dir: str | Path, out_dir: str | Path, *, dataset: str
         cfg = {"n_out": len(ds.targets), "value": value, "kind": "sequence"}
         written.append(models.save(out_dir / f"{name}.pt", models.build(name, **cfg), name=name, config=cfg,
                                    meta={**base, "model": name, "net": name}))
+    written += fit_ridge_baselines(ds, norm, out_dir, base, validation or {})
     if image is not None:
         from pipeline.dataset.image_data import image_samples, target_norm
 
@@ -360,6 +386,37 @@ def make_baselines(windows_dir: str | Path, out_dir: str | Path, *, dataset: str
             cfg = {"n_out": len(targets), "value": value, "kind": "image"}
             written.append(models.save(out_dir / f"{name}.pt", models.build(net, **cfg), name=net, config=cfg,
                                        meta={**ibase, "model": name, "net": net}))
+    return written
+
+
+RIDGE_BASELINES = {"ridge_raw": {"features": "raw"}, "ridge_physics": {"features": "physics"}}
+
+
+def fit_ridge_baselines(ds, norm: Mapping[str, Any], out_dir: Path, base: Mapping[str, Any],
+                        validation: Mapping[str, Any]) -> list[Path]:
+    """`ridge_raw` (the whole training window of every input, flat) and `ridge_physics` (levels, their
+    causal differences over 5 steps: acceleration and steering rate, speed squared) as model files,
+    fitted in closed form on the training windows (pipeline.models.ridge.fit_ridge)."""
+    from pipeline.dataset.norm import mean_std
+    from pipeline.models.ridge import fit_ridge
+
+    mu, sd = mean_std(norm, "inputs")
+    X = ((ds.X.numpy() - mu) / sd).astype(np.float32)
+    Y = ds.Y.numpy()
+    if validation:
+        train_idx, val_idx = controller_split(ds, validation)
+    else:
+        train_idx, val_idx = np.arange(len(ds)), np.empty(0, np.int64)
+    speed = [ds.inputs.index("speed_mps")] if "speed_mps" in ds.inputs else []
+    written = []
+    for name, extra in RIDGE_BASELINES.items():
+        cfg = {"n_in": len(ds.inputs), "n_out": len(ds.targets), "length": int(ds.meta["timesteps"]),
+               "squares": speed, **extra}
+        module = models.build("ridge", **cfg)
+        fitted = fit_ridge(module, X, Y, train_idx, val_idx)
+        written.append(models.save(out_dir / f"{name}.pt", module, name="ridge", config=cfg,
+                                   meta={**base, "model": name, "net": "ridge", "ridge": fitted,
+                                         "n_parameters": int(module.weight.numel() + module.bias.numel())}))
     return written
 
 

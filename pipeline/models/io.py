@@ -24,6 +24,7 @@ from pipeline.models.conv import ConvNet
 from pipeline.models.conv_lstm import ConvLSTM
 from pipeline.models.lstm5 import LSTM5
 from pipeline.models.pilotnet import PilotNet
+from pipeline.models.ridge import RidgeWindow
 from pipeline.models.vision import VisionNet
 
 FORMAT = "n2c-model"
@@ -39,6 +40,7 @@ NETS: dict[str, Callable[..., nn.Module]] = {
     "pilotnet": PilotNet,
     "zero": baselines.zero,
     "mean": baselines.mean,
+    "ridge": RidgeWindow,
 }
 
 

@@ -15,7 +15,7 @@ NETS = ("lstm5", "conv_lstm", "conv")
 LOSSES = ("mse", "huber")
 PAIRS = ("pp_nn", "mpc_nn")
 PID_PAIRS = ("pp_pid", "mpc_pid")
-BASELINE_ROWS = ("zero", "mean", "noise_floor")
+BASELINE_ROWS = ("zero", "mean", "noise_floor", "ridge_raw", "ridge_physics")
 IMAGE_ROWS = ("vision", "pilotnet", "zero", "mean")
 
 # the paper's Tables I-III and VI (mean over throttle, brake and torque), IV (speed and steering) and

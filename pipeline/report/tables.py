@@ -30,13 +30,15 @@ __all__ = ["BASELINES", "DEFAULT_LABELS", "MISSING", "PAPER_BLOCK", "SPECS", "Ta
 
 MISSING = "–"  # a cell the metrics do not have (or NaN)
 PAPER_BLOCK = "paper (measured on other data)"
-BASELINES = ("zero", "mean", "noise_floor")
+BASELINES = ("zero", "mean", "noise_floor", "ridge_raw", "ridge_physics")
+LOSES = " ✗"  # after a ratio above its spec's flag_above threshold (a net that loses to a linear model)
 DEFAULT_COLUMN_ORDER = ("rmse", "mae", "throttle", "brake", "torque", "speed_mps", "steer_rad", "mean")
 DEFAULT_LABELS = {
     "rmse": "RMSE", "mae": "MAE", "human": "Human driving", "pp_nn": "PP+NN", "pp_pid": "PP+PID",
     "mpc_nn": "MPC+NN", "mpc_pid": "MPC+PID", "lstm5": "LSTM-5", "conv_lstm": "Conv-LSTM", "conv": "Conv",
     "noise_floor": "noise floor", "huber": "smooth-L1", "mse": "MSE", "speed_mps": "speed (m/s)",
-    "steer_rad": "steering (rad)", "pid": "PID",
+    "steer_rad": "steering (rad)", "pid": "PID", "ridge_raw": "ridge, raw window",
+    "ridge_physics": "ridge, physics features", "vs_ridge": "vs ridge",
 }
 _SPLIT = re.compile(r"(?<!\d)\.|\.(?!\d)")  # a dot, unless between two digits
 _NUMBER = re.compile(r"\d+(?:\.\d+)?")
@@ -56,7 +58,9 @@ class TableSpec:
     `columns`, every listed group has every listed column (a "–" where the metrics lack it).
     labels: display names of components (over DEFAULT_LABELS). digits: significant digits. paper: the
     paper's numbers under the same flat keys, shown in a separate block labelled PAPER_BLOCK.
-    note: a line under the table.
+    note: a line under the table. flag_above: {column: threshold}: a cell of that column above the
+    threshold is marked with LOSES (e.g. vs_ridge.mean above 1: the net loses to a linear model); such a
+    column is shown only in the groups that have it.
     """
 
     name: str
@@ -73,6 +77,7 @@ class TableSpec:
     paper: Mapping[str, float] | None = None
     note: str = ""
     baselines: tuple[str, ...] = BASELINES
+    flag_above: Mapping[str, float] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if self.row_depth < 1 or self.group_depth < 0:
@@ -170,7 +175,7 @@ def _layout(spec: TableSpec, metrics: Mapping[str, object]) -> _Layout:
     found = {c for _, c in cells}
     if spec.columns:  # the declared layout always, so tables of a partial run line up with the paper's
         groups = {g for g, _ in found} | (set(spec.groups) if spec.group_depth else {""})
-        found |= {(g, c) for g in groups for c in spec.columns}
+        found |= {(g, c) for g in groups for c in spec.columns if c not in spec.flag_above}
     columns = sorted(found, key=col_key)
     return _Layout(rows, columns, cells)
 
@@ -186,8 +191,16 @@ def _group_spans(columns: list[tuple[str, str]]) -> list[tuple[str, int]]:
     return spans
 
 
+def _cell(spec: TableSpec, value: object, column: str) -> str:
+    text = format_number(value, spec.digits)
+    limit = spec.flag_above.get(column)
+    if limit is not None and isinstance(value, int | float) and not isinstance(value, bool) and value > limit:
+        text += LOSES
+    return text
+
+
 def _row_cells(spec: TableSpec, lay: _Layout) -> list[list[str]]:
-    return [[spec.label(c) for c in row] + [format_number(lay.cells.get((row, col)), spec.digits)
+    return [[spec.label(c) for c in row] + [_cell(spec, lay.cells.get((row, col)), col[1])
                                             for col in lay.columns] for row in lay.rows]
 
 
@@ -344,14 +357,19 @@ def write_reports_readme(specs: Iterable[TableSpec], metrics_dir: str | Path, pl
 _PAIRS = ("human", "pp_nn", "pp_pid", "mpc_nn", "mpc_pid")
 _NETS = ("lstm5", "conv_lstm", "conv", "pid")  # the PID pairs are one row `pid` (no net in them)
 _MEAN_NOTE = ("Each cell: the mean over throttle, brake and torque of the per-target score; the baselines "
-              "(zero, mean, and the simulator's noise floor on simulated data) at the bottom.")
+              "(zero, mean, the simulator's noise floor on simulated data, and two ridge regressions fitted "
+              "on the training windows: on the raw window of speed and steering angle, and on physics "
+              "features: acceleration, speed, speed squared, steering angle and rate) at the bottom. "
+              f"vs ridge: the net's RMSE over the better ridge's;{LOSES} above 1: the net loses to a "
+              "linear model.")
+_VS_RIDGE = {"vs_ridge.mean": 1.0}
 
 
 def _specs() -> tuple[TableSpec, ...]:
     from pipeline.report.paper_tables import PAPER
 
-    pairs = {"rows": _NETS, "groups": _PAIRS, "columns": ("rmse.mean", "mae.mean"),
-             "row_header": ("network",), "note": _MEAN_NOTE}
+    pairs = {"rows": _NETS, "groups": _PAIRS, "columns": ("rmse.mean", "mae.mean", "vs_ridge.mean"),
+             "row_header": ("network",), "note": _MEAN_NOTE, "flag_above": _VS_RIDGE}
     return (
         TableSpec(name="table1", title="Table I: KIA, nets trained with MSE (mean over throttle, brake, "
                   "torque)", paper=PAPER["table1"], **pairs),
@@ -359,8 +377,8 @@ def _specs() -> tuple[TableSpec, ...]:
                   "brake, torque)", paper=PAPER["table2"], **pairs),
         TableSpec(name="table3", title="Table III: Udacity, human driving, by loss (mean over throttle, "
                   "brake, torque)", rows=_NETS, groups=("huber", "mse", "human"),
-                  columns=("rmse.mean", "mae.mean"), row_header=("network",), paper=PAPER["table3"],
-                  note=_MEAN_NOTE),
+                  columns=("rmse.mean", "mae.mean", "vs_ridge.mean"), row_header=("network",),
+                  paper=PAPER["table3"], note=_MEAN_NOTE, flag_above=_VS_RIDGE),
         TableSpec(name="noise", title="Noise: Gaussian noise of std sigma on the standardised inputs at test "
                   "time (RMSE, mean over throttle, brake, torque)", row_depth=3, group_depth=1,
                   rows=("kia", "udacity", *_NETS, "huber", "mse"), columns=("rmse.mean",),
