@@ -403,6 +403,8 @@ stages:
       - train.controller.huber_delta
       - train.controller.validation
       - train.controller.augment
+      - train.controller.features
+      - train.controller.by_dataset
       - train.controller.net.${item.net}
     outs:
       - models/${item.dataset}/${item.net}-${item.loss}.pt
@@ -411,6 +413,79 @@ stages:
           cache: false
     plots:
       - reports/train/${item.dataset}/${item.net}-${item.loss}/plots/metrics:
+          cache: false
+          x: step
+
+  train_plain:
+    matrix:
+      dataset: ${dvc_foreach.dataset_names}
+      net: ${train.controller.plain.nets}
+      loss: ${train.controller.plain.losses}
+    cmd: python stages/train.py ${item.dataset} ${item.net} ${item.loss} plain
+    deps:
+      - stages/_params.py
+      - stages/train.py
+      - pipeline/__init__.py
+      - pipeline/core/__init__.py
+      - pipeline/core/arrow_capsule.py
+      - pipeline/core/atomic.py
+      - pipeline/core/startup.py
+      - pipeline/dataset/__init__.py
+      - pipeline/dataset/image_data.py
+      - pipeline/dataset/norm.py
+      - pipeline/dataset/sequence_batches.py
+      - pipeline/dataset/splits.py
+      - pipeline/dataset/windows.py
+      - pipeline/dbc/__init__.py
+      - pipeline/dbc/cache.py
+      - pipeline/dbc/decode.py
+      - pipeline/dbc/dialects.py
+      - pipeline/dbc/errors.py
+      - pipeline/dbc/ids.py
+      - pipeline/dbc/load.py
+      - pipeline/dbc/plan.py
+      - pipeline/dbc/rules.py
+      - pipeline/dbc/write.py
+      - pipeline/learn/__init__.py
+      - pipeline/learn/jobs.py
+      - pipeline/learn/loop.py
+      - pipeline/learn/parallel.py
+      - pipeline/models
+      - pipeline/scale/__init__.py
+      - pipeline/scale/engine.py
+      - pipeline/timeline/__init__.py
+      - pipeline/timeline/channels.py
+      - pipeline/timeline/resample.py
+      - pipeline/timeline/runs.py
+      - pipeline/vehicle/__init__.py
+      - pipeline/vehicle/signal_map.py
+      - pipeline/video/__init__.py
+      - pipeline/video/frame_store.py
+      - data/windows/${item.dataset}
+    params:
+      - train.seed
+      - train.threads
+      - train.device
+      - train.workers
+      - train.parallel
+      - train.controller.epochs
+      - train.controller.patience
+      - train.controller.batch_size
+      - train.controller.lr
+      - train.controller.decay
+      - train.controller.adam_eps
+      - train.controller.huber_delta
+      - train.controller.validation
+      - train.controller.augment
+      - train.controller.by_dataset
+      - train.controller.net.${item.net}
+    outs:
+      - models/${item.dataset}/${item.net}-${item.loss}-plain.pt
+    metrics:
+      - reports/train/${item.dataset}/${item.net}-${item.loss}-plain/metrics.json:
+          cache: false
+    plots:
+      - reports/train/${item.dataset}/${item.net}-${item.loss}-plain/plots/metrics:
           cache: false
           x: step
 
@@ -537,6 +612,7 @@ stages:
       params:
         - datasets.${key}
         - train.vision.targets
+        - train.controller.validation
       outs:
         - models/${key}/baselines
 

@@ -106,10 +106,23 @@ train:                              # the models (stages train@, train_image@, b
       block_s: 20.0                 # block length (s) from each drive's start
       val_every: 5                  # every 5th block is validation (20 %)
       gap_windows: 1                # training windows within this many window lengths of validation are dropped
-    augment:                        # training only
+    augment:                        # training only; none may destroy or fake the derivative the pedals follow
       mirror: 0.5                   # probability a window is mirrored (steering angle and torque negated)
-      time_warp: 0.2                # max strength of a smooth monotone time warp (0: off)
-      noise_std: 0.02               # Gaussian noise on the standardised inputs (0: off)
+      time_warp: 0.0                # max strength of a smooth monotone time warp (0: off; the paper: 0.2).
+                                    # Off: warping time rescales the apparent acceleration, the pedals stay
+      noise_std: 0.02               # Gaussian noise on the standardised input levels (0: off)
+      noise_smooth: 500             # its correlation: moving average over this many steps (1: white, the
+                                    # paper's). 500: a slowly drifting sensor offset; white noise of 0.02
+                                    # buries the ~0.0065 per-step change of standardised speed
+    features:                       # causal differences the nets derive inside them (pipeline/models/features.py)
+      lags: [5]                     # x_t - x_{t-5} of every input (0.1 s: acceleration, steering rate), scaled
+                                    # to unit variance on the training windows; `features: null`: the paper's
+                                    # plain inputs (speed, steering angle only)
+    plain:                          # the ablation: these nets also train on the paper's plain inputs
+      nets: [lstm5]                 # (no features) -> models/<dataset>/<net>-<loss>-plain.pt, their own row
+      losses: [huber]
+    by_dataset:                     # per-dataset overrides of the keys above (a mapping merged key by key)
+      udacity: {lr: 0.001}          # at 0.008 over ~120 iterations Udacity's LSTM-5 collapsed to a constant
     net:                            # constructor overrides per net (empty: the defaults in pipeline/models)
       lstm5: {}                     # LSTM layers of 300, 250, 100, 50, 20 units
       conv_lstm: {}                 # 2 causal convolutions + 4 LSTM layers

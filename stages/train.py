@@ -1,5 +1,8 @@
 """DVC stage `train@<dataset>-<net>-<loss>`: a controller net (lstm5, conv_lstm, conv) on the dataset's
-training windows -> models/<dataset>/<net>-<loss>.pt, its dvclive curves in reports/train/."""
+training windows -> models/<dataset>/<net>-<loss>.pt, its dvclive curves in reports/train/.
+
+With a 4th argument `plain` (stage `train_plain@`, the ablation): the same net on the paper's plain inputs,
+without the causal differences of train.controller.features -> models/<dataset>/<net>-<loss>-plain.pt."""
 
 import sys
 
@@ -8,10 +11,12 @@ from _params import ROOT, dataset, declared, params
 from pipeline.learn.jobs import train_controller
 
 spec, net, loss = dataset(sys.argv[1]), sys.argv[2], sys.argv[3]
-name = f"{net}-{loss}"
+plain = sys.argv[4:] == ["plain"]
+name = f"{net}-{loss}" + ("-plain" if plain else "")
+# train_plain declares no train.controller.features: the net gets none (and its file records no such key)
+train = declared("train_plain" if plain else "train", dataset=spec.name, net=net, loss=loss)["train"]
 r = train_controller(ROOT / "data/windows" / spec.name, ROOT / "models" / spec.name / f"{name}.pt",
-                     dataset=spec.name, net=net, loss=loss,
-                     params=declared("train", dataset=spec.name, net=net, loss=loss)["train"],
+                     dataset=spec.name, net=net, loss=loss, params=train,
                      live_dir=ROOT / "reports/train" / spec.name / name,
                      checkpoint=ROOT / "data/checkpoints" / spec.name / f"{name}.ckpt",
                      timing_log=ROOT / "data/logs/train" / spec.name / f"{name}.json",

@@ -13,6 +13,7 @@ import json
 import shutil
 from pathlib import Path
 
+import numpy as np
 import polars as pl
 import pytest
 import yaml
@@ -57,13 +58,16 @@ def test_every_model_is_trained_and_predicts_every_test_row(repo):
 
     p = yaml.safe_load((repo / "params.yaml").read_text())
     nets, losses = p["train"]["controller"]["nets"], p["train"]["controller"]["losses"]
+    plain = p["train"]["controller"]["plain"]
+    ablation = [f"{n}-{loss}-plain" for n in plain["nets"] for loss in plain["losses"]]
     for ds in ("kia", "udacity"):
-        names = [f"{n}-{loss}" for n in nets for loss in losses] + list(p["train"]["vision"]["nets"])
+        names = ([f"{n}-{loss}" for n in nets for loss in losses] + ablation
+                 + list(p["train"]["vision"]["nets"]))
         for name in names:
             m = load(repo / "models" / ds / f"{name}.pt")
             assert m.meta["dataset"] == ds and "test_01" not in m.meta["train_drives"]
             assert (repo / f"reports/train/{ds}/{name}/metrics.json").is_file()
-        names += ["zero", "mean", "image_zero", "image_mean"]
+        names += ["zero", "mean", "ridge_raw", "ridge_physics", "image_zero", "image_mean"]
         tl = pl.read_parquet(repo / f"data/timeline/{ds}/drive=test_01/part.parquet")
         starts, lengths = usable_runs(tl, ["speed_mps", "steer_rad"])
         for name in names:
@@ -75,10 +79,27 @@ def test_every_model_is_trained_and_predicts_every_test_row(repo):
                 assert pred["t_ns"].is_unique().all() and "throttle_pred" in pred.columns
     got = run_query("SELECT dataset, model, count(*) AS n FROM predictions GROUP BY ALL ORDER BY ALL",
                     root=repo / "data", dataset="predictions")
-    assert got.height == 2 * (len(nets) * len(losses) + len(p["train"]["vision"]["nets"]) + 4)
+    n_models = len(nets) * len(losses) + len(ablation) + len(p["train"]["vision"]["nets"]) + 6
+    assert got.height == 2 * n_models
     proc = run(repo, "dvc", "plots", "show", "--json", timeout=300)
     assert "reports/train/kia/lstm5-huber/plots/metrics/val_loss.tsv" in proc.stdout
 
+
+
+def test_no_net_predicts_a_constant(repo):
+    """The collapse guard: on every dataset's test drives, every controller net's predicted throttle
+    varies at least half as much as the recorded throttle (a net stuck at a constant fails), measured here
+    from the prediction files."""
+    p = yaml.safe_load((repo / "params.yaml").read_text())
+    c = p["train"]["controller"]
+    names = [f"{n}-{loss}" for n in c["nets"] for loss in c["losses"]]
+    for ds in ("kia", "udacity"):
+        for name in names:
+            pred = pl.concat([pl.read_parquet(f) for f in
+                              sorted((repo / f"data/predictions/{ds}/{name}").glob("drive=*/part.parquet"))])
+            y, yhat = pred["throttle"].to_numpy(), pred["throttle_pred"].to_numpy()
+            ok = np.isfinite(y)
+            assert np.std(yhat[ok]) >= 0.5 * np.std(y[ok]), (ds, name, np.std(yhat[ok]), np.std(y[ok]))
 
 
 def _leaves(d: dict, prefix: str = "") -> set[str]:

@@ -1,5 +1,6 @@
 """The streaming N2C controller: step-by-step outputs equal batch prediction (run_sequence) over the same
-inputs, reset() starts over, outputs are clipped to the target ranges, and inputs are standardised."""
+inputs, reset() starts over, outputs are clipped to the target ranges, and inputs are standardised; the
+same for nets that derive causal differences (acceleration, steering rate) inside them."""
 
 from __future__ import annotations
 
@@ -18,6 +19,8 @@ SMALL = {
 NORM = {"inputs": {"speed_mps": {"mean": 8.0, "std": 4.0}, "steer_rad": {"mean": 0.05, "std": 0.5}},
         "targets": {"throttle": {"mean": 0.2, "std": 0.1}, "brake": {"mean": 0.1, "std": 0.1},
                     "torque": {"mean": 0.0, "std": 0.3}}}
+FEATURES = {"lags": [2, 5], "scale": [0.3, 0.2, 0.15, 0.1]}  # causal differences inside the net
+NETS = [*CONTROLLER_NETS, *(f"{n}+features" for n in CONTROLLER_NETS)]
 META = {"norm": NORM, "inputs": ["speed_mps", "steer_rad"], "targets": ["throttle", "brake", "torque"]}
 
 
@@ -26,7 +29,8 @@ pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 def _saved(tmp_path, name: str, meta: dict = META) -> LoadedModel:
     torch.manual_seed(0)
-    config = {"n_in": 2, "n_out": 3, **SMALL[name]}
+    name, _, featured = name.partition("+")
+    config = {"n_in": 2, "n_out": 3, **SMALL[name], **({"features": FEATURES} if featured else {})}
     module = build(name, **config)
     with torch.no_grad():  # larger head weights, so that outputs reach the clip bounds
         module.head.linear.weight.mul_(50.0)
@@ -38,7 +42,7 @@ def _drive(n: int = 300, seed: int = 3) -> np.ndarray:
     return np.stack([rng.uniform(0.0, 20.0, n), rng.normal(0.0, 0.6, n)], axis=1)  # m/s, rad
 
 
-@pytest.mark.parametrize("name", CONTROLLER_NETS)
+@pytest.mark.parametrize("name", NETS)
 def test_steps_equal_run_sequence_and_reset_starts_over(tmp_path, name):
     model = _saved(tmp_path, name)
     X = _drive()
@@ -107,34 +111,42 @@ def _reference_bounded(model: LoadedModel, X: np.ndarray, context: int) -> np.nd
                      for t in range(len(X))])
 
 
-@pytest.mark.parametrize("name", CONTROLLER_NETS)
+def _context(name: str) -> int:
+    """A context whose half covers the net's receptive field (a conv's 11 steps, 16 with a lag of 5), the
+    condition under which a conv's one whole run is the staggered rule."""
+    return 40 if name.endswith("+features") else 20
+
+
+@pytest.mark.parametrize("name", NETS)
 def test_bounded_context_is_the_staggered_rule_in_batch_and_streaming(tmp_path, name):
-    model = _saved(tmp_path, name, {**META, "context_steps": 20})
+    ctx = _context(name)
+    model = _saved(tmp_path, name, {**META, "context_steps": ctx})
     X = _drive(130)
-    want = _reference_bounded(model, X, 20)
+    want = _reference_bounded(model, X, ctx)
     Y = run_sequence(model, X)  # the model's own context by default
     np.testing.assert_allclose(Y, want, atol=1e-5, rtol=0)
     np.testing.assert_allclose(run_sequence(model, np.stack([X, X[::-1]]))[1],
-                               _reference_bounded(model, X[::-1], 20), atol=1e-5, rtol=0)
+                               _reference_bounded(model, X[::-1], ctx), atol=1e-5, rtol=0)
     ctrl = N2CController(model)
     np.testing.assert_allclose(np.array([ctrl.step(*x) for x in X]), want, atol=1e-5, rtol=0)
     ctrl.reset()
     np.testing.assert_allclose(ctrl.step(*X[0]), want[0], atol=1e-5, rtol=0)
 
 
-@pytest.mark.parametrize("name", CONTROLLER_NETS)
+@pytest.mark.parametrize("name", NETS)
 def test_bounded_context_forgets_what_came_before_it(tmp_path, name):
     """An output depends on at most `context` inputs: rewriting everything earlier leaves it alone (with
     one state over the whole drive, a recurrent net's outputs move)."""
-    model = _saved(tmp_path, name, {**META, "context_steps": 20})
+    ctx = _context(name)
+    model = _saved(tmp_path, name, {**META, "context_steps": ctx})
     X = _drive(200)
     X2 = X.copy()
     X2[:100] = _drive(100, seed=9)
     Y, Y2 = run_sequence(model, X), run_sequence(model, X2)
-    np.testing.assert_allclose(Y2[120:], Y[120:], atol=1e-6, rtol=0)  # 120 - 20 >= 100: beyond reach
+    np.testing.assert_allclose(Y2[100 + ctx:], Y[100 + ctx:], atol=1e-6, rtol=0)  # beyond reach
     assert np.abs(Y2[100:110] - Y[100:110]).max() > 1e-3  # within reach, the rewrite is seen
     whole, whole2 = run_sequence(model, X, context=None), run_sequence(model, X2, context=None)
-    if name == "conv":  # a receptive field of 11 steps: bounded anyway, and equal to the bounded run
+    if name.partition("+")[0] == "conv":  # a receptive field within half the context: bounded anyway
         np.testing.assert_allclose(whole, Y, atol=1e-5, rtol=0)
     else:
         assert np.abs(whole2[150:] - whole[150:]).max() > 1e-6

@@ -1,5 +1,6 @@
 """Batches of controller windows for training: deterministic shuffling, the paper's training-only
-augmentations (mirror, time warping, Gaussian input noise) and input standardisation.
+augmentations (mirror, time warping, Gaussian input noise, white or correlated in time) and input
+standardisation.
 
 Augmentation works in physical units (mirroring negates the steering angle and the steering torque
 about zero, which standardised values are not centred on), then the inputs are standardised with the
@@ -28,6 +29,7 @@ class SequenceAugment:
     mirror: float = 0.5       # probability a window is mirrored (steering angle and torque negated)
     time_warp: float = 0.2    # max strength a of the monotone warp tau = k + a (T-1)/pi sin(pi k/(T-1))
     noise_std: float = 0.02   # Gaussian noise on the standardised inputs (std; 0: off)
+    noise_smooth: float = 1.0  # the noise's correlation: a moving average over this many steps (1: white)
 
     @classmethod
     def from_params(cls, p: Mapping[str, Any] | None) -> SequenceAugment | None:
@@ -57,6 +59,20 @@ def time_warp(arrays: Sequence[np.ndarray], strength: np.ndarray) -> list[np.nda
     w = (tau - lo)[:, :, None].astype(np.float32)
     rows = np.arange(n)[:, None]
     return [a[rows, lo] * (1 - w) + a[rows, lo + 1] * w for a in arrays]
+
+
+def smooth_noise(rng: np.random.Generator, shape: tuple[int, ...], std: float, m: int) -> np.ndarray:
+    """Gaussian noise [n, T, f] of std `std`, correlated along time: a moving average of m white draws
+    (m = 1: white). A sensor's error drifts slowly; white noise of the same std on the levels would
+    bury the small per-step change that carries the acceleration (its difference over L < m steps has
+    std std * sqrt(2 L / m), against std * sqrt(2) for white noise)."""
+    m = max(int(m), 1)
+    n, T, f = shape
+    e = rng.normal(0.0, 1.0, (n, T + m - 1, f))
+    if m > 1:
+        c = np.cumsum(np.concatenate([np.zeros((n, 1, f)), e], axis=1), axis=1)
+        e = (c[:, m:] - c[:, :-m]) / np.sqrt(m)
+    return (e * std).astype(np.float32)
 
 
 class SequenceBatches:
@@ -89,7 +105,7 @@ class SequenceBatches:
             x -= self.mean
             x /= self.std
             if self.augment is not None and self.augment.noise_std > 0:
-                x += rng.normal(0.0, self.augment.noise_std, x.shape).astype(np.float32)
+                x += smooth_noise(rng, x.shape, self.augment.noise_std, int(self.augment.noise_smooth))
             yield torch.from_numpy(x), torch.from_numpy(y)
 
     def _augment(self, x: np.ndarray, y: np.ndarray, rng: np.random.Generator):

@@ -9,6 +9,7 @@ from collections.abc import Sequence
 import torch
 from torch import nn
 
+from pipeline.models.features import build_features, split_state
 from pipeline.models.init import init_keras_
 from pipeline.models.layers import StackedLSTM, State, TanhHead
 
@@ -23,15 +24,21 @@ class LSTM5(nn.Module):
 
     kind = "sequence"
 
-    def __init__(self, n_in: int = 2, n_out: int = 3, units: Sequence[int] = (300, 250, 100, 50, 20)):
+    def __init__(self, n_in: int = 2, n_out: int = 3, units: Sequence[int] = (300, 250, 100, 50, 20),
+                 features: dict | None = None):
         super().__init__()
         if not units:
             raise ValueError("LSTM5 needs at least one LSTM layer")
         self.n_in, self.n_out = int(n_in), int(n_out)
-        self.lstm = StackedLSTM(self.n_in, units)
+        self.features = build_features(self.n_in, features)
+        n_seen = self.n_in if self.features is None else self.features.out_features
+        self.lstm = StackedLSTM(n_seen, units)
         self.head = TanhHead(self.lstm.out_features, self.n_out)
         init_keras_(self)
 
     def forward(self, x: torch.Tensor, state: State | None = None) -> tuple[torch.Tensor, State]:
+        f_state, state = split_state(state) if self.features is not None else (None, state)
+        if self.features is not None:
+            x, f_state = self.features(x, f_state)
         h, state = self.lstm(x, state)
-        return self.head(h), state
+        return self.head(h), (f_state or ()) + state

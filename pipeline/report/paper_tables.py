@@ -2,7 +2,8 @@
 evaluation metrics (`evaluate.open_loop`, reports/evaluation/<dataset>.json), and the paper's own numbers
 to print beside them (measured on the authors' KIA and Udacity data, not on ours).
 
-Keys are `<row...>.<column>.<metric>.<target>`; every cell is copied, never recomputed, so a table
+Keys are `<row...>.<column>.<metric>.<target>`; a net trained on the paper's plain inputs (the ablation,
+model `<net>-<loss>-plain`) is the row `<net>_plain`; every cell is copied, never recomputed, so a table
 cell and the evaluation metric it came from are the same number.
 """
 
@@ -85,6 +86,7 @@ def controller_table(m: Mapping[str, float], loss: str) -> dict[str, float]:
     for net in NETS:
         for col in ("human", *PAIRS):
             _copy(m, f"{net}.{loss}.{col}", f"{net}.{col}", out)
+            _copy(m, f"{net}.{loss}.plain.{col}", f"{net}_plain.{col}", out)  # the ablation row
     for pair in PID_PAIRS:
         _copy(m, f"pid.{pair}", f"pid.{pair}", out)
     for row in BASELINE_ROWS:
@@ -98,6 +100,7 @@ def loss_table(m: Mapping[str, float]) -> dict[str, float]:
     for net in NETS:
         for loss in LOSSES:
             _copy(m, f"{net}.{loss}.human", f"{net}.{loss}", out)
+            _copy(m, f"{net}.{loss}.plain.human", f"{net}_plain.{loss}", out)
     for row in BASELINE_ROWS:
         _copy(m, f"{row}.human", f"{row}.human", out)
     return out

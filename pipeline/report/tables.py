@@ -39,6 +39,8 @@ DEFAULT_LABELS = {
     "noise_floor": "noise floor", "huber": "smooth-L1", "mse": "MSE", "speed_mps": "speed (m/s)",
     "steer_rad": "steering (rad)", "pid": "PID", "ridge_raw": "ridge, raw window",
     "ridge_physics": "ridge, physics features", "vs_ridge": "vs ridge",
+    "lstm5_plain": "LSTM-5, plain inputs", "conv_lstm_plain": "Conv-LSTM, plain inputs",
+    "conv_plain": "Conv, plain inputs",
 }
 _SPLIT = re.compile(r"(?<!\d)\.|\.(?!\d)")  # a dot, unless between two digits
 _NUMBER = re.compile(r"\d+(?:\.\d+)?")
@@ -355,13 +357,15 @@ def write_reports_readme(specs: Iterable[TableSpec], metrics_dir: str | Path, pl
 # ------------------------------------------------------------------------------------------------ specs
 
 _PAIRS = ("human", "pp_nn", "pp_pid", "mpc_nn", "mpc_pid")
-_NETS = ("lstm5", "conv_lstm", "conv", "pid")  # the PID pairs are one row `pid` (no net in them)
+_NETS = ("lstm5", "conv_lstm", "conv", "lstm5_plain", "conv_lstm_plain", "conv_plain",
+         "pid")  # the PID pairs are one row `pid` (no net in them); *_plain: the paper's plain inputs
 _MEAN_NOTE = ("Each cell: the mean over throttle, brake and torque of the per-target score; the baselines "
               "(zero, mean, the simulator's noise floor on simulated data, and two ridge regressions fitted "
               "on the training windows: on the raw window of speed and steering angle, and on physics "
               "features: acceleration, speed, speed squared, steering angle and rate) at the bottom. "
               f"vs ridge: the net's RMSE over the better ridge's;{LOSES} above 1: the net loses to a "
-              "linear model.")
+              "linear model. Plain inputs: the ablation without the causal differences (acceleration, "
+              "steering rate) the nets derive inside them, the paper's interface alone.")
 _VS_RIDGE = {"vs_ridge.mean": 1.0}
 
 
