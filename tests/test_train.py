@@ -221,3 +221,33 @@ def test_keras_time_based_decay():
     o = OptimConfig(lr=0.008, decay=1e-4)
     assert o.lr_at(0) == 0.008
     assert o.lr_at(10_000) == pytest.approx(0.004)
+
+
+def test_by_dataset_overrides_merge_key_by_key():
+    from pipeline.learn.jobs import dataset_params
+
+    c = {"lr": 0.008, "epochs": 8, "augment": {"mirror": 0.5, "noise_std": 0.02},
+         "by_dataset": {"u": {"lr": 0.001, "augment": {"noise_std": 0.0}}}}
+    assert dataset_params(c, "u") == {"lr": 0.001, "epochs": 8, "augment": {"mirror": 0.5, "noise_std": 0.0}}
+    assert dataset_params(c, "k") == {"lr": 0.008, "epochs": 8, "augment": {"mirror": 0.5, "noise_std": 0.02}}
+    assert "by_dataset" not in dataset_params({"lr": 1.0, "by_dataset": None}, "u")
+
+
+def test_a_net_with_features_records_their_scale_from_the_training_windows(windows_dir, tmp_path):
+    from pipeline.dataset.norm import load_norm_json, mean_std
+    from pipeline.dataset.windows import WindowDataset
+    from pipeline.learn.jobs import controller_split, train_controller
+
+    p = _params(epochs=1)
+    p["controller"]["features"] = {"lags": [5]}
+    out = tmp_path / "conv.pt"
+    train_controller(windows_dir, out, dataset="t", net="conv", loss="mse", params=p, live_dir=None,
+                     checkpoint=tmp_path / "c.ckpt")
+    m = models.load(out)
+    ds, norm = WindowDataset(windows_dir / "train.parquet"), load_norm_json(windows_dir / "norm.json")
+    train_idx, _ = controller_split(ds, p["controller"]["validation"])
+    mu, sd = mean_std(norm, "inputs")
+    X = (ds.X.numpy()[train_idx] - mu) / sd
+    d = (X[:, 5:] - X[:, :-5]).reshape(-1, X.shape[2])
+    np.testing.assert_allclose(m.config["features"]["scale"], 1 / d.std(axis=0), rtol=1e-4)
+    assert m.config["features"]["lags"] == [5] and m.module.features.out_features == 4
