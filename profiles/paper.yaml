@@ -24,7 +24,7 @@ camera_frames:
   height: 400
 train:
   controller:
-    epochs: 500                     # the paper's epochs (batch 32, lr 0.008, decay 1e-4 as in smoke)
+    epochs: 500                     # the paper's epochs (batch 32, lr 0.008 (Udacity 0.001: by_dataset), decay 1e-4 as in smoke)
     patience: null                  # the paper trains all epochs; the best validation epoch is kept
   vision:
     epochs: 300                     # the paper's epochs (batch 12, lr 0.001, decay 1e-4 as in smoke)

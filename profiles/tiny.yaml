@@ -19,7 +19,8 @@ camera_frames:
 train:
   controller:
     nets: [lstm5, conv]             # a recurrent and a convolutional net (conv_lstm: unit tests only)
-    epochs: 1                       # one epoch of every controller: the stages run, not the learning
+    epochs: 8                       # enough to learn more than a constant: test_no_net_predicts_a_constant
+                                    # (1 epoch: predicted throttle std 0.14x the recorded; 8: 0.84x for Conv)
     validation: {block_s: 4.0, val_every: 3, gap_windows: 1}
   vision:
     epochs: 1
