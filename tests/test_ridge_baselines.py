@@ -135,3 +135,23 @@ def test_smooth_noise_keeps_the_per_step_change():
     d_slow = (slow[:, 5:] - slow[:, :-5]).std()
     assert d_white == pytest.approx(0.02 * np.sqrt(2), rel=0.05)
     assert d_slow == pytest.approx(0.02 * np.sqrt(2 * 5 / 500), rel=0.1)  # 10x less than white noise's
+
+
+def test_vs_ridge_is_the_rmse_over_the_better_ridge_and_the_table_marks_losers():
+    from pipeline.evaluate.open_loop import vs_ridge
+    from pipeline.report.tables import LOSES, render_markdown, spec_by_name
+
+    m = {"ridge_raw.human.rmse.mean": 0.04, "ridge_physics.human.rmse.mean": 0.05,
+         "lstm5.huber.human.rmse.mean": 0.02, "conv.huber.human.rmse.mean": 0.05}
+    got = vs_ridge(m, ["lstm5.huber", "conv.huber", "absent.row"])
+    assert got == {"lstm5.huber.human.vs_ridge.mean": pytest.approx(0.5),
+                   "conv.huber.human.vs_ridge.mean": pytest.approx(1.25)}
+    assert vs_ridge({"lstm5.huber.human.rmse.mean": 0.02}, ["lstm5.huber"]) == {}  # no ridge evaluated
+    table = {"lstm5.human.rmse.mean": 0.02, "lstm5.human.vs_ridge.mean": 0.5,
+             "conv.human.rmse.mean": 0.05, "conv.human.vs_ridge.mean": 1.25,
+             "ridge_raw.human.rmse.mean": 0.04}
+    md = render_markdown(spec_by_name("table2"), table)
+    conv = next(line for line in md.splitlines() if line.startswith("| Conv |"))
+    lstm = next(line for line in md.splitlines() if line.startswith("| LSTM-5 |"))
+    assert f"1.25{LOSES}" in conv and LOSES not in lstm
+    assert "| ridge, raw window |" in md
