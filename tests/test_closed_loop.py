@@ -269,12 +269,12 @@ def test_time_indexed_reference_waits_at_the_stops_and_finishes_like_the_human()
 def test_gains_tuned_in_closed_loop_drive_a_training_route(tracker):
     """Tuned (small budget) on train_02's route, the PID pair completes it inside the lane: checked
     against the road geometry rebuilt from meta.yaml (Road.project), not the loop's own metrics."""
-    from pipeline.evaluate.closed_loop import pid_pedals
+    from pipeline.evaluate.closed_loop import drive_closed_loop, pid_pedals
     from pipeline.evaluate.closed_loop_tune import tune_closed_loop
 
     r = reference_route(KIA_TRAIN, ROOT / "dbc/kia_soul_ev")
-    tuned = tune_closed_loop([r], tracker=tracker, tracker_params=DEFAULT_TRACKER_PARAMS[tracker], seed=0,
-                             budget=3)
+    tuned = tune_closed_loop([r], tracker=tracker, tracker_params=DEFAULT_TRACKER_PARAMS[tracker],
+                             drive=drive_closed_loop, seed=0, budget=3)
     assert tuned.n_evaluated == 3 and tuned.cost < 1000.0
     assert tuned.gains["lateral"].kp > 0.05  # the open-loop NNLS fit finds ~0 here (issue 22)
     trk = make_tracker(tracker, r.geometry, tuned.tracker_params)  # pure pursuit's look-ahead is tuned too

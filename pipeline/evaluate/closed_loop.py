@@ -595,8 +595,8 @@ def run_all(sim_drive_dir: str | os.PathLike[str] | Route, models: Mapping[str, 
                 raise ValueError(f"tracker {trk} needs gains[{trk!r}] or train_routes to tune them on")
             t = dict(tune or {})
             used_gains[trk] = tune_closed_loop(train_routes, tracker=trk, tracker_params=tparams[trk],
-                                               seed=int(t.get("seed", 0)), budget=int(t.get("budget", 12)),
-                                               deadband=deadband)
+                                               drive=drive_closed_loop, seed=int(t.get("seed", 0)),
+                                               budget=int(t.get("budget", 12)), deadband=deadband)
     # the PID pairs and N2C + PID drive with the tuned tracker parameters; N2C alone with the paper's
     pid_tparams = {trk: dict(getattr(used_gains.get(trk), "tracker_params", None) or tparams[trk])
                    for trk in tparams}

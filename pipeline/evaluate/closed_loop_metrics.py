@@ -17,12 +17,13 @@ comma-style lateral cost.
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
-if TYPE_CHECKING:
-    from pipeline.evaluate.closed_loop import ClosedLoopResult, Route
+# a run and its route (pipeline.evaluate.closed_loop's ClosedLoopResult, Route), typed loosely here: the
+# closed loop imports this module, so importing it back, even for type checking, would be a cycle
+ClosedLoopResult = Route = Any
 
 PEDAL_THRESHOLD = 0.01  # a pedal counts as pressed above this normalised value
 COMMA_DT_S = 0.1  # the comma controls challenge's step

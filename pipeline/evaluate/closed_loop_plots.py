@@ -10,12 +10,13 @@ from __future__ import annotations
 import os
 from collections.abc import Mapping
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
-if TYPE_CHECKING:
-    from pipeline.evaluate.closed_loop import ClosedLoopResult, Route
+# a run and its route (pipeline.evaluate.closed_loop's ClosedLoopResult, Route), typed loosely here: the
+# closed loop imports this module, so importing it back, even for type checking, would be a cycle
+ClosedLoopResult = Route = Any
 
 
 def _lane_edges(ax: Any, route: Route) -> None:

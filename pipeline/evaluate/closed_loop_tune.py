@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -128,15 +128,16 @@ def _candidates(seed: int, budget: int, box: Sequence[tuple[str, float, float]])
 
 
 def tune_closed_loop(train_routes: Sequence[Any], *, tracker: str, tracker_params: Mapping[str, Any],
-                     seed: int = 0, budget: int = 12, deadband: float = 0.02,
+                     drive: Callable[..., Any], seed: int = 0, budget: int = 12, deadband: float = 0.02,
                      max_time_s: float | None = None) -> TunedGains:
     """Search PIDPedals gains (and the TRACKER_BOX parameters) behind `tracker` ("pp" / "mpc", built by
     pairs.make_tracker with tracker_params) on the TRAINING routes (pipeline.evaluate.closed_loop.Route);
     lowest summed run_cost wins (ties: the earlier candidate). max_time_s: each tuning run's cap (None:
-    drive_closed_loop's default, 1.25 x the human's time to the completion point + 10 s)."""
+    drive_closed_loop's default, 1.25 x the human's time to the completion point + 10 s). `drive`: the
+    closed loop itself (pipeline.evaluate.closed_loop.drive_closed_loop, passed in: that module calls this
+    one, so importing it back would be a cycle)."""
     from pipeline.control.pairs import make_tracker
     from pipeline.control.pedals import PIDPedals, column_torque_feedforward
-    from pipeline.evaluate.closed_loop import drive_closed_loop
     from pipeline.evaluate.closed_loop_metrics import closed_loop_metrics
 
     if not train_routes:
@@ -155,7 +156,7 @@ def tune_closed_loop(train_routes: Sequence[Any], *, tracker: str, tracker_param
         for route in train_routes:
             ff = column_torque_feedforward(route.vehicle, route.scale.to_physical(0.0, 0.0, 1.0)[2])
             trk = make_tracker(tracker, route.geometry, tparams)
-            res = drive_closed_loop(route, tracker=trk,
+            res = drive(route, tracker=trk,
                                     controller=PIDPedals(gains, deadband=deadband, feedforward=ff),
                                     max_time_s=max_time_s, name=f"tune.{tracker}")
             c = run_cost(closed_loop_metrics(res, route), route.length_m)
