@@ -397,6 +397,66 @@ stages:
           cache: false
           x: step
 
+  train_seed:
+    matrix:
+      dataset: ${dvc_foreach.dataset_names}
+      net: ${train.controller.reseed.nets}
+      loss: ${train.controller.reseed.losses}
+      seed: ${train.controller.reseed.seeds}
+    cmd: python stages/train.py ${item.dataset} ${item.net} ${item.loss} seed=${item.seed}
+    deps:
+      - stages/_params.py
+      - stages/train.py
+      - pipeline/__init__.py
+      - pipeline/core/__init__.py
+      - pipeline/core/atomic.py
+      - pipeline/core/startup.py
+      - pipeline/dataset/__init__.py
+      - pipeline/dataset/norm.py
+      - pipeline/dataset/sequence_batches.py
+      - pipeline/dataset/splits.py
+      - pipeline/dataset/windows.py
+      - pipeline/learn/__init__.py
+      - pipeline/learn/jobs.py
+      - pipeline/learn/loop.py
+      - pipeline/learn/parallel.py
+      - pipeline/models
+      - pipeline/project/__init__.py
+      - pipeline/project/dataset_config.py
+      - pipeline/timeline/__init__.py
+      - pipeline/timeline/channels.py
+      - pipeline/timeline/resample.py
+      - pipeline/timeline/runs.py
+      - pipeline/vehicle/__init__.py
+      - pipeline/vehicle/signal_map.py
+      - data/windows/${item.dataset}
+    params:
+      - train.threads
+      - train.device
+      - train.workers
+      - train.parallel
+      - train.controller.epochs
+      - train.controller.patience
+      - train.controller.batch_size
+      - train.controller.lr
+      - train.controller.decay
+      - train.controller.adam_eps
+      - train.controller.huber_delta
+      - train.controller.validation
+      - train.controller.augment
+      - train.controller.features
+      - train.controller.by_dataset
+      - train.controller.net.${item.net}
+    outs:
+      - models/${item.dataset}/${item.net}-${item.loss}-seed${item.seed}.pt
+    metrics:
+      - reports/train/${item.dataset}/${item.net}-${item.loss}-seed${item.seed}/metrics.json:
+          cache: false
+    plots:
+      - reports/train/${item.dataset}/${item.net}-${item.loss}-seed${item.seed}/plots/metrics:
+          cache: false
+          x: step
+
   train_image:
     matrix:
       dataset: ${dvc_foreach.vision_datasets}

@@ -128,6 +128,10 @@ train:                              # the models (stages train@, train_image@, b
     plain:                          # the ablation: these nets also train on the paper's plain inputs
       nets: [lstm5]                 # (no features) -> models/<dataset>/<net>-<loss>-plain.pt, their own row
       losses: [huber]
+    reseed:                         # the headline net trained again with other seeds (stage train_seed@): the
+      nets: [lstm5]                 # spread a retrain gives -> models/<dataset>/<net>-<loss>-seed<N>.pt, its own
+      losses: [huber]               # row, the seeds' spread in the tables, its own closed-loop runs
+      seeds: [1]                    # train.seed is seed 0 (train@'s model); these are the others
     by_dataset:                     # per-dataset overrides of the keys above (a mapping merged key by key)
       udacity: {lr: 0.001}          # at 0.008 over ~120 iterations Udacity's LSTM-5 collapsed to a constant
     net:                            # constructor overrides per net (empty: the defaults in pipeline/models)
@@ -180,10 +184,8 @@ closed_loop:                        # every pair drives the test route in the si
   noise_seeds: [1, 2, 3]            # the PID pairs again with actuator noise at the noise floor, per seed
 
 report:                             # reports/metrics, reports/plots, reports/README.md (stage report)
-  series:                           # predicted-vs-recorded time series plotted for the first test drive
-    - {dataset: kia, model: lstm5-huber, targets: [throttle, brake, torque]}
-    - {dataset: udacity, model: lstm5-huber, targets: [throttle, brake, torque]}
-    - {dataset: kia, model: pilotnet, targets: [speed_mps, steer_rad]}
+  series: [lstm5-huber, pilotnet]   # models plotted recorded vs predicted (every output), for every dataset that
+                                    # has them, one figure per test drive: reports/plots/figures/series_*.png
 
 engine:                             # `n2c fleet repro`: who runs the per-drive stages that DVC finds stale
   kind: local                       # local (this machine) | ray (pip install -e '.[ray]')

@@ -20,6 +20,8 @@ camera_frames:
 train:
   controller:
     nets: [lstm5, conv]             # a recurrent and a convolutional net (conv_lstm: unit tests only)
+    lr: 0.001                       # at the smoke 0.008, ~50 iterations on the tiny drives left KIA LSTM-5 at a
+                                    # constant (throttle std 0.21x the recorded; 0.93x at 0.001, RMSE 0.093 -> 0.033)
     epochs: 8                       # enough to learn more than a constant: test_no_net_predicts_a_constant
                                     # (1 epoch: predicted throttle std 0.14x the recorded; 8: 0.84x for Conv)
     validation: {block_s: 4.0, val_every: 3, gap_windows: 1}

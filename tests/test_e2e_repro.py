@@ -60,6 +60,8 @@ def test_every_model_is_trained_and_predicts_every_test_row(repo):
     nets, losses = p["train"]["controller"]["nets"], p["train"]["controller"]["losses"]
     plain = p["train"]["controller"]["plain"]
     ablation = [f"{n}-{loss}-plain" for n in plain["nets"] for loss in plain["losses"]]
+    rs = p["train"]["controller"]["reseed"]
+    ablation += [f"{n}-{loss}-seed{s}" for n in rs["nets"] for loss in rs["losses"] for s in rs["seeds"]]
     for ds in ("kia", "udacity"):
         names = ([f"{n}-{loss}" for n in nets for loss in losses] + ablation
                  + list(p["train"]["vision"]["nets"]))
@@ -102,12 +104,27 @@ def test_no_net_predicts_a_constant(repo):
             ok = np.isfinite(y)
             ratio[ds, name] = float(np.std(yhat[ok]) / np.std(y[ok]))
     collapsed = {k for k, r in ratio.items() if r < 0.5}
-    # Known, open (issue 21): on the tiny profile's one short KIA training drive LSTM-5 still predicts a
-    # near-constant throttle (std ratio 0.17 / 0.21, 2026-12-25). Listed so the guard holds for every other
-    # net now, and fails here the day they learn (then empty this set).
-    known = {("kia", "lstm5-mse"), ("kia", "lstm5-huber")}
-    assert collapsed <= known, {k: ratio[k] for k in collapsed - known}
-    assert collapsed == known, f"no longer collapsed, remove from `known`: {known - collapsed}"
+    assert not collapsed, {k: ratio[k] for k in collapsed}
+
+
+def test_every_net_reacts_to_input_noise(repo):
+    """The noise study can tell a net that reads its inputs from one that ignores them: for every net of
+    the noise table (and its retrains), its RMSE with noise of sigma = 1 on the inputs is at least 0.002
+    above its RMSE without, recomputed here from the noise study's prediction files. (The plain-input
+    ablation is not in the noise table: on the tiny drives it may ignore its inputs, which is its finding.)"""
+    from pipeline.evaluate.metrics import error_metrics
+
+    rmse = {}
+    for d in sorted((repo / "data/evaluation").glob("*/noise/*/sigma*")):
+        if d.name in ("sigma0", "sigma1") and not d.parent.name.endswith("-plain"):
+            pred = pl.concat([pl.read_parquet(f) for f in sorted(d.glob("drive=*/part.parquet"))])
+            m = error_metrics(pred, ["throttle", "brake", "torque"])
+            rmse[d.parents[2].name, d.parent.name, d.name] = m["mean"]["rmse"]
+    nets = {(ds, model) for ds, model, _ in rmse}
+    assert len(nets) >= 4, nets
+    small = {k: rmse[(*k, "sigma1")] - rmse[(*k, "sigma0")] for k in nets
+             if not rmse[(*k, "sigma1")] - rmse[(*k, "sigma0")] >= 0.002}
+    assert not small, small
 
 
 def _leaves(d: dict, prefix: str = "") -> set[str]:
@@ -125,17 +142,22 @@ def test_model_files_record_exactly_the_params_their_stage_declares(repo):
     stages = yaml.safe_load((repo / "dvc.yaml").read_text())["stages"]
     p = yaml.safe_load((repo / "params.yaml").read_text())
     checked = 0
-    stage_files = (("train", "*/*-*.pt"), ("train_plain", "*/*-*-plain.pt"), ("train_image", "*/*.pt"))
+    stage_files = (("train", "*/*-*.pt"), ("train_plain", "*/*-*-plain.pt"), ("train_seed", "*/*-*-seed*.pt"),
+                   ("train_image", "*/*.pt"))
     for stage, pattern in stage_files:
         for pt in sorted((repo / "models").glob(pattern)):
             net = pt.stem.split("-")[0]
-            if stage == "train" and pt.stem.endswith("-plain"):
-                continue  # train_plain@'s (the ablation without the derived inputs)
+            if stage == "train" and pt.stem.count("-") > 1:
+                continue  # train_plain@'s (the ablation without the derived inputs) or train_seed@'s
             if stage == "train_image" and (net not in p["train"]["vision"]["nets"] or "-" in pt.stem):
                 continue
             declared = {k.replace("${item.net}", net).replace("${item.dataset}", pt.parent.name)
                         for k in stages[stage]["params"]}
             declared = {k.removeprefix("train.") for k in declared if k.startswith("train.")}
+            if stage == "train_seed":  # its seed is its matrix item (the file name), not train.seed
+                assert "seed" not in declared
+                assert load(pt).meta["params"]["seed"] == int(pt.stem.split("seed")[-1])
+                declared.add("seed")
             got = _leaves(load(pt).meta["params"])
             assert all(any(g == d or g.startswith(d + ".") for d in declared) for g in got), \
                 (pt, got - declared)

@@ -77,6 +77,20 @@ def test_user_dataset_stages_ran_and_queries_keep_datasets_apart(user_repo):
     assert (repo / "reports/drives/mycar/road_01_frame.png").exists()  # the user's camera made it through
 
 
+def test_user_dataset_gets_its_results_table_and_series(user_repo):
+    """The user's dataset is trained, evaluated and reported like the built-in ones: its own table of nets
+    against every baseline in reports/README.md (the cells equal to the ones its evaluation holds) and a
+    recorded-vs-predicted series plot of its test drive."""
+    repo = user_repo["repo"]
+    table = json.loads((repo / "reports/metrics/results_mycar.json").read_text())
+    ev = json.loads((repo / "reports/evaluation/mycar.json").read_text())
+    assert table["lstm5.huber.rmse.mean"] == ev["lstm5.huber.human.rmse.mean"]
+    assert table["ridge_raw.human.rmse.mean"] == ev["ridge_raw.human.rmse.mean"]
+    readme = (repo / "reports/README.md").read_text()
+    assert "### mycar: every net against every baseline" in readme
+    assert (repo / "reports/plots/figures/series_mycar_lstm5-huber_test_01.png").is_file()
+
+
 def test_editing_a_map_outdates_exactly_the_stages_it_feeds(user_repo):
     repo = user_repo["repo"]
     vmap = repo / "dbc/mycar/vehicle.yaml"

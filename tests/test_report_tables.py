@@ -144,3 +144,31 @@ def test_readme_with_a_missing_table_and_figures(tmp_path):
     none = tmp_path / "none"
     empty = write_reports_readme([later], none, none, tmp_path / "R.md", header="# R")
     assert "_not computed yet_" in empty.read_text() and "_no figures yet_" in empty.read_text()
+
+
+def test_every_dataset_gets_its_own_results_table_with_its_retrain_spread():
+    """A user's own dataset (any name) gets results_<dataset>: every net by loss against every baseline; a
+    net trained from a second seed is its own row, and the spread is max - min of the two, computed here."""
+    from pipeline.evaluate.open_loop import seed_spread, vs_ridge
+    from pipeline.report.paper_tables import build_tables
+    from pipeline.report.tables import render_markdown, spec_by_name
+
+    m = {"lstm5.huber.human.rmse.mean": 0.030, "lstm5.huber.seed1.human.rmse.mean": 0.034,
+         "lstm5.huber.human.mae.mean": 0.020, "lstm5.huber.seed1.human.mae.mean": 0.019,
+         "conv.mse.human.rmse.mean": 0.080, "zero.human.rmse.mean": 0.2, "mean.human.rmse.mean": 0.1,
+         "ridge_raw.human.rmse.mean": 0.06, "ridge_physics.human.rmse.mean": 0.05}
+    m |= vs_ridge(m, ["lstm5.huber", "lstm5.huber.seed1", "conv.mse"])
+    m |= seed_spread(m, ["lstm5-huber", "lstm5-huber-seed1", "conv-mse"])
+    assert m["lstm5.huber.seed_spread.human.rmse.mean"] == pytest.approx(0.004)
+    assert m["lstm5.huber.seed_spread.human.mae.mean"] == pytest.approx(0.001)
+    assert "conv.mse.seed_spread.human.rmse.mean" not in m  # one seed: no spread
+    tables = build_tables({"rav4": m})
+    t = tables["results_rav4"]
+    assert t["lstm5_seed1.huber.rmse.mean"] == 0.034 and t["conv.mse.vs_ridge.mean"] == pytest.approx(1.6)
+    md = render_markdown(spec_by_name("results_rav4"), t)
+    assert "rav4: every net against every baseline" in md
+    assert "LSTM-5, seed 1" in md and "LSTM-5, spread over seeds" in md and "ridge, physics features" in md
+    lines = md.splitlines()
+    conv = next(x for x in lines if x.startswith("| Conv |"))
+    assert "1.6 ✗" in conv  # a net that loses to the ridge is marked
+    assert lines.index(next(x for x in lines if x.startswith("| zero"))) > lines.index(conv)  # baselines last

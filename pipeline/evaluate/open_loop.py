@@ -9,6 +9,8 @@ Metrics are a flat dict of dotted keys, `<row...>.<column>.<metric>.<target>`:
                                         acceleration, speed, speed squared, steering angle (and its rate)
   <net>.<loss>.human.vs_ridge.mean      the net's RMSE (mean) / the better ridge's: above 1, it loses to a
                                         linear model
+  <net>.<loss>.seed1.human.rmse.mean    the same net retrained from seed 1 (train_seed@), and
+  <net>.<loss>.seed_spread.human.rmse.mean  max - min over its seeds
   <net>.<loss>.<pair>.mae.mean          pair = pp_nn | mpc_nn (the tracker's command into the net)
   pid.<pair>.rmse.mean                  pair = pp_pid | mpc_pid (the same for every net)
   <net>.<loss>.noise.sigma0p5.rmse.mean Gaussian noise of std sigma on the standardised inputs
@@ -63,6 +65,26 @@ def vs_ridge(metrics: Mapping[str, float], rows: Iterable[str]) -> dict[str, flo
         return {}
     return {f"{r}.human.vs_ridge.mean": metrics[f"{r}.human.rmse.mean"] / best for r in rows
             if f"{r}.human.rmse.mean" in metrics}
+
+
+def seed_spread(metrics: Mapping[str, float], models: Iterable[str]) -> dict[str, float]:
+    """`<net>.<loss>.seed_spread.human.<metric>.mean`: max - min over the seeds of a net trained more than
+    once (train@'s `<net>-<loss>`, seed 0, and train_seed@'s `<net>-<loss>-seed<N>`), for RMSE and MAE, with
+    `...n_seeds`: the spread a retrain gives, to read every other row's differences against."""
+    groups: dict[str, list[str]] = {}
+    for m in models:
+        base, _, seed = m.rpartition("-seed")
+        if base and seed.isdigit():
+            groups.setdefault(base, [base]).append(m)
+    out: dict[str, float] = {}
+    for base, members in sorted(groups.items()):
+        for metric in ("rmse", "mae"):
+            keys = (f"{row_key(m)}.human.{metric}.mean" for m in members)
+            vals = [metrics[k] for k in keys if k in metrics]
+            if len(vals) > 1:
+                out[f"{row_key(base)}.seed_spread.human.{metric}.mean"] = max(vals) - min(vals)
+                out[f"{row_key(base)}.seed_spread.human.n_seeds"] = float(len(vals))
+    return out
 
 
 def read_predictions(root: Path, model: str, drives: Iterable[str]) -> pl.DataFrame:
@@ -160,6 +182,7 @@ def evaluate_dataset(
         metrics |= flat(f"{row_key(model)}.human", error_metrics(pred, CONTROLLER_TARGETS),
                         CONTROLLER_TARGETS)
     metrics |= vs_ridge(metrics, [row_key(m) for m in controllers])
+    metrics |= seed_spread(metrics, controllers)
     if sim_root is not None and (floor := noise_floor(sim_root, drives, CONTROLLER_TARGETS)):
         metrics |= floor
     for model in [*images, *IMAGE_BASELINES]:

@@ -38,7 +38,7 @@ def _json(path: Path, obj: Any) -> None:
 
 
 def _plots(tables: Mapping[str, Mapping[str, float]], predictions_root: Path,
-           series: Sequence[Mapping[str, Any]], out: Path, *, datasets: Sequence[str] = (),
+           series: Sequence[str], out: Path, *, datasets: Sequence[str] = (),
            train_root: Path | None = None) -> None:
     from pipeline.report.figures import noise_curves, output_bars, prediction_series, training_curves
 
@@ -54,25 +54,26 @@ def _plots(tables: Mapping[str, Mapping[str, float]], predictions_root: Path,
                             out / "figures" / f"{table}_{metric}_per_output.png")
     if "noise" in tables:
         noise_curves(tables["noise"], out / "figures" / "noise_rmse.png", out / "noise")
-    for s in series:
-        files = sorted((predictions_root / s["dataset"] / s["model"]).glob("drive=*/part.parquet"))
-        if not files:
-            continue
-        pred = pl.read_parquet(files[0])
-        name = f"{s['dataset']}_{s['model']}_{files[0].parent.name.removeprefix('drive=')}"
-        prediction_series(pred, s["targets"], f"{s['dataset']} {s['model']}, test drive "
-                          f"{files[0].parent.name.removeprefix('drive=')}: recorded and predicted",
-                          out / "figures" / f"series_{name}.png", out / "series", name)
+    for ds in datasets:  # every dataset, a user's own too: each series model it has, on each test drive
+        for model in series:
+            for f in sorted((predictions_root / ds / model).glob("drive=*/part.parquet")):
+                pred, drive = pl.read_parquet(f), f.parent.name.removeprefix("drive=")
+                targets = [c.removesuffix("_pred") for c in pred.columns if c.endswith("_pred")]
+                name = f"{ds}_{model}_{drive}"
+                prediction_series(pred, targets, f"{ds} {model}, test drive {drive}: recorded and predicted",
+                                  out / "figures" / f"series_{name}.png", out / "series", name)
 
 
 def build_reports(evaluation_dir: Path, predictions_root: Path, reports_dir: Path, *,
-                  datasets: Sequence[str], series: Sequence[Mapping[str, Any]], profile: str,
+                  datasets: Sequence[str], series: Sequence[str], profile: str,
                   closed_loop_root: Path | None = None, train_root: Path | None = None,
                   extra_tables: Mapping[str, Mapping[str, float]] | None = None) -> dict[str, int]:
-    """reports/metrics, reports/plots and reports/README.md from the per-dataset evaluation metrics.
+    """reports/metrics, reports/plots and reports/README.md from the per-dataset evaluation metrics:
+    each dataset's own table (results_<dataset>) first, then the paper's; `series`: the models whose
+    recorded-vs-predicted series are plotted for every dataset that has them, one figure per test drive.
 
     Returns {table: number of cells}."""
-    from pipeline.report.tables import SPECS, write_reports_readme
+    from pipeline.report.tables import SPECS, results_spec, write_reports_readme
 
     per = {}
     for ds in datasets:
@@ -112,6 +113,7 @@ def build_reports(evaluation_dir: Path, predictions_root: Path, reports_dir: Pat
 
     replace_dir_atomic(reports_dir / "plots", plots)
     header = README_HEADER.format(profile=profile, profile_note=PROFILE_NOTES.get(profile, ""))
-    write_reports_readme(SPECS, reports_dir / "metrics", reports_dir / "plots", reports_dir / "README.md",
+    specs = [*(results_spec(ds) for ds in datasets), *SPECS]
+    write_reports_readme(specs, reports_dir / "metrics", reports_dir / "plots", reports_dir / "README.md",
                          header=header)
     return {name: len(t) for name, t in tables.items()}

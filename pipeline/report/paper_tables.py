@@ -3,12 +3,14 @@ evaluation metrics (`evaluate.open_loop`, reports/evaluation/<dataset>.json), an
 to print beside them (measured on the authors' KIA and Udacity data, not on ours).
 
 Keys are `<row...>.<column>.<metric>.<target>`; a net trained on the paper's plain inputs (the ablation,
-model `<net>-<loss>-plain`) is the row `<net>_plain`; every cell is copied, never recomputed, so a table
-cell and the evaluation metric it came from are the same number.
+model `<net>-<loss>-plain`) is the row `<net>_plain`, one retrained from seed N (`<net>-<loss>-seed<N>`)
+the row `<net>_seed<N>`, and the seeds' spread the row `<net>_seed_spread`; every cell is copied, never
+recomputed, so a table cell and the evaluation metric it came from are the same number.
 """
 
 from __future__ import annotations
 
+import re
 from collections.abc import Mapping
 from typing import Any
 
@@ -18,6 +20,8 @@ PAIRS = ("pp_nn", "mpc_nn")
 PID_PAIRS = ("pp_pid", "mpc_pid")
 BASELINE_ROWS = ("zero", "mean", "noise_floor", "ridge_raw", "ridge_physics")
 IMAGE_ROWS = ("vision", "pilotnet", "zero", "mean")
+RESULTS_PREFIX = "results_"  # reports/metrics/results_<dataset>.json: every dataset's own table
+VARIANT = re.compile(r"^(plain|seed\d+|seed_spread)$")  # rows of a net besides its own (see _variants)
 
 # the paper's Tables I-III and VI (mean over throttle, brake and torque), IV (speed and steering) and
 # its noise table, keyed like ours
@@ -79,14 +83,23 @@ def _copy(src: Mapping[str, float], src_prefix: str, dst_prefix: str, out: dict[
             out[f"{dst_prefix}.{k[len(head):]}"] = v
 
 
+def _variants(m: Mapping[str, float], net: str, loss: str) -> list[str]:
+    """The other rows of a net and loss in m: `plain` (the ablation without the derived inputs), `seed<N>`
+    (retrained from seed N) and `seed_spread` (max - min over its seeds), in that order."""
+    head = f"{net}.{loss}."
+    found = {k[len(head):].split(".", 1)[0] for k in m if k.startswith(head)}
+    return sorted((v for v in found if VARIANT.match(v)), key=lambda v: (v != "plain", v == "seed_spread", v))
+
+
 def controller_table(m: Mapping[str, float], loss: str) -> dict[str, float]:
     """Tables I (mse) / II (huber) of one dataset: nets x (human, pp_nn, mpc_nn), the PID pairs, the
-    baselines and the noise floor."""
+    baselines and the noise floor; a net's variants (`_variants`) as rows `<net>_<variant>`."""
     out: dict[str, float] = {}
     for net in NETS:
         for col in ("human", *PAIRS):
             _copy(m, f"{net}.{loss}.{col}", f"{net}.{col}", out)
-            _copy(m, f"{net}.{loss}.plain.{col}", f"{net}_plain.{col}", out)  # the ablation row
+            for v in _variants(m, net, loss):
+                _copy(m, f"{net}.{loss}.{v}.{col}", f"{net}_{v}.{col}", out)
     for pair in PID_PAIRS:
         _copy(m, f"pid.{pair}", f"pid.{pair}", out)
     for row in BASELINE_ROWS:
@@ -95,12 +108,14 @@ def controller_table(m: Mapping[str, float], loss: str) -> dict[str, float]:
 
 
 def loss_table(m: Mapping[str, float]) -> dict[str, float]:
-    """Table III of one dataset: nets x losses, human driving, with the baselines."""
+    """Table III of one dataset (and every dataset's results table): nets x losses, human driving, with
+    the baselines; a net's variants as rows `<net>_<variant>`."""
     out: dict[str, float] = {}
     for net in NETS:
         for loss in LOSSES:
             _copy(m, f"{net}.{loss}.human", f"{net}.{loss}", out)
-            _copy(m, f"{net}.{loss}.plain.human", f"{net}_plain.{loss}", out)
+            for v in _variants(m, net, loss):
+                _copy(m, f"{net}.{loss}.{v}.human", f"{net}_{v}.{loss}", out)
     for row in BASELINE_ROWS:
         _copy(m, f"{row}.human", f"{row}.human", out)
     return out
@@ -109,13 +124,16 @@ def loss_table(m: Mapping[str, float]) -> dict[str, float]:
 def build_tables(per_dataset: Mapping[str, Mapping[str, float]], *, controller_dataset: str = "kia",
                  loss_dataset: str = "udacity") -> dict[str, dict[str, float]]:
     """{table name: flat metrics} for table1, table2 (controller_dataset), table3 (loss_dataset), noise,
-    table4 (image models) and table6 (unified), over every dataset present."""
+    table4 (image models) and table6 (unified), over every dataset present, and results_<dataset> for each
+    dataset (a user's own too): its nets against every baseline."""
     tables: dict[str, dict[str, float]] = {}
     if controller_dataset in per_dataset:
         tables["table1"] = controller_table(per_dataset[controller_dataset], "mse")
         tables["table2"] = controller_table(per_dataset[controller_dataset], "huber")
     if loss_dataset in per_dataset:
         tables["table3"] = loss_table(per_dataset[loss_dataset])
+    for ds, m in sorted(per_dataset.items()):
+        tables[f"{RESULTS_PREFIX}{ds}"] = loss_table(m)
     noise: dict[str, float] = {}
     images: dict[str, float] = {}
     unified: dict[str, float] = {}

@@ -11,7 +11,8 @@ reports/README.md; a table whose file is not there yet is listed as "not compute
 pipeline still renders.
 
 Keys split on dots except a dot between two digits (`sigma_0.5` is one component). Only the standard
-library is imported: the `n2c report` command loads this module before it runs.
+library (and paper_tables, which imports nothing else) is imported: the `n2c report` command loads this
+module before it runs.
 """
 
 from __future__ import annotations
@@ -24,9 +25,11 @@ from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
-__all__ = ["BASELINES", "DEFAULT_LABELS", "MISSING", "PAPER_BLOCK", "SPECS", "TableSpec", "format_number",
-           "load_metrics", "render_markdown", "render_terminal", "spec_by_name", "split_key",
-           "write_reports_readme"]
+from pipeline.report.paper_tables import RESULTS_PREFIX  # standard library only, like this module
+
+__all__ = ["BASELINES", "DEFAULT_LABELS", "MISSING", "PAPER_BLOCK", "RESULTS_PREFIX", "SPECS", "TableSpec",
+           "format_number", "load_metrics", "render_markdown", "render_terminal", "results_spec",
+           "spec_by_name", "split_key", "write_reports_readme"]
 
 MISSING = "–"  # a cell the metrics do not have (or NaN)
 PAPER_BLOCK = "paper (measured on other data)"
@@ -43,6 +46,7 @@ DEFAULT_LABELS = {
     "conv_plain": "Conv, plain inputs",
 }
 _SPLIT = re.compile(r"(?<!\d)\.|\.(?!\d)")  # a dot, unless between two digits
+_SEED_ROW = re.compile(r"^(\w+?)_seed(?:(\d+)|_spread)$")
 _NUMBER = re.compile(r"\d+(?:[.p]\d+)?")  # 0p05: a dot-free key's 0.05 (evaluate.open_loop.sigma_key)
 
 
@@ -93,6 +97,9 @@ class TableSpec:
             return self.labels[component]
         if component in DEFAULT_LABELS:
             return DEFAULT_LABELS[component]
+        if m := _SEED_ROW.match(component):  # lstm5_seed1, lstm5_seed_spread: a net's retrains
+            net, seed = m.groups()
+            return f"{self.label(net)}, " + (f"seed {seed}" if seed else "spread over seeds (max - min)")
         parts = split_key(component)
         if len(parts) > 1:
             return " ".join(self.label(p) for p in parts)
@@ -357,8 +364,9 @@ def write_reports_readme(specs: Iterable[TableSpec], metrics_dir: str | Path, pl
 # ------------------------------------------------------------------------------------------------ specs
 
 _PAIRS = ("human", "pp_nn", "pp_pid", "mpc_nn", "mpc_pid")
-_NETS = ("lstm5", "conv_lstm", "conv", "lstm5_plain", "conv_lstm_plain", "conv_plain",
-         "pid")  # the PID pairs are one row `pid` (no net in them); *_plain: the paper's plain inputs
+# the PID pairs are one row `pid` (no net in them); *_plain: the paper's plain inputs; *_seedN: retrains
+_NETS = ("lstm5", "lstm5_seed1", "lstm5_seed2", "lstm5_seed_spread", "conv_lstm", "conv", "lstm5_plain",
+         "conv_lstm_plain", "conv_plain", "pid")
 _MEAN_NOTE = ("Each cell: the mean over throttle, brake and torque of the per-target score; the baselines "
               "(zero, mean, the simulator's noise floor on simulated data, and two ridge regressions fitted "
               "on the training windows: on the raw window of speed and steering angle, and on physics "
@@ -444,6 +452,18 @@ def _specs() -> tuple[TableSpec, ...]:
 SPECS: tuple[TableSpec, ...] = _specs()
 
 
+def results_spec(dataset: str) -> TableSpec:
+    """The table of one dataset (any dataset, a user's own too): its nets by loss on its test drives
+    against every baseline, `reports/metrics/results_<dataset>.json`."""
+    return TableSpec(name=f"{RESULTS_PREFIX}{dataset}", title=f"{dataset}: every net against every baseline "
+                     "on the test drives (human driving; mean over throttle, brake, torque)", rows=_NETS,
+                     groups=("huber", "mse", "human"), columns=("rmse.mean", "mae.mean", "vs_ridge.mean"),
+                     row_header=("network",), note=_MEAN_NOTE, flag_above=_VS_RIDGE)
+
+
 def spec_by_name(name: str, specs: Iterable[TableSpec] = SPECS) -> TableSpec | None:
-    """The spec of a table (file stem), or None."""
-    return next((s for s in specs if s.name == name), None)
+    """The spec of a table (file stem), or None; `results_<dataset>` for any dataset."""
+    found = next((s for s in specs if s.name == name), None)
+    if found is None and name.startswith(RESULTS_PREFIX) and len(name) > len(RESULTS_PREFIX):
+        return results_spec(name.removeprefix(RESULTS_PREFIX))
+    return found
