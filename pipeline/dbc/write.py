@@ -12,7 +12,8 @@ column but `bus`. Every file is written to a
 temporary file in the output directory and renamed into place, so no partial file survives a crash.
 
 `write_messages` writes a whole DecodeResult at once; `MessageFiles` appends the tables of a decode in
-chunks (one Parquet row group per chunk) and finishes the files when the totals are known.
+chunks and finishes the files when the totals are known. Its row groups hold ROW_GROUP_ROWS rows each
+(the last one the rest), whatever the chunks were, so a file's bytes do not depend on the chunk size.
 """
 
 from __future__ import annotations
@@ -39,6 +40,9 @@ pq = lazy_import("pyarrow.parquet")
 _SAFE_NAME = re.compile(r"^[A-Za-z0-9_.\-]+$")
 _DICTIONARY_MAX_BITS = 12
 _HEAD_COLUMNS = ("t_ns", "bus", "j1939_sa")
+# Rows per Parquet row group of MessageFiles: fixed, so the files' bytes do not depend on how the decode was
+# chunked; each message holds at most this many rows (copied out of its chunk) until they are written.
+ROW_GROUP_ROWS = 65_536
 
 
 def _column_meta(plan: MessagePlan) -> dict[str, dict[bytes, bytes]]:
@@ -208,6 +212,7 @@ class MessageFiles:
         self._lock = threading.Lock()
         self._open: dict[str, tuple[pq.ParquetWriter, Path, pa.Schema, dict[str, Any]]] = {}
         self._chunks: dict[str, int] = {}
+        self._pending: dict[str, list[pa.Table]] = {}  # rows not yet written, fewer than ROW_GROUP_ROWS
 
     def __enter__(self) -> MessageFiles:
         return self
@@ -217,7 +222,8 @@ class MessageFiles:
             self.abort()
 
     def add(self, table: MessageTable) -> None:
-        """Append one chunk's table of a message (opening its temporary file on first use)."""
+        """Append one chunk's table of a message (opening its temporary file on first use); full row
+        groups of ROW_GROUP_ROWS rows are written, the rest waits for the next chunk or `commit`."""
         _check_names([table.name])
         at = message_arrow_table(table, dbc_sha256=self.dbc_sha256, source=self.source)
         with self._lock:
@@ -227,12 +233,29 @@ class MessageFiles:
                 options = parquet_options(at.schema, table.plan)
                 entry = (pq.ParquetWriter(tmp, at.schema, **options), tmp, at.schema, options)
                 self._open[table.name] = entry
+                self._pending[table.name] = []
             self._chunks[table.name] = self._chunks.get(table.name, 0) + 1
-        writer, _, schema, _ = entry
+        _, _, schema, _ = entry
         if not at.schema.equals(schema, check_metadata=False):
             raise ValueError(f"{table.name}: chunk schema {at.schema} differs from the first chunk's "
                              f"{schema}")
-        writer.write_table(at)
+        if at.num_rows:
+            self._pending[table.name].append(pa.Table.from_arrays(at.columns, schema=schema))
+        self._write_rows(table.name, final=False)
+
+    def _write_rows(self, name: str, *, final: bool) -> None:
+        """Write the message's waiting rows as whole row groups (`final`: the rest too); keep a copy of the
+        rest, so that the chunk's own buffers can go."""
+        writer, _, _, _ = self._open[name]
+        parts = self._pending[name]
+        rows = sum(p.num_rows for p in parts)
+        full = rows if final else rows - rows % ROW_GROUP_ROWS
+        if full == 0:
+            return
+        table = pa.concat_tables(parts) if len(parts) > 1 else parts[0]
+        _write_row_groups(writer, table.slice(0, full))
+        rest = table.slice(full)
+        self._pending[name] = [_copy(rest)] if rest.num_rows else []
 
     def commit(self, totals: DecodeTotals,
                resort: Callable[[Path, Path, dict[str, Any]], None] | None = None) -> dict[str, Path]:
@@ -241,14 +264,14 @@ class MessageFiles:
         try:
             for name in sorted(self._open):
                 writer, tmp, schema, options = self._open[name]
+                self._write_rows(name, final=True)
                 writer.close()
                 total = totals.messages[name]
                 final = schema.with_metadata(_file_meta(name, total, total.counts, self.dbc_sha256,
                                                         self.source))
                 if total.resort:
                     (resort or _resort_by_time)(tmp, tmp, options)
-                if self._chunks[name] > 1 or not final.equals(schema, check_metadata=True):
-                    _replace_footer(tmp, final, options)  # (one chunk: its metadata is already the total)
+                _replace_footer(tmp, final, options)  # always, so that the bytes do not depend on the chunks
                 written[name] = self.out / f"{name}.parquet"
             for name in sorted(self._open):
                 move_into_place(self._open[name][1], written[name])
@@ -256,6 +279,7 @@ class MessageFiles:
             self.abort()
             raise
         self._open.clear()
+        self._pending.clear()
         return written
 
     def abort(self) -> None:
@@ -267,6 +291,23 @@ class MessageFiles:
                 pass
             tmp.unlink(missing_ok=True)
         self._open.clear()
+        self._pending.clear()
+
+
+def _copy(table: pa.Table) -> pa.Table:
+    """The rows of `table` in buffers of their own (a slice would keep its parent's buffers alive)."""
+    import numpy as np
+
+    from pipeline.core.startup import arrow_from_numpy
+
+    return table.take(arrow_from_numpy(np.arange(table.num_rows, dtype=np.int64)))
+
+
+def _write_row_groups(writer: pq.ParquetWriter, table: pa.Table) -> None:
+    """Write `table` as row groups of ROW_GROUP_ROWS rows (the last one the rest), each from contiguous
+    arrays, so that the pages, and so the bytes, do not depend on how the table was chunked in memory."""
+    for start in range(0, table.num_rows, ROW_GROUP_ROWS):
+        writer.write_table(table.slice(start, ROW_GROUP_ROWS).combine_chunks(), row_group_size=ROW_GROUP_ROWS)
 
 
 def _resort_by_time(src: Path, dst: Path, options: dict[str, Any]) -> None:
@@ -277,4 +318,6 @@ def _resort_by_time(src: Path, dst: Path, options: dict[str, Any]) -> None:
 
     table = pq.read_table(src)
     order = np.argsort(table.column("t_ns").to_numpy(), kind="stable")
-    pq.write_table(table.take(arrow_from_numpy(order)), dst, **options)
+    table = table.take(arrow_from_numpy(order))
+    with pq.ParquetWriter(dst, table.schema, **options) as writer:
+        _write_row_groups(writer, table)
