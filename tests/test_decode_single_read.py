@@ -3,7 +3,8 @@
 `decode_drive_with_quality(...)` (what stages/decode.py runs) must give the same can_quality.json, byte for
 byte, as the earlier two-pass way (decode, then can_quality_drive reading and decoding the log again), for
 a simulated drive with drops and corrupt lines, over small chunks, and for a log with an id seen both as
-standard and extended frames and frames that arrive out of time order across chunks.
+standard and extended frames and frames that arrive out of time order across chunks (the streams they
+break are recomputed from a second read; a clean log is read once).
 """
 
 from __future__ import annotations
@@ -16,9 +17,9 @@ import pytest
 
 import pipeline.frames.candump as candump
 import pipeline.frames.read as frames_read
-import pipeline.quality.can_drive as can_drive
 from pipeline.ingest.drive import decode_drive
 from pipeline.quality.can_drive import CAN_QUALITY, can_quality_drive, decode_drive_with_quality
+from pipeline.quality.can_stream import ChunkedStreams
 from pipeline.sim.recorder import DriveSpec, RecordingParams, simulate_and_record
 from pipeline.vehicle.signal_map import load_vehicle
 
@@ -73,18 +74,15 @@ def test_log_is_read_once_per_decode(sim_drive: Path, tmp_path: Path,
     assert len(opened) == 2 and whole == [str(sim_drive / "can.log")]
 
 
-@pytest.mark.parametrize(("chunk_frames", "chunk_bytes", "table_frames"),
-                         [(5_000_000, None, None), (2_000, 16_384, 3_000), (7_000, 65_536, 1)])
+@pytest.mark.parametrize(("chunk_frames", "chunk_bytes"),
+                         [(5_000_000, None), (2_000, 16_384), (7_000, 65_536), (300, 4_096)])
 def test_quality_json_equals_two_pass(sim_drive: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
-                                      chunk_frames: int, chunk_bytes: int | None, table_frames: int | None
-                                      ) -> None:
-    """Byte-identical can_quality.json: the whole log in one chunk and one timing table, and over many
-    small chunks with the timing statistics over tables of a few streams (two, for table_frames=1)."""
+                                      chunk_frames: int, chunk_bytes: int | None) -> None:
+    """Byte-identical can_quality.json: the whole log in one chunk, and over many small chunks (streams,
+    counters and gaps cut between them: the running statistics carry over)."""
     want = _two_pass(sim_drive, tmp_path / "two")
     if chunk_bytes is not None:  # small text chunks: many GroupedFrames parts, streams cut between them
         monkeypatch.setattr(candump, "_CHUNK_BYTES", chunk_bytes)
-    if table_frames is not None:
-        monkeypatch.setattr(can_drive, "TABLE_FRAMES", table_frames)
     decode_drive_with_quality(sim_drive, VEHICLE, tmp_path / "one", chunk_frames=chunk_frames)
     got = (tmp_path / "one" / CAN_QUALITY).read_bytes()
     assert got == want
@@ -109,22 +107,29 @@ def test_mixed_keys_and_late_frames(sim_drive: Path, tmp_path: Path, monkeypatch
     (raw / "can.log").write_text("\n".join(lines) + "\n")
     want = _two_pass(raw, tmp_path / "two")
     monkeypatch.setattr(candump, "_CHUNK_BYTES", 8_192)
-    monkeypatch.setattr(can_drive, "TABLE_FRAMES", 5_000)
+    recomputed: list[tuple[str, int]] = []
+    real_finish = ChunkedStreams.finish
+
+    def finish(self: ChunkedStreams, plans: Any) -> None:
+        real_finish(self, plans)
+        recomputed.extend(self.recomputed)
+
+    monkeypatch.setattr(ChunkedStreams, "finish", finish)
     decode_drive_with_quality(raw, VEHICLE, tmp_path / "one", chunk_frames=500)
     got = (tmp_path / "one" / CAN_QUALITY).read_bytes()
     assert got == want
+    assert ("can0", 0x220) in recomputed  # its late frame: the stream is recomputed from a second read
     q = json.loads(got)
     assert q["totals"]["short_frames"] >= 1
     assert any("earlier" in n for n in q["parse"]["notes"])
 
 
 def test_frames_tables_give_the_same_section(sim_drive: Path) -> None:
-    """Inputs other than candump reach FrameStreams as frames tables: the same section as can_quality."""
+    """Inputs other than candump reach ChunkedStreams as frames tables: the same section as can_quality."""
     from pipeline.dbc import decode_frames
     from pipeline.frames.read import read_frames
     from pipeline.quality import can_quality, stale_s_from_vehicle
     from pipeline.quality.can import can_quality_streams
-    from pipeline.quality.can_drive import FrameStreams
     from pipeline.vehicle.dbcs import vehicle_dbcs
 
     dbcs = vehicle_dbcs(VEHICLE)
@@ -132,7 +137,7 @@ def test_frames_tables_give_the_same_section(sim_drive: Path) -> None:
     decoded = decode_frames(frames, dbcs)
     stale = stale_s_from_vehicle(VEHICLE)
     want = can_quality(frames, report, dbcs, stale_s_by_message=stale, decoded=decoded)
-    streams = FrameStreams(dbcs, table_frames=10_000)
+    streams = ChunkedStreams(dbcs, stale_s_by_message=stale)
     half = frames.height // 2
     streams.add(frames.slice(0, half))
     streams.add(frames.slice(half))

@@ -246,6 +246,13 @@ class _InputTables:
         self.report = report
 
 
+def read_chunks(paths: list[Path], *, fmt: str = "auto", period_s: float | None = None, tz: str = "UTC",
+                chunk_frames: int | None = DEFAULT_CHUNK_FRAMES) -> Iterator[pl.DataFrame | list]:
+    """The chunks decode_files reads from `paths` (and hands its `on_chunk`), in order: for a second pass."""
+    for p in paths:
+        yield from _InputTables(Path(p), fmt, period_s, tz, chunk_frames)
+
+
 def _prefetch(items: Iterator, depth: int = 1) -> Iterator:
     """Iterate `items` in a background thread, up to `depth` items ahead (exceptions re-raised here)."""
     q: queue.Queue = queue.Queue(maxsize=depth)

@@ -12,6 +12,13 @@ from pipeline.core.startup import lazy_import
 pl = lazy_import("polars")  # on first use: a stage process imports this module before its work
 
 
+def rate_hz_expr() -> pl.Expr:
+    """Mean frame rate (Hz) from the columns frames (UInt32), first_ns and last_ns; null for one frame."""
+    return (pl.when(pl.col("frames") > 1)
+            .then((pl.col("frames") - 1) / ((pl.col("last_ns") - pl.col("first_ns")) / 1e9))
+            .otherwise(None))
+
+
 def frame_stats(frames: pl.DataFrame, names: Mapping[tuple[str, int], str] | None = None) -> pl.DataFrame:
     """Frames, mean rate (Hz), period mean/jitter (ms), DLCs and first/last time per (bus, id).
 
@@ -32,11 +39,7 @@ def frame_stats(frames: pl.DataFrame, names: Mapping[tuple[str, int], str] | Non
             (pl.col("dt_ns").mean() / 1e6).alias("period_ms"),
             (pl.col("dt_ns").std() / 1e6).alias("jitter_ms"),
         )
-        .with_columns(
-            rate_hz=pl.when(pl.col("frames") > 1)
-            .then((pl.col("frames") - 1) / ((pl.col("last_ns") - pl.col("first_ns")) / 1e9))
-            .otherwise(None),
-        )
+        .with_columns(rate_hz=rate_hz_expr())
     )
     lookup = names or {}
     keys = list(zip(per["bus"].to_list(), per["id"].to_list(), strict=True))

@@ -28,6 +28,7 @@ from __future__ import annotations
 import math
 import os
 from collections.abc import Callable, Iterator, Mapping, Sequence
+from dataclasses import dataclass
 from typing import Any, Protocol
 
 import numpy as np
@@ -73,6 +74,54 @@ def role_width(msg: Any, length: int, roles: Any) -> int:
     return max(length, last_byte + 1)
 
 
+def counter_rows(mat: np.ndarray, lens: np.ndarray, t: np.ndarray, msg: Any, counter: str
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """Raw counter values (int64) and times of the frames whose payload holds the whole counter field."""
+    from pipeline.dbc.rules import field_bits, field_raw
+
+    bits = field_bits(msg.get_signal_by_name(counter))
+    covered = lens * 8 >= max(b for b, _ in bits) * 8 + 8
+    return field_raw(mat[covered], bits).astype(np.int64), t[covered]
+
+
+def counter_steps(d: np.ndarray, dt: np.ndarray, period: float, modulus: int) -> np.ndarray:
+    """Counter steps with the whole wraps the modulus hides recovered from the time step over `period`
+    (the stream's median period; 0: none recovered): `d` counter differences mod `modulus`, `dt` times."""
+    if period > 0:
+        steps = dt / period
+        wraps = np.maximum(np.rint((steps - d) / modulus), 0).astype(np.int64)
+    else:
+        wraps = np.zeros_like(d)
+    return d + modulus * wraps
+
+
+def checksum_failures(mat: np.ndarray, lens: np.ndarray, msg: Any, length: int, roles: Any
+                      ) -> tuple[np.ndarray, np.ndarray]:
+    """(full, bad): frames holding the whole DBC length, and which of those fail their checksum."""
+    from pipeline.dbc.rules import CHECKSUMS, field_bits, field_mask, field_raw
+
+    bits = field_bits(msg.get_signal_by_name(roles.checksum))
+    fn, _ = CHECKSUMS[roles.checksum_algorithm]
+    full = lens >= length
+    m = mat[full][:, :length]
+    expected = fn(m & ~field_mask(bits, length))
+    return full, expected.astype(np.uint64) != field_raw(m, bits)
+
+
+def magic_mismatches(mat: np.ndarray, lens: np.ndarray, msg: Any, length: int, roles: Any
+                     ) -> tuple[np.ndarray, np.ndarray]:
+    """(full, bad): frames holding the whole DBC length, and which of those break a magic constant."""
+    from pipeline.dbc.rules import constant_raw, field_bits, field_raw
+
+    full = lens >= length
+    m = mat[full]
+    bad = np.zeros(m.shape[0], dtype=bool)
+    for name, value in roles.constants.items():
+        sig = msg.get_signal_by_name(name)
+        bad |= field_raw(m, field_bits(sig)) != np.uint64(constant_raw(sig, value))
+    return full, bad
+
+
 def _integrity(t: np.ndarray, lens: np.ndarray, payload: Callable[[int], np.ndarray], msg: Any, length: int,
                roles: Any, assumed: bool) -> dict[str, Any]:
     """Counter, checksum and magic checks over one (bus, id) stream sorted by time, whole columns.
@@ -80,77 +129,58 @@ def _integrity(t: np.ndarray, lens: np.ndarray, payload: Callable[[int], np.ndar
     `t`, `lens` (int64 payload byte counts): the stream's frames; `payload(width)`: their first `width`
     bytes as a zero-padded uint8 matrix (from a frames table, or from what FrameStreams kept of a log).
     """
-    from pipeline.dbc.rules import CHECKSUMS, constant_raw, counter_modulus, field_bits, field_mask, field_raw
+    from pipeline.dbc.rules import counter_modulus
 
     mat = payload(role_width(msg, length, roles))
-    full = lens >= length
     out: dict[str, Any] = {"counter": None, "checksum": None, "magic": None}
 
     if roles.counter is not None:
-        sig = msg.get_signal_by_name(roles.counter)
-        bits = field_bits(sig)
-        covered = lens * 8 >= max(b for b, _ in bits) * 8 + 8
-        modulus = counter_modulus(sig)
-        c = field_raw(mat[covered], bits).astype(np.int64)
-        tc = t[covered]
+        modulus = counter_modulus(msg.get_signal_by_name(roles.counter))
+        c, tc = counter_rows(mat, lens, t, msg, roles.counter)
         jumps = lost = repeats = 0
         first: list[int] = []
         if c.size > 1 and modulus >= 2:
             d = np.mod(np.diff(c), modulus)
             dt = np.diff(tc)
             pos = dt[dt > 0]
-            period = float(np.median(pos)) if pos.size else 0.0
-            if period > 0:  # recover whole wraps hidden by the modulus from the time step
-                steps = dt / period
-                wraps = np.maximum(np.rint((steps - d) / modulus), 0).astype(np.int64)
-            else:
-                wraps = np.zeros_like(d)
-            d_eff = d + modulus * wraps
+            d_eff = counter_steps(d, dt, float(np.median(pos)) if pos.size else 0.0, modulus)
             jump = d_eff >= 2
             jumps = int(np.count_nonzero(jump))
             lost = int((d_eff[jump] - 1).sum())
             repeats = int(np.count_nonzero(d_eff == 0))
             first = tc[1:][jump][:MAX_LISTED].tolist()
-        out["counter"] = {
-            "signal": roles.counter,
-            "modulus": modulus,
-            "checked": int(c.size),
-            "jumps": jumps,
-            "frames_lost": lost,
-            "repeats": repeats,
-            "first_jumps_t_ns": first,
-        }
+        out["counter"] = counter_section(roles.counter, modulus, int(c.size), jumps, lost, repeats, first)
 
     if roles.checksum is not None and roles.checksum_algorithm is not None:
-        sig = msg.get_signal_by_name(roles.checksum)
-        bits = field_bits(sig)
-        fn, _ = CHECKSUMS[roles.checksum_algorithm]
-        m = mat[full][:, :length]
-        expected = fn(m & ~field_mask(bits, length))
-        actual = field_raw(m, bits)
-        bad = expected.astype(np.uint64) != actual
-        out["checksum"] = {
-            "signal": roles.checksum,
-            "algorithm": roles.checksum_algorithm,
-            "algorithm_assumed": assumed,
-            "checked": int(m.shape[0]),
-            "failures": int(np.count_nonzero(bad)),
-            "first_failures_t_ns": t[full][bad][:MAX_LISTED].tolist(),
-        }
+        full, bad = checksum_failures(mat, lens, msg, length, roles)
+        out["checksum"] = checksum_section(roles, assumed, int(np.count_nonzero(full)),
+                                           int(np.count_nonzero(bad)), t[full][bad][:MAX_LISTED].tolist())
 
     if roles.constants:
-        m = mat[full]
-        bad = np.zeros(m.shape[0], dtype=bool)
-        for name, value in roles.constants.items():
-            sig = msg.get_signal_by_name(name)
-            bad |= field_raw(m, field_bits(sig)) != np.uint64(constant_raw(sig, value))
-        out["magic"] = {
-            "signals": sorted(roles.constants),
-            "checked": int(m.shape[0]),
-            "mismatches": int(np.count_nonzero(bad)),
-            "first_mismatches_t_ns": t[full][bad][:MAX_LISTED].tolist(),
-        }
+        full, bad = magic_mismatches(mat, lens, msg, length, roles)
+        out["magic"] = magic_section(roles, int(np.count_nonzero(full)), int(np.count_nonzero(bad)),
+                                     t[full][bad][:MAX_LISTED].tolist())
     return out
+
+
+def counter_section(signal: str, modulus: int, checked: int, jumps: int, lost: int, repeats: int,
+                    first: list[int]) -> dict[str, Any]:
+    """The `counter` entry of a stream's checks."""
+    return {"signal": signal, "modulus": modulus, "checked": checked, "jumps": jumps, "frames_lost": lost,
+            "repeats": repeats, "first_jumps_t_ns": first}
+
+
+def checksum_section(roles: Any, assumed: bool, checked: int, failures: int, first: list[int]
+                     ) -> dict[str, Any]:
+    """The `checksum` entry of a stream's checks."""
+    return {"signal": roles.checksum, "algorithm": roles.checksum_algorithm, "algorithm_assumed": assumed,
+            "checked": checked, "failures": failures, "first_failures_t_ns": first}
+
+
+def magic_section(roles: Any, checked: int, mismatches: int, first: list[int]) -> dict[str, Any]:
+    """The `magic` entry of a stream's checks."""
+    return {"signals": sorted(roles.constants), "checked": checked, "mismatches": mismatches,
+            "first_mismatches_t_ns": first}
 
 
 def _message_index(result: Any) -> dict[tuple[str, int, bool], Any]:
@@ -261,6 +291,63 @@ class TableStreams:
                                  pl.col("data").bin.size().alias("nbytes"))
 
 
+@dataclass(frozen=True)
+class StreamPlan:
+    """What can_quality checks one (bus, id) stream against: its cantools message, the DBC length, the
+    nominal cycle and the gap limit (`stale_s`, and as ns)."""
+
+    msg: Any
+    length: int
+    cycle_ms: float | None
+    stale_s: float | None
+    stale_ns: int | None
+
+    def row(self) -> dict[str, Any]:
+        """The stream's columns of the keys table."""
+        return {"length": self.length, "cycle_ms": self.cycle_ms, "stale_s": self.stale_s,
+                "stale_ns": self.stale_ns}
+
+    def same(self, other: StreamPlan | None) -> bool:
+        """The same checks: the same message object, length and gap limit."""
+        return (other is not None and other.msg is self.msg and other.length == self.length
+                and other.stale_ns == self.stale_ns)
+
+
+def stream_plan(mt: Any, stale_by: Mapping[str, float]) -> StreamPlan:
+    """The StreamPlan of a stream that decodes as `mt` (a decoded message's table or totals: name, plan,
+    dbc); `stale_by`: gap limit per message name (else DEFAULT_STALE_CYCLES x the DBC cycle time)."""
+    msg = _cantools_message(mt)
+    cycle_ms = msg.cycle_time if msg.cycle_time else None
+    stale_s = stale_by.get(mt.name, stale_by.get(mt.plan.name))
+    if stale_s is None and cycle_ms:
+        stale_s = DEFAULT_STALE_CYCLES * cycle_ms / 1000.0
+    return StreamPlan(msg, int(mt.plan.length), float(cycle_ms) if cycle_ms else None, stale_s,
+                      int(round(stale_s * 1e9)) if stale_s is not None else None)
+
+
+def _timing_rows(streams: Any, keys: pl.DataFrame, names: Mapping[tuple[str, int], str], height: int
+                 ) -> list[dict[str, Any]]:
+    """Per (bus, id), sorted: frame_stats and _per_id_timing over the streams' tables, joined with the keys.
+
+    polars gives a stream the same period mean and jitter whichever other streams share its table, but
+    not when it is alone in one (measured, polars 2.2: 1 ulp apart), so a table holds at least two
+    streams unless it is the only one."""
+    timing_keys = keys.select("bus", "id", "length", "stale_ns")
+    stats_parts, timing_parts = [], []
+    for frames in streams.tables():
+        if frames.height:
+            stats_parts.append(frame_stats(frames, names))
+        timing_parts.append(_per_id_timing(frames, timing_keys))
+        del frames
+    if not height:
+        return []
+    stats = stats_parts[0] if len(stats_parts) == 1 else pl.concat(stats_parts).sort("bus", "id")
+    timing = timing_parts[0] if len(timing_parts) == 1 else pl.concat(timing_parts)
+    table = (stats.drop("message").join(keys, on=["bus", "id"], how="left")
+             .join(timing, on=["bus", "id"], how="left"))
+    return list(table.iter_rows(named=True))
+
+
 def can_quality(
     frames: pl.DataFrame,
     parse_report: ParseReport | Sequence[ParseReport] | None,
@@ -310,27 +397,18 @@ def can_quality_streams(
     ids = streams.first_extended()
     rows: list[dict[str, Any]] = []
     resolved: dict[tuple[str, int], Any] = {}
+    plans: dict[tuple[str, int], StreamPlan] = {}
     for bus, fid, ext in ids.iter_rows():
         mt = index.get((bus, int(fid), bool(ext) or int(fid) > 0x7FF))
         if mt is None:
             continue
         resolved[(bus, int(fid))] = mt
-        msg = _cantools_message(mt)
-        cycle_ms = msg.cycle_time if msg.cycle_time else None
-        stale_s = stale_by.get(mt.name, stale_by.get(mt.plan.name))
-        if stale_s is None and cycle_ms:
-            stale_s = DEFAULT_STALE_CYCLES * cycle_ms / 1000.0
-        rows.append(
-            {
-                "bus": bus,
-                "id": int(fid),
-                "message": mt.name,
-                "length": int(mt.plan.length),
-                "cycle_ms": float(cycle_ms) if cycle_ms else None,
-                "stale_s": stale_s,
-                "stale_ns": int(round(stale_s * 1e9)) if stale_s is not None else None,
-            }
-        )
+        plan = stream_plan(mt, stale_by)
+        plans[(bus, int(fid))] = plan
+        rows.append({"bus": bus, "id": int(fid), "message": mt.name, **plan.row()})
+    finish = getattr(streams, "finish", None)
+    if finish is not None:  # a stream that checked its frames while they were read: against these plans?
+        finish(plans)
     keys = pl.DataFrame(
         rows,
         schema={
@@ -345,8 +423,8 @@ def can_quality_streams(
     )
     names = {(r["bus"], r["id"]): r["message"] for r in rows}
 
-    # integrity checks, one (bus, id) stream at a time (whole columns inside); before the timing table,
-    # so that FrameStreams can let go of what it kept for them
+    # integrity checks, one (bus, id) stream at a time; before the timing table, so that streams that
+    # hold frames can let go of what they kept for them
     integrity: dict[tuple[str, int], dict[str, Any]] = {}
     assumptions: list[dict[str, Any]] = []
     seen_assumed: set[str] = set()
@@ -374,33 +452,18 @@ def can_quality_streams(
                         "dbc_comment": comment,
                     }
                 )
-        t, lens, payload = streams.stream(bus, fid)
-        integrity[(bus, fid)] = _integrity(t, lens, payload, msg, int(mt.plan.length), roles, assumed)
+        if hasattr(streams, "integrity"):
+            integrity[(bus, fid)] = streams.integrity(bus, fid, msg, int(mt.plan.length), roles, assumed)
+        else:
+            t, lens, payload = streams.stream(bus, fid)
+            integrity[(bus, fid)] = _integrity(t, lens, payload, msg, int(mt.plan.length), roles, assumed)
 
-    # per-(bus, id) timing over tables of whole streams. polars gives a stream the same period mean and
-    # jitter whichever other streams share its table, but not when it is alone in one (measured, polars 2.2:
-    # 1 ulp apart), so a table holds at least two streams unless it is the only one
+    # per-(bus, id) timing: from the streams' own running statistics, or over tables of whole streams
     buses = streams.buses()
-    timing_keys = keys.select("bus", "id", "length", "stale_ns")
-    stats_parts, timing_parts = [], []
-    for frames in streams.tables():
-        if frames.height:
-            stats_parts.append(frame_stats(frames, names))
-        timing_parts.append(_per_id_timing(frames, timing_keys))
-        del frames
-    stats = (stats_parts[0] if len(stats_parts) == 1 else pl.concat(stats_parts).sort("bus", "id")
-             ) if height else None
-    timing = timing_parts[0] if len(timing_parts) == 1 else pl.concat(timing_parts)
-    table = (
-        stats.drop("message")
-        .join(keys, on=["bus", "id"], how="left")
-        .join(timing, on=["bus", "id"], how="left")
-        if stats is not None
-        else None
-    )
-
+    table = (streams.timing_rows(keys) if hasattr(streams, "timing_rows")
+             else _timing_rows(streams, keys, names, height))
     per_id: list[dict[str, Any]] = []
-    for r in table.iter_rows(named=True) if table is not None else []:
+    for r in table:
         key = (r["bus"], int(r["id"]))
         known = key in resolved
         nominal_hz = 1000.0 / r["cycle_ms"] if r["cycle_ms"] else None
