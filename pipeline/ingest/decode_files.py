@@ -4,11 +4,12 @@ This is what `n2c decode` and the DVC `decode` stage run; it returns the decode 
 readers' parse reports so the caller (CLI, quality report) can show what was skipped.
 
 Candump logs are read, decoded and written in chunks of `chunk_frames` frames, so memory is bounded by
-the chunk, not by the recording: while one chunk is decoded (and its messages written, one Parquet row
-group per chunk) the next one is read in a background thread. Other formats are read whole. The files
-are the same as from one whole-recording decode: same rows in the same order, same metadata and counts
-(frames are stable-sorted by time per input as `read_frames` does; a message whose chunks overlap in time
-is re-sorted when its file is finished), and nothing is renamed into place before the last chunk is done.
+the chunk, not by the recording: while one chunk is decoded (and its messages' rows appended to their
+Parquet writers, in row groups of a fixed size) the next one is read in a background thread. Other
+formats are read whole. The files are the same bytes as from one whole-recording decode: same rows in
+the same order, same row groups, metadata and counts (frames are stable-sorted by time per input as
+`read_frames` does; a message whose chunks overlap in time is re-sorted when its file is finished), and
+nothing is renamed into place before the last chunk is done.
 
 While decoding, frames are also counted per (bus, id, extended, payload length) (`FrameCounts`, over
 whole columns, accumulated over chunks), so `fit_warnings` can tell where the DBCs and the log do not fit:
@@ -36,9 +37,11 @@ if TYPE_CHECKING:
 
 pl = lazy_import("polars")  # on first use: decoding a candump log to Parquet needs no polars
 
-# Peak memory grows with the chunk, not the file: measured on a 20 M-frame KIA log, ~1.0 GB at 5 M frames
-# per chunk, ~0.4 GB at 1 M, ~2 GB for the whole file in one piece.
-DEFAULT_CHUNK_FRAMES = 5_000_000
+# Frames per chunk of a candump log: peak memory grows with the chunk, not the file (at most two chunks are
+# alive: the one decoded and the one read ahead). Output bytes do not depend on it (dbc.write row groups).
+# decode@ one-pass peak RSS, KIA log (bench.decode_memory_bench): ~400 MB at 500 k frames a chunk, ~510 MB
+# at 1 M; 250 k saves ~40 MB more but decodes ~25 % slower (per-chunk overhead).
+DEFAULT_CHUNK_FRAMES = 500_000
 
 # A message gets a DLC warning where more than this share of its frames has a length other than the DBC's.
 DLC_MAJORITY = 0.5
@@ -253,23 +256,31 @@ def read_chunks(paths: list[Path], *, fmt: str = "auto", period_s: float | None 
         yield from _InputTables(Path(p), fmt, period_s, tz, chunk_frames)
 
 
-def _prefetch(items: Iterator, depth: int = 1) -> Iterator:
-    """Iterate `items` in a background thread, up to `depth` items ahead (exceptions re-raised here)."""
-    q: queue.Queue = queue.Queue(maxsize=depth)
+def _prefetch(items: Iterable, depth: int = 1) -> Iterator:
+    """Iterate `items` in a background thread, up to `depth` items ahead (exceptions re-raised here).
+
+    The thread starts the next item only once the one before it was taken, so at most `depth` + 1 items
+    are alive at once: the one being used here and the ones being made or waiting."""
+    q: queue.Queue = queue.Queue()
     done = object()
     stop = threading.Event()
+    tokens = threading.Semaphore(depth)
 
     def run() -> None:
         try:
-            for item in items:
-                while not stop.is_set():
-                    try:
-                        q.put((item, None), timeout=0.1)
-                        break
-                    except queue.Full:
-                        continue
+            it = iter(items)
+            while True:
+                while not tokens.acquire(timeout=0.1):
+                    if stop.is_set():
+                        return
                 if stop.is_set():
                     return
+                try:
+                    item = next(it)
+                except StopIteration:
+                    break
+                q.put((item, None))
+                del item
             q.put((done, None))
         except BaseException as exc:  # noqa: BLE001 - handed to the consumer
             q.put((done, exc))
@@ -283,7 +294,9 @@ def _prefetch(items: Iterator, depth: int = 1) -> Iterator:
                 if exc is not None:
                     raise exc
                 return
+            tokens.release()
             yield item
+            del item
     finally:
         stop.set()
         thread.join()
