@@ -201,3 +201,22 @@ def test_running_checks_equal_the_whole_stream(seed: int, jumpy: bool) -> None:
     got = can_quality_streams(streams, report, dbcs, decoded=decoded, stale_s_by_message=stale)
     assert streams.recomputed == []
     assert json.dumps(got) == json.dumps(want)
+
+
+@pytest.mark.parametrize("modulus", [16, 2**32])
+def test_pair_histogram_counts_every_pair(modulus: int) -> None:
+    """The (step, period) histogram the counter check keeps equals a plain count of the pairs, over chunks,
+    for a 4-bit counter (one int64 key) and a 32-bit one (distinct rows)."""
+    from collections import Counter
+
+    from pipeline.quality.can_stream import _count_pairs
+
+    rng = np.random.default_rng(9)
+    pairs, counts = np.zeros((0, 2), np.int64), np.zeros(0, np.int64)
+    want: Counter = Counter()
+    for _ in range(6):
+        d = rng.integers(0, min(modulus, 40), 500)
+        dt = rng.choice([10_000_000, 10_001_000, 9_999_000, 3_000_000_000], 500)
+        pairs, counts = _count_pairs(pairs, counts, d, dt, modulus)
+        want.update(zip(d.tolist(), dt.tolist(), strict=True))
+    assert dict(zip(map(tuple, pairs.tolist()), counts.tolist(), strict=True)) == dict(want)

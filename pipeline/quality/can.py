@@ -6,8 +6,9 @@
                                            plus unknown IDs, unparsable lines, remote/error frames and a
                                            ledger that balances the frames table against the decode.
   can_quality_streams(streams, ...)        the same from frames held as CanStreams: a table (TableStreams),
-                                           or what pipeline.quality.can_drive.FrameStreams kept of a log
-                                           while the decode read it in chunks (one read for both).
+                                           or running statistics per stream that
+                                           pipeline.quality.can_stream.ChunkedStreams folded the chunks
+                                           of the decode's read into (one read for both).
 
 Integrity rules (DBC attributes, defined once in pipeline.dbc.rules, which the simulator's encoder fills):
 N2cRole "counter" signals must advance by 1 modulo their wrap (DBC max + 1, else 2**length) from one frame
@@ -127,7 +128,7 @@ def _integrity(t: np.ndarray, lens: np.ndarray, payload: Callable[[int], np.ndar
     """Counter, checksum and magic checks over one (bus, id) stream sorted by time, whole columns.
 
     `t`, `lens` (int64 payload byte counts): the stream's frames; `payload(width)`: their first `width`
-    bytes as a zero-padded uint8 matrix (from a frames table, or from what FrameStreams kept of a log).
+    bytes as a zero-padded uint8 matrix (from a frames table).
     """
     from pipeline.dbc.rules import counter_modulus
 
@@ -236,8 +237,10 @@ def _bus_dbcs(dbcs_or_db: Any) -> Any:
 
 
 class CanStreams(Protocol):
-    """The frames can_quality reads, however they are held: a frames table (`TableStreams`), or what
-    `pipeline.quality.can_drive.FrameStreams` kept of a log while it was decoded in chunks."""
+    """The frames can_quality reads, however they are held: a frames table (`TableStreams`). Streams that
+    checked their frames while they were read (`pipeline.quality.can_stream.ChunkedStreams`) have, instead
+    of `stream` and `tables`, `finish(plans)` (the StreamPlan can_quality resolved per stream, given first),
+    `integrity(bus, fid, msg, length, roles, assumed)` and `timing_rows(keys)`."""
 
     height: int
 

@@ -113,11 +113,14 @@ def _table_pieces(frames: pl.DataFrame, first_row: int) -> Iterator[_Piece]:
     from pipeline.dbc.decode import payload_buffers, payload_matrix
 
     g = (frames.select(pl.col("bus").fill_null(""), "id", "extended").with_row_index("row")
-         .group_by("bus", "id", "extended", maintain_order=True).agg(pl.col("row")))
+         .group_by("bus", "id", "extended", maintain_order=True).agg(pl.col("row"), pl.len().alias("n")))
+    order = g["row"].explode().to_numpy().astype(np.intp)
+    bounds = np.zeros(g.height + 1, np.int64)
+    np.cumsum(g["n"].to_numpy(), out=bounds[1:])
     starts, ends, vals = payload_buffers(frames["data"])
     t_all, dlc_all = frames["t_ns"].to_numpy(), frames["dlc"].to_numpy()
-    for bus, fid, ext, rows in g.iter_rows():
-        r = np.asarray(rows, np.intp)
+    for k, (bus, fid, ext) in enumerate(g.select("bus", "id", "extended").iter_rows()):
+        r = order[bounds[k] : bounds[k + 1]]
         lens = ends[r] - starts[r]
 
         def payload(width: int, r: np.ndarray = r, lens: np.ndarray = lens) -> np.ndarray:
@@ -136,11 +139,12 @@ def _run_of(pieces: list[_Piece], width: int) -> _Run:
     run = _Run(t, line, cat([p.nbytes for p in pieces]).astype(np.int64), cat([p.dlc for p in pieces]),
                cat([np.full(p.t.shape[0], p.key[2]) for p in pieces]),
                cat([p.payload(width) for p in pieces]) if width else None)
-    return _sorted_run(run, several=len(pieces) > 1)
+    return _sorted_run(run, several=len({p.key for p in pieces}) > 1)
 
 
 def _sorted_run(run: _Run, *, several: bool) -> _Run:
-    """`run` in time order, file order among equal times (one piece is in file order already)."""
+    """`run` in time order, file order among equal times (`several`: keys, whose pieces interleave in the
+    file; the pieces of one key come in file order)."""
     t = run.t
     if several:
         order = np.lexsort((run.line, t))
@@ -152,18 +156,33 @@ def _sorted_run(run: _Run, *, several: bool) -> _Run:
                 None if run.mat is None else run.mat[order])
 
 
-def _grouped_sum(keys: list[np.ndarray], weights: np.ndarray) -> tuple[list[np.ndarray], np.ndarray]:
-    """Distinct rows of the key columns (sorted) and the summed weights of each."""
-    if weights.shape[0] == 0:
-        return keys, weights
-    order = np.lexsort(keys[::-1])
-    keys = [k[order] for k in keys]
-    new = np.zeros(weights.shape[0], bool)
-    new[0] = True
-    for k in keys:
-        new[1:] |= k[1:] != k[:-1]
-    idx = np.flatnonzero(new)
-    return [k[idx] for k in keys], np.add.reduceat(weights[order], idx)
+def _count_into(keys: np.ndarray, counts: np.ndarray, new: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """A histogram (sorted distinct int64 `keys`, their `counts`) with the values `new` added (no re-sort
+    of what it held: the new distinct values are inserted where they belong)."""
+    u, c = np.unique(new, return_counts=True)
+    at = np.searchsorted(keys, u)
+    hit = at < keys.size
+    hit[hit] = keys[at[hit]] == u[hit]
+    counts = counts.copy()
+    counts[at[hit]] += c[hit]
+    return np.insert(keys, at[~hit], u[~hit]), np.insert(counts, at[~hit], c[~hit])
+
+
+def _count_pairs(pairs: np.ndarray, counts: np.ndarray, d: np.ndarray, dt: np.ndarray, modulus: int
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """A histogram of (counter step, period) pairs (`pairs` [k, 2] int64 distinct, their `counts`) with the
+    frames' steps `d` and periods `dt` added: as one int64 key dt * modulus + d where that cannot overflow
+    (counters of up to 20 bits, periods under 73 min), else by distinct rows."""
+    if modulus <= 2**20 and max(int(dt.max(initial=0)), int(pairs[:, 1].max(initial=0))) < 2**42:
+        keys = pairs[:, 1] * modulus + pairs[:, 0]
+        if keys.size > 1 and bool(np.any(keys[1:] < keys[:-1])):  # held in the other order before
+            order = np.argsort(keys)
+            keys, counts = keys[order], counts[order]
+        keys, counts = _count_into(keys, counts, dt * modulus + d)
+        return np.stack([keys % modulus, keys // modulus], axis=1), counts
+    rows, inv = np.unique(np.concatenate([pairs, np.stack([d, dt], axis=1)]), axis=0, return_inverse=True)
+    weights = np.concatenate([counts, np.ones(d.size, np.int64)]).astype(np.float64)
+    return rows, np.bincount(inv.ravel(), weights=weights, minlength=rows.shape[0]).astype(np.int64)
 
 
 def _first_above(kept: tuple[np.ndarray, np.ndarray], dt: np.ndarray, t: np.ndarray, limit: int
@@ -222,8 +241,8 @@ class _Counter:
         self.modulus = counter_modulus(msg.get_signal_by_name(name))
         self.checked = 0
         self.prev: tuple[int, int] | None = None  # (value, t) of the last covered frame
-        self.periods = [np.zeros(0, np.int64)], np.zeros(0, np.int64)  # positive periods -> count
-        self.pairs = [np.zeros(0, np.int64), np.zeros(0, np.int64)], np.zeros(0, np.int64)  # (d, dt) -> n
+        self.periods = np.zeros(0, np.int64), np.zeros(0, np.int64)  # positive periods -> count
+        self.pairs = np.zeros((0, 2), np.int64), np.zeros(0, np.int64)  # (d, dt) -> count
         self.sure: list[int] = []  # the first times of steps d >= 2: jumps whatever the period
         # steps d = 0 and 1 are jumps where the period shows whole wraps, i.e. above a period threshold
         # known at the end: per d, (period, time) of the frames that may be among the first jumps
@@ -241,12 +260,8 @@ class _Counter:
         if c.size < 2:
             return
         d, dt, tj = np.mod(np.diff(c), self.modulus), np.diff(tc), tc[1:]
-        pos = dt[dt > 0]
-        self.periods = _grouped_sum([np.concatenate([self.periods[0][0], pos])],
-                                    np.concatenate([self.periods[1], np.ones(pos.size, np.int64)]))
-        (pd, pdt), pn = self.pairs
-        self.pairs = _grouped_sum([np.concatenate([pd, d]), np.concatenate([pdt, dt])],
-                                  np.concatenate([pn, np.ones(d.size, np.int64)]))
+        self.periods = _count_into(*self.periods, dt[dt > 0])
+        self.pairs = _count_pairs(*self.pairs, d, dt, self.modulus)
         self.sure = _take_first(self.sure, tj[d >= 2])
         for k in (0, 1):
             m = d == k
@@ -254,7 +269,7 @@ class _Counter:
 
     def median_period(self) -> float:
         """np.median of the positive periods, from their histogram (0.0: none)."""
-        (vals,), counts = self.periods
+        vals, counts = self.periods
         m = int(counts.sum())
         if m == 0:
             return 0.0
@@ -267,7 +282,8 @@ class _Counter:
         first: list[int] = []
         if self.checked > 1 and self.modulus >= 2:
             period = self.median_period()
-            (d, dt), n = self.pairs
+            pairs, n = self.pairs
+            d, dt = pairs[:, 0], pairs[:, 1]
             d_eff = counter_steps(d, dt, period, self.modulus)
             jump = d_eff >= 2
             jumps, repeats = int(n[jump].sum()), int(n[d_eff == 0].sum())
