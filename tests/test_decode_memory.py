@@ -209,14 +209,16 @@ def test_pair_histogram_counts_every_pair(modulus: int) -> None:
     for a 4-bit counter (one int64 key) and a 32-bit one (distinct rows)."""
     from collections import Counter
 
-    from pipeline.quality.can_stream import _count_pairs
+    from pipeline.quality.can_stream import _count_pairs, _pair_columns
 
     rng = np.random.default_rng(9)
-    pairs, counts = np.zeros((0, 2), np.int64), np.zeros(0, np.int64)
+    held: tuple[np.ndarray, np.ndarray, bool] = (np.zeros(0, np.int64), np.zeros(0, np.int64), False)
     want: Counter = Counter()
-    for _ in range(6):
+    for i in range(6):
         d = rng.integers(0, min(modulus, 40), 500)
-        dt = rng.choice([10_000_000, 10_001_000, 9_999_000, 3_000_000_000], 500)
-        pairs, counts = _count_pairs(pairs, counts, d, dt, modulus)
+        dt = rng.choice([10_000_000, 10_001_000, 9_999_000, 3_000_000_000 if i < 5 else 2**43], 500)
+        held = _count_pairs(*held, d, dt, modulus)  # the last chunk's 2**43 ns periods: rows from there on
         want.update(zip(d.tolist(), dt.tolist(), strict=True))
-    assert dict(zip(map(tuple, pairs.tolist()), counts.tolist(), strict=True)) == dict(want)
+    d, dt = _pair_columns(held[0], held[2], modulus)
+    got = dict(zip(zip(d.tolist(), dt.tolist(), strict=True), held[1].tolist(), strict=True))
+    assert held[2] and got == dict(want)

@@ -168,21 +168,23 @@ def _count_into(keys: np.ndarray, counts: np.ndarray, new: np.ndarray) -> tuple[
     return np.insert(keys, at[~hit], u[~hit]), np.insert(counts, at[~hit], c[~hit])
 
 
-def _count_pairs(pairs: np.ndarray, counts: np.ndarray, d: np.ndarray, dt: np.ndarray, modulus: int
-                 ) -> tuple[np.ndarray, np.ndarray]:
-    """A histogram of (counter step, period) pairs (`pairs` [k, 2] int64 distinct, their `counts`) with the
-    frames' steps `d` and periods `dt` added: as one int64 key dt * modulus + d where that cannot overflow
-    (counters of up to 20 bits, periods under 73 min), else by distinct rows."""
-    if modulus <= 2**20 and max(int(dt.max(initial=0)), int(pairs[:, 1].max(initial=0))) < 2**42:
-        keys = pairs[:, 1] * modulus + pairs[:, 0]
-        if keys.size > 1 and bool(np.any(keys[1:] < keys[:-1])):  # held in the other order before
-            order = np.argsort(keys)
-            keys, counts = keys[order], counts[order]
-        keys, counts = _count_into(keys, counts, dt * modulus + d)
-        return np.stack([keys % modulus, keys // modulus], axis=1), counts
-    rows, inv = np.unique(np.concatenate([pairs, np.stack([d, dt], axis=1)]), axis=0, return_inverse=True)
+def _count_pairs(held: np.ndarray, counts: np.ndarray, wide: bool, d: np.ndarray, dt: np.ndarray,
+                 modulus: int) -> tuple[np.ndarray, np.ndarray, bool]:
+    """A histogram of (counter step, period) pairs with the frames' steps `d` and periods `dt` added:
+    `held` is sorted distinct int64 keys dt * modulus + d while that cannot overflow (counters of up to 20
+    bits, periods under 73 min), else (`wide`) distinct [k, 2] rows (d, dt); `counts` per key or row."""
+    if not wide and modulus <= 2**20 and int(dt.max(initial=0)) < 2**42:
+        keys, counts = _count_into(held, counts, dt * modulus + d)
+        return keys, counts, False
+    rows = held if wide else np.stack([held % modulus, held // modulus], axis=1)
+    rows, inv = np.unique(np.concatenate([rows, np.stack([d, dt], axis=1)]), axis=0, return_inverse=True)
     weights = np.concatenate([counts, np.ones(d.size, np.int64)]).astype(np.float64)
-    return rows, np.bincount(inv.ravel(), weights=weights, minlength=rows.shape[0]).astype(np.int64)
+    return rows, np.bincount(inv.ravel(), weights=weights, minlength=rows.shape[0]).astype(np.int64), True
+
+
+def _pair_columns(held: np.ndarray, wide: bool, modulus: int) -> tuple[np.ndarray, np.ndarray]:
+    """(d, dt) of a _count_pairs histogram's keys or rows."""
+    return (held[:, 0], held[:, 1]) if wide else (held % modulus, held // modulus)
 
 
 def _first_above(kept: tuple[np.ndarray, np.ndarray], dt: np.ndarray, t: np.ndarray, limit: int
@@ -242,7 +244,7 @@ class _Counter:
         self.checked = 0
         self.prev: tuple[int, int] | None = None  # (value, t) of the last covered frame
         self.periods = np.zeros(0, np.int64), np.zeros(0, np.int64)  # positive periods -> count
-        self.pairs = np.zeros((0, 2), np.int64), np.zeros(0, np.int64)  # (d, dt) -> count
+        self.pairs = np.zeros(0, np.int64), np.zeros(0, np.int64), False  # (d, dt) -> count, _count_pairs
         self.sure: list[int] = []  # the first times of steps d >= 2: jumps whatever the period
         # steps d = 0 and 1 are jumps where the period shows whole wraps, i.e. above a period threshold
         # known at the end: per d, (period, time) of the frames that may be among the first jumps
@@ -282,8 +284,8 @@ class _Counter:
         first: list[int] = []
         if self.checked > 1 and self.modulus >= 2:
             period = self.median_period()
-            pairs, n = self.pairs
-            d, dt = pairs[:, 0], pairs[:, 1]
+            held, n, wide = self.pairs
+            d, dt = _pair_columns(held, wide, self.modulus)
             d_eff = counter_steps(d, dt, period, self.modulus)
             jump = d_eff >= 2
             jumps, repeats = int(n[jump].sum()), int(n[d_eff == 0].sum())
