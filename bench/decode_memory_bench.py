@@ -4,14 +4,27 @@ For each --frames N: a candump log of about N frames (the KIA Soul EV message mi
 random payloads, so counters jump and checksums fail as in a bad log), written block by block so that
 20 M frames need no 20 M-frame table here. Then, each as a whole process (peak RSS = VmHWM, bench/_peak.py):
 
-  one-pass  decode_drive_with_quality(...): what stages/decode.py runs, can_quality.json from the decode's
-            own read of the log (pipeline.quality.can_drive.FrameStreams);
+  one-pass  decode_drive_with_quality(...): what stages/decode.py runs, can_quality.json from running
+            statistics that the decode's own chunks are folded into (pipeline.quality.can_stream);
   two-pass  decode_drive(...) then can_quality_drive(...): the earlier stage, which reads the whole log
             again, decodes it again and computes the section from the whole frames table;
   decode-only  decode_drive(...) alone, no quality section (for reference: the decode's own peak).
 
 Prints wall time and peak RSS of each, and whether the two can_quality.json files are byte-identical.
-    .venv/bin/python -m bench.decode_memory_bench --frames 1000000 5000000
+    .venv/bin/python -m bench.decode_memory_bench --frames 1000000 5000000 20000000
+
+2026-12-25, the 2-core machine shared with other work (wall times loose), chunks of 500 k frames:
+
+    frames   one-pass          decode-only       two-pass            one-pass == two-pass
+    1 M       6.2 s, 398 MiB    2.4 s, 253 MiB    11.5 s,  641 MiB   True
+    5 M      11.4 s, 470 MiB    6.4 s, 311 MiB    45.8 s, 1587 MiB   True
+    20 M     31.6 s, 563 MiB   22.7 s, 320 MiB    (not run)
+
+one-pass at 20 M over four runs: 514 to 563 MiB (1.3x to 1.4x the 1 M peak; decode-only 1.3x). Before
+(chunks of 5 M frames, the quality section from the t_ns, sizes and payloads of every frame kept to the
+end): one-pass 564 / 780 / 1743 MiB, decode-only 212 / 542 / 761 MiB. What still grows with the log is
+~44 MB at 20 M frames (each stream's periods, zstd-packed for polars' bit-exact jitter, and the counter
+histograms of this log's random counters) and the allocator's slow creep over 40 chunks.
 """
 
 from __future__ import annotations
