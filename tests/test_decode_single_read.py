@@ -92,13 +92,16 @@ def test_quality_json_equals_two_pass(sim_drive: Path, tmp_path: Path, monkeypat
 
 
 def test_mixed_keys_and_late_frames(sim_drive: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    """One id as standard and extended frames, a short frame, and frames earlier than the ones before
-    them, cut across chunks: the same JSON as the two-pass way (which sorts the whole table by time)."""
+    """Two ids as standard and extended frames, a short frame, and frames earlier than the ones before
+    them, cut across chunks: the same JSON as the two-pass way (which sorts the whole table by time).
+    The streams with late frames are recomputed from a second read; SAS11's (two keys, one short frame,
+    no late frame) is folded in chunk by chunk."""
     lines = (sim_drive / "can.log").read_text().splitlines()
     stamps = [ln.split(")")[0] + ")" for ln in lines if ln.startswith("(")]
     extra = {300: f"{stamps[300]} can0 00000220#0102030405060708",  # ESP12's id as an extended frame
              900: f"{stamps[100]} can0 220#0011223344556677",  # far back in time, in a later chunk
              1500: f"{stamps[1500]} can0 2B0#01",  # short SAS11
+             1700: f"{stamps[1700]} can0 000002B0#0102030405",  # SAS11's id as an extended frame
              2500: f"{stamps[10]} can0 251#0000000000000000"}
     for at in sorted(extra, reverse=True):
         lines.insert(at, extra[at])
@@ -119,6 +122,7 @@ def test_mixed_keys_and_late_frames(sim_drive: Path, tmp_path: Path, monkeypatch
     got = (tmp_path / "one" / CAN_QUALITY).read_bytes()
     assert got == want
     assert ("can0", 0x220) in recomputed  # its late frame: the stream is recomputed from a second read
+    assert ("can0", 0x2B0) not in recomputed
     q = json.loads(got)
     assert q["totals"]["short_frames"] >= 1
     assert any("earlier" in n for n in q["parse"]["notes"])
