@@ -36,8 +36,9 @@ def add_subparser(sub, add) -> None:
     p.add_argument("--out", required=True, metavar="DIR", help="output directory: DIR/<MESSAGE>.parquet")
     p.add_argument("--j1939", action="store_true", help="match messages by J1939 PGN")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
-    p.add_argument("--chunk-frames", type=int, default=5_000_000, metavar="N",
-                   help="decode candump logs N frames at a time (memory grows with N, not the file)")
+    p.add_argument("--chunk-frames", type=int, default=500_000, metavar="N",  # ingest's DEFAULT_CHUNK_FRAMES
+                   help="decode candump logs N frames at a time (memory grows with N, not the file; the "
+                   "output is the same bytes for any N)")
     add_input_options(p)
     p.set_defaults(func=cmd_decode)
 
