@@ -172,3 +172,26 @@ def test_every_dataset_gets_its_own_results_table_with_its_retrain_spread():
     conv = next(x for x in lines if x.startswith("| Conv |"))
     assert "1.6 ✗" in conv  # a net that loses to the ridge is marked
     assert lines.index(next(x for x in lines if x.startswith("| zero"))) > lines.index(conv)  # baselines last
+
+
+def test_a_collapsed_net_is_marked_by_its_throttle_std():
+    """std_ratio is std(predicted) / std(recorded) on the finite rows (numpy here), and the results table
+    marks a net below 0.5 of the recorded throttle's spread."""
+    import numpy as np
+    import polars as pl
+
+    from pipeline.evaluate.open_loop import std_ratio
+    from pipeline.report.tables import render_markdown, results_spec
+
+    rng = np.random.default_rng(0)
+    y = rng.uniform(0, 1, 500)
+    pred = pl.DataFrame({"throttle": np.r_[y, np.nan], "throttle_pred": np.r_[0.3 * y + 0.2, 0.5]})
+    assert std_ratio(pred, "throttle") == pytest.approx(0.3)
+    flat = pl.DataFrame({"throttle": [0.2, 0.2], "throttle_pred": [0.1, 0.3]})
+    assert np.isnan(std_ratio(flat, "throttle"))
+    md = render_markdown(results_spec("kia"), {
+        "lstm5.huber.rmse.mean": 0.05, "lstm5.huber.std_ratio.throttle": 0.3,
+        "conv.huber.rmse.mean": 0.04, "conv.huber.std_ratio.throttle": 0.9})
+    lines = md.splitlines()
+    assert "0.3 ✗" in next(x for x in lines if x.startswith("| LSTM-5 |"))
+    assert "✗" not in next(x for x in lines if x.startswith("| Conv |"))

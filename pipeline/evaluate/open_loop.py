@@ -7,6 +7,7 @@ Metrics are a flat dict of dotted keys, `<row...>.<column>.<metric>.<target>`:
   zero.human.rmse.throttle              the trivial baselines, and noise_floor.human.rmse.* on simulated data
   ridge_raw.human.rmse.mean             the linear baselines: ridge on the raw window, ridge_physics on
                                         acceleration, speed, speed squared, steering angle (and its rate)
+  <net>.<loss>.human.std_ratio.throttle predicted throttle std / recorded (below ~0.5: near a constant)
   <net>.<loss>.human.vs_ridge.mean      the net's RMSE (mean) / the better ridge's: above 1, it loses to a
                                         linear model
   <net>.<loss>.seed1.human.rmse.mean    the same net retrained from seed 1 (train_seed@), and
@@ -65,6 +66,16 @@ def vs_ridge(metrics: Mapping[str, float], rows: Iterable[str]) -> dict[str, flo
         return {}
     return {f"{r}.human.vs_ridge.mean": metrics[f"{r}.human.rmse.mean"] / best for r in rows
             if f"{r}.human.rmse.mean" in metrics}
+
+
+def std_ratio(pred: pl.DataFrame, target: str) -> float:
+    """std of `<target>_pred` over std of `target` on the rows where both are finite: below ~0.5 a model's
+    output is near a constant (a net collapsed to the mean); NaN where the recorded target is constant."""
+    both = pred.select(pl.col(target).cast(pl.Float64), pl.col(f"{target}_pred").cast(pl.Float64)).drop_nans()
+    both = both.drop_nulls()
+    y, yhat = both[target].to_numpy(), both[f"{target}_pred"].to_numpy()
+    sd = float(np.std(y)) if len(y) else 0.0
+    return float(np.std(yhat)) / sd if sd > 0 else math.nan
 
 
 def seed_spread(metrics: Mapping[str, float], models: Iterable[str]) -> dict[str, float]:
@@ -181,6 +192,7 @@ def evaluate_dataset(
         pred = read_predictions(predictions_root, model, drives)
         metrics |= flat(f"{row_key(model)}.human", error_metrics(pred, CONTROLLER_TARGETS),
                         CONTROLLER_TARGETS)
+        metrics[f"{row_key(model)}.human.std_ratio.throttle"] = std_ratio(pred, "throttle")
     metrics |= vs_ridge(metrics, [row_key(m) for m in controllers])
     metrics |= seed_spread(metrics, controllers)
     if sim_root is not None and (floor := noise_floor(sim_root, drives, CONTROLLER_TARGETS)):

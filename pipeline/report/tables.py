@@ -43,7 +43,7 @@ DEFAULT_LABELS = {
     "steer_rad": "steering (rad)", "pid": "PID", "ridge_raw": "ridge, raw window",
     "ridge_physics": "ridge, physics features", "vs_ridge": "vs ridge",
     "lstm5_plain": "LSTM-5, plain inputs", "conv_lstm_plain": "Conv-LSTM, plain inputs",
-    "conv_plain": "Conv, plain inputs",
+    "conv_plain": "Conv, plain inputs", "std_ratio": "std / recorded",
 }
 _SPLIT = re.compile(r"(?<!\d)\.|\.(?!\d)")  # a dot, unless between two digits
 _SEED_ROW = re.compile(r"^(\w+?)_seed(?:(\d+)|_spread)$")
@@ -66,7 +66,8 @@ class TableSpec:
     paper's numbers under the same flat keys, shown in a separate block labelled PAPER_BLOCK.
     note: a line under the table. flag_above: {column: threshold}: a cell of that column above the
     threshold is marked with LOSES (e.g. vs_ridge.mean above 1: the net loses to a linear model); such a
-    column is shown only in the groups that have it.
+    column is shown only in the groups that have it. flag_below: the same for a cell below its threshold
+    (e.g. std_ratio.throttle below 0.5: a net whose throttle is near a constant).
     """
 
     name: str
@@ -84,6 +85,7 @@ class TableSpec:
     note: str = ""
     baselines: tuple[str, ...] = BASELINES
     flag_above: Mapping[str, float] = field(default_factory=dict)
+    flag_below: Mapping[str, float] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if self.row_depth < 1 or self.group_depth < 0:
@@ -184,7 +186,8 @@ def _layout(spec: TableSpec, metrics: Mapping[str, object]) -> _Layout:
     found = {c for _, c in cells}
     if spec.columns:  # the declared layout always, so tables of a partial run line up with the paper's
         groups = {g for g, _ in found} | (set(spec.groups) if spec.group_depth else {""})
-        found |= {(g, c) for g in groups for c in spec.columns if c not in spec.flag_above}
+        found |= {(g, c) for g in groups for c in spec.columns
+                  if c not in spec.flag_above and c not in spec.flag_below}
     columns = sorted(found, key=col_key)
     return _Layout(rows, columns, cells)
 
@@ -202,8 +205,10 @@ def _group_spans(columns: list[tuple[str, str]]) -> list[tuple[str, int]]:
 
 def _cell(spec: TableSpec, value: object, column: str) -> str:
     text = format_number(value, spec.digits)
-    limit = spec.flag_above.get(column)
-    if limit is not None and isinstance(value, int | float) and not isinstance(value, bool) and value > limit:
+    if not isinstance(value, int | float) or isinstance(value, bool):
+        return text
+    above, below = spec.flag_above.get(column), spec.flag_below.get(column)
+    if (above is not None and value > above) or (below is not None and value < below):
         text += LOSES
     return text
 
@@ -377,6 +382,8 @@ _MEAN_NOTE = ("Each cell: the mean over throttle, brake and torque of the per-ta
               "fitted OPEN LOOP to the human's recorded commands (as the paper); they do not drive: the "
               "closed-loop tables use gains tuned in closed loop.")
 _VS_RIDGE = {"vs_ridge.mean": 1.0}
+_STD_NOTE = (" throttle std / recorded: the predicted throttle's standard deviation over the recorded one's;"
+             f"{LOSES} below 0.5: the net's throttle is near a constant (it has collapsed to the mean).")
 
 
 def _specs() -> tuple[TableSpec, ...]:
@@ -457,8 +464,10 @@ def results_spec(dataset: str) -> TableSpec:
     against every baseline, `reports/metrics/results_<dataset>.json`."""
     return TableSpec(name=f"{RESULTS_PREFIX}{dataset}", title=f"{dataset}: every net against every baseline "
                      "on the test drives (human driving; mean over throttle, brake, torque)", rows=_NETS,
-                     groups=("huber", "mse", "human"), columns=("rmse.mean", "mae.mean", "vs_ridge.mean"),
-                     row_header=("network",), note=_MEAN_NOTE, flag_above=_VS_RIDGE)
+                     groups=("huber", "mse", "human"),
+                     columns=("rmse.mean", "mae.mean", "vs_ridge.mean", "std_ratio.throttle"),
+                     row_header=("network",), note=_MEAN_NOTE + _STD_NOTE, flag_above=_VS_RIDGE,
+                     flag_below={"std_ratio.throttle": 0.5})
 
 
 def spec_by_name(name: str, specs: Iterable[TableSpec] = SPECS) -> TableSpec | None:
