@@ -1,5 +1,7 @@
 """`n2c fleet repro`: the per-drive DVC stages that are out of date, in parallel on an engine (local
-processes or a Ray cluster), recorded in dvc.lock, then `dvc repro` for the rest (pipeline.scale.fleet)."""
+processes or a Ray cluster), recorded in dvc.lock, then `dvc repro` for the rest (pipeline.scale.fleet).
+`n2c fleet status`: per layer and dataset, which drives a layer stage would recompute and why, from the
+layer's `_manifest.json` (pipeline.scale.layer_runner)."""
 
 from __future__ import annotations
 
@@ -20,6 +22,7 @@ examples:
   RAY_ADDRESS=ray://head:10001 n2c fleet repro --engine ray   # an existing cluster (shared filesystem)
   n2c fleet repro --drives-only                 # stop after the per-drive stages (no `dvc repro` after)
   n2c fleet plan                                # which per-drive stages exist, in dependency order
+  n2c fleet status --layer decoded --dataset kia   # which drives of a layer are stale, and why
 """
 
 
@@ -41,6 +44,12 @@ def add_subparser(sub, add) -> None:
                         formatter_class=HELP_FORMAT)
     q.add_argument("--root", type=Path, default=Path("."), help="the repository (default: here)")
     q.set_defaults(func=cmd_plan)
+    s = acts.add_parser("status", help="the stale drives of each layer and dataset, and why",
+                        epilog=epilog, formatter_class=HELP_FORMAT)
+    s.add_argument("--layer", choices=("decoded", "timeline", "frames"), help="one layer (default: all)")
+    s.add_argument("--dataset", help="one dataset (default: every dataset with a folder in the layer)")
+    s.add_argument("--root", type=Path, default=Path("."), help="the repository (default: here)")
+    s.set_defaults(func=cmd_status)
 
 
 def _engine_params(root: Path) -> dict:
@@ -94,3 +103,51 @@ def cmd_repro(args: argparse.Namespace) -> int:
     from pipeline.scale.fleet import dvc_executable
 
     return subprocess.run([dvc_executable(), "repro"], cwd=args.root).returncode
+
+
+def _layer_datasets(root: Path, layer: str, dataset: str | None) -> list[str]:
+    if dataset:
+        return [dataset]
+    folder = root / "data" / layer
+    return sorted(p.name for p in folder.iterdir() if p.is_dir()) if folder.is_dir() else []
+
+
+def status_lines(root: Path, layer: str, dataset: str) -> list[str]:
+    """What `n2c fleet status` prints for one layer and dataset."""
+    from pipeline.scale.layer_runner import LAYER_STAGES, layer_inputs, layer_status
+    from pipeline.scale.manifest import MANIFEST, read_manifest
+
+    out_dir = root / "data" / layer / dataset
+    name = f"{layer}/{dataset}"
+    if read_manifest(out_dir) is None:
+        return [f"{name}: no manifest ({out_dir / MANIFEST} is not there): this layer is still built by the "
+                "per-drive DVC stages, not by a layer stage; `dvc status` says what is stale"]
+    found = None
+    for stage in LAYER_STAGES[layer]:
+        try:
+            found = layer_inputs(root, stage, dataset)
+        except KeyError:
+            continue
+        if found:
+            break
+    if found is None:
+        return [f"{name}: no stage of dvc.yaml lists drives of dataset {dataset!r}"]
+    recipe, drives = found
+    status = layer_status(out_dir, drives, recipe, root=root)
+    stale = {d: why for d, why in status.items() if why != "up-to-date"}
+    lines = [f"{name}: {len(stale)} of {len(status)} drive(s) stale"]
+    lines += [f"  {d}: {why}" for d, why in stale.items()]
+    return lines
+
+
+def cmd_status(args: argparse.Namespace) -> int:
+    layers = [args.layer] if args.layer else ["decoded", "timeline", "frames"]
+    printed = False
+    for layer in layers:
+        for ds in _layer_datasets(args.root, layer, args.dataset):
+            print("\n".join(status_lines(args.root, layer, ds)))
+            printed = True
+    if not printed:
+        print(f"no layer folder under {args.root / 'data'} for "
+              f"{args.layer or 'decoded, timeline, frames'}{' / ' + args.dataset if args.dataset else ''}")
+    return EXIT_OK

@@ -109,20 +109,24 @@ def run_ray(tasks: Sequence[Task], workers: int = 2, address: str | None = None,
     (a shared filesystem); a killed worker fails its task only (no retry, so a rerun shows it)."""
     with ray_session(workers, address, log_to_driver=False) as ray:
         remote = ray.remote(num_cpus=1, max_retries=0)(run_task)
-        pending = {remote.remote(t): t for t in tasks}
-        results: dict[str, Result] = {}
-        while pending:
-            done, _ = ray.wait(list(pending), num_returns=1)
-            ref = done[0]
-            t = pending.pop(ref)
-            try:
-                r = ray.get(ref)
-            except Exception as exc:  # the worker died or Ray could not run the task
-                r = Result(t.name, False, None, 0.0, f"{type(exc).__name__}: {_tail(str(exc), 3)}")
-            results[t.name] = r
-            if on_done:
-                on_done(r)
+        results = _drain_ray(ray, {remote.remote(t): t for t in tasks}, on_done)
         return [results[t.name] for t in tasks]
+
+
+def _drain_ray(ray: Any, pending: dict, on_done: Callable[[Result], None] | None) -> dict[str, Result]:
+    """Wait for Ray refs (ref -> its Task or Call) one at a time; a dead worker fails its unit only."""
+    results: dict[str, Result] = {}
+    while pending:
+        done, _ = ray.wait(list(pending), num_returns=1)
+        unit = pending.pop(done[0])
+        try:
+            r = ray.get(done[0])
+        except Exception as exc:  # the worker died or Ray could not run the task
+            r = Result(unit.name, False, None, 0.0, f"{type(exc).__name__}: {_tail(str(exc), 3)}")
+        results[unit.name] = r
+        if on_done:
+            on_done(r)
+    return results
 
 
 def run(tasks: Sequence[Task], engine: str = "local", workers: int = 1, address: str | None = None,
@@ -143,3 +147,80 @@ def stage_task(name: str, cmd: str, root: str | Path) -> Task:
     if argv and argv[0] == "python":
         argv[0] = sys.executable
     return Task(name, tuple(argv), str(Path(root).resolve()))
+
+
+# --- in-Python per-drive work (the layer runner's engines) ----------------------------------------------
+
+CALL_ENGINES = ("inprocess", "local", "ray")
+
+
+@dataclass(frozen=True)
+class Call:
+    """One unit of in-Python per-drive work: `fn(*args)`; `name` is the drive. For the `local` and `ray`
+    engines `fn` and `args` must pickle (a module-level function)."""
+
+    name: str
+    fn: Callable[..., object]
+    args: tuple = ()
+
+
+def run_call(call: Call) -> Result:
+    """Run one call; an exception fails it (exit 1) with its type, message and traceback's tail."""
+    import traceback
+
+    t0 = time.perf_counter()
+    try:
+        call.fn(*call.args)
+    except Exception as exc:
+        text = f"{type(exc).__name__}: {exc}\n{_tail(traceback.format_exc(), 4)}"
+        return Result(call.name, False, 1, round(time.perf_counter() - t0, 3), text, os.uname().nodename)
+    return Result(call.name, True, 0, round(time.perf_counter() - t0, 3), "", os.uname().nodename)
+
+
+def _calls_in_processes(calls: Sequence[Call], workers: int,
+                        on_done: Callable[[Result], None] | None) -> dict[str, Result]:
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    results: dict[str, Result] = {}
+    ctx = multiprocessing.get_context("spawn")  # no fork of a process that may hold threads
+    with ProcessPoolExecutor(max_workers=max(1, workers), mp_context=ctx) as pool:
+        futs = {pool.submit(run_call, c): c for c in calls}
+        for fut in as_completed(futs):
+            c = futs[fut]
+            try:
+                r = fut.result()
+            except Exception as exc:  # the worker process died (killed, out of memory)
+                r = Result(c.name, False, None, 0.0, f"{type(exc).__name__}: {_tail(str(exc), 3)}")
+            results[c.name] = r
+            if on_done:
+                on_done(r)
+    return results
+
+
+def _calls_on_ray(calls: Sequence[Call], workers: int, address: str | None,
+                  on_done: Callable[[Result], None] | None) -> dict[str, Result]:
+    with ray_session(workers, address, log_to_driver=False) as ray:
+        remote = ray.remote(num_cpus=1, max_retries=0)(run_call)
+        return _drain_ray(ray, {remote.remote(c): c for c in calls}, on_done)
+
+
+def run_calls(calls: Sequence[Call], engine: str = "inprocess", workers: int = 1, address: str | None = None,
+              on_done: Callable[[Result], None] | None = None) -> list[Result]:
+    """Run `calls` on `engine`: inprocess (one after another here), local (`workers` spawned processes)
+    or ray (one Ray task each); results in the order of `calls`, `on_done` as each finishes."""
+    if engine not in CALL_ENGINES:
+        raise ValueError(f"engine {engine!r}: expected one of {', '.join(CALL_ENGINES)}")
+    if not calls:
+        return []
+    if engine == "inprocess":
+        results = {}
+        for c in calls:
+            results[c.name] = r = run_call(c)
+            if on_done:
+                on_done(r)
+    elif engine == "local":
+        results = _calls_in_processes(calls, workers, on_done)
+    else:
+        results = _calls_on_ray(calls, max(1, workers), address, on_done)
+    return [results[c.name] for c in calls]
