@@ -371,3 +371,17 @@ def test_fleet_status_on_a_small_layer(tmp_path, capsys):
     assert main(["fleet", "status", "--root", str(root), "--layer", "decoded", "--dataset", "kia"]) == 0
     assert capsys.readouterr().out.splitlines() == ["decoded/kia: 2 of 2 drive(s) stale", "  a: params",
                                                     "  b: params"]
+
+
+def test_the_engine_starts_only_when_a_drive_is_stale(tmp_path, monkeypatch):
+    root = _repo(tmp_path)
+    _run(root)
+    monkeypatch.setitem(sys.modules, "ray", None)  # any attempt to start Ray fails loudly
+    assert _run(root, engine="ray").computed == []
+    _write_raw(root, "a", "edited\n")
+    with pytest.raises(RuntimeError, match="optional extra"):
+        _run(root, engine="ray")
+    monkeypatch.setenv("N2C_LAYER_ENGINE", "ray")  # the engine comes from outside the recipe
+    with pytest.raises(RuntimeError, match="optional extra"):
+        _run(root)
+    assert _run(root, engine="inprocess").computed == ["a"]

@@ -89,6 +89,8 @@ class DvcRecords:
     root: Path
     _lock: dict[str, str] | None = None
     _objects: dict[str, list[dict] | None] = field(default_factory=dict)
+    _subs: dict[str, dict[str, list[dict]]] = field(default_factory=dict)
+    _dvcfiles: dict[Path, str | None] = field(default_factory=dict)
 
     def cache_dir(self) -> Path:
         """The DVC cache: `cache.dir` of .dvc/config.local or .dvc/config, else .dvc/cache."""
@@ -124,8 +126,10 @@ class DvcRecords:
         for n in range(len(parts), 0, -1):
             tracked = Path(*parts[:n])
             dvcfile = self.root / tracked.parent / f"{tracked.name}.dvc"
-            if dvcfile.is_file():
-                md5 = _dvcfile_md5(dvcfile, tracked.name)
+            if dvcfile in self._dvcfiles or dvcfile.is_file():
+                if dvcfile not in self._dvcfiles:
+                    self._dvcfiles[dvcfile] = _dvcfile_md5(dvcfile, tracked.name)
+                md5 = self._dvcfiles[dvcfile]
                 if md5:
                     return tracked.as_posix(), md5, dvcfile
         outs = self.lock_outs()
@@ -145,6 +149,24 @@ class DvcRecords:
                     self._objects[md5] = json.loads(obj.read_text(encoding="utf-8"))
                     break
         return self._objects[md5]
+
+    def sub_listing(self, md5: str, prefix: str) -> list[dict] | None:
+        """The entries of `.dir` object `md5` under folder `prefix` (relpaths made relative to it), from
+        an index of every folder of the listing built once (a drive's lookup does not scan the dataset)."""
+        listing = self.dir_object(md5)
+        if listing is None:
+            return None
+        if not prefix:
+            return listing
+        if md5 not in self._subs:
+            index: dict[str, list[dict]] = {}
+            for e in listing:
+                parts = e["relpath"].split("/")
+                for n in range(1, len(parts)):
+                    index.setdefault("/".join(parts[:n]), []).append(
+                        {"md5": e["md5"], "relpath": "/".join(parts[n:])})
+            self._subs[md5] = index
+        return self._subs[md5].get(prefix, [])
 
 
 def _dvcfile_md5(dvcfile: Path, name: str) -> str | None:
@@ -187,17 +209,17 @@ def input_hash(records: DvcRecords, rel: str | Path) -> InputHash:
         if tracked == rel and path.is_file() and _unchanged_since(path, [], recfile):
             return InputHash(rel, md5, source)
         return InputHash(rel, path_md5(path), "hashed (DVC record differs from the workspace)")
-    listing = records.dir_object(md5)
-    if listing is None:
-        return InputHash(rel, path_md5(path), "hashed (.dir object not in the DVC cache)")
     prefix = "" if tracked == rel else rel[len(tracked) + 1:]
     if path.is_file():
-        entry = next((e for e in listing if e["relpath"] == prefix), None)
+        folder, _, name = prefix.rpartition("/")
+        sub = records.sub_listing(md5, folder)
+        entry = next((e for e in sub or () if e["relpath"] == name), None)
         if entry and _unchanged_since(path, [], recfile):
             return InputHash(rel, entry["md5"], source)
         return InputHash(rel, path_md5(path), "hashed (DVC record differs from the workspace)")
-    sub = [{"md5": e["md5"], "relpath": e["relpath"][len(prefix) + 1:] if prefix else e["relpath"]}
-           for e in listing if not prefix or e["relpath"].startswith(prefix + "/")]
+    sub = records.sub_listing(md5, prefix)
+    if sub is None:
+        return InputHash(rel, path_md5(path), "hashed (.dir object not in the DVC cache)")
     files = _files(path)
     if [e["relpath"] for e in sorted(sub, key=lambda e: e["relpath"])] != files or not _unchanged_since(
             path, files, recfile):
