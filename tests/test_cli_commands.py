@@ -231,7 +231,7 @@ def test_the_tree_has_the_commands_and_their_actions():
     assert top == COMMANDS
     assert {"profile apply", "profile list", "vehicle check", "dataset add", "dataset list", "dataset sync",
             "drive add", "dbc check", "dbc show", "models list", "models show", "report show",
-            "report diff", "udacity export", "udacity bags", "fleet repro", "fleet plan"} == {
+            "report diff", "udacity export", "udacity bags", "fleet repro", "fleet plan", "fleet status"} == {
         p for p in TREE if " " in p}
 
 

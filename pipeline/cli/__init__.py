@@ -14,7 +14,7 @@
   report    pipeline/cli/report.py    the metrics tables (reports/metrics): show, diff two git revisions
   score     pipeline/cli/score.py     RMSE and MAE of a steering prediction (Udacity challenge 2 CSV)
   udacity   pipeline/cli/udacity.py   Udacity ROS 1 bags: export the bagdump layout, write bags from one
-  fleet     pipeline/cli/fleet.py     the per-drive stages in parallel on an engine (local, Ray): repro, plan
+  fleet     pipeline/cli/fleet.py     per-drive stages on an engine (local, Ray): repro, plan; status (layers)
 
 What they share (exit codes, CliError, input options, the progress bar) is pipeline/cli/common.py. A user
 error is one line `n2c <command>: error: <message>` on stderr and exit 2, printed here by main(). No

@@ -87,7 +87,10 @@ def drive_entries(drives: Mapping[str, Sequence[str | Path]], recipe: Recipe, ro
     parts = recipe.parts()
     entries, hashes = {}, {}
     for d in sorted(drives):
-        hashes[d] = [input_hash(records, p) for p in drives[d]]
+        paths = drives[d]
+        if isinstance(paths, str | Path):
+            raise TypeError(f"drive {d}: inputs must be a list of paths, not one path {paths!r}")
+        hashes[d] = [input_hash(records, p) for p in paths]
         entries[d] = drive_entry(parts, inputs_digest(hashes[d]))
     return entries, hashes
 

@@ -196,6 +196,8 @@ def input_hash(records: DvcRecords, rel: str | Path) -> InputHash:
     A record is used when the workspace holds exactly the files it lists and none was modified after the
     record was written; otherwise (edited without `dvc add`, not tracked, `.dir` object not in the cache)
     the files are hashed, and the source says so."""
+    if Path(rel).is_absolute():
+        rel = Path(rel).resolve().relative_to(records.root.resolve())
     rel = Path(rel).as_posix()
     path = records.root / rel
     if not path.exists():
