@@ -385,3 +385,30 @@ def test_the_engine_starts_only_when_a_drive_is_stale(tmp_path, monkeypatch):
     with pytest.raises(RuntimeError, match="optional extra"):
         _run(root)
     assert _run(root, engine="inprocess").computed == ["a"]
+
+
+def test_inputs_recorded_in_dvc_lock_or_per_drive_dvc_files_and_a_missing_dir_object(tmp_path):
+    root = _tracked(tmp_path)  # drives/ as DVC listed it, now an upstream stage's out in dvc.lock
+    (root / "drives.dvc").unlink()
+    obj = root / ".dvc/cache/files/md5" / DVC_DRIVES[:2] / DVC_DRIVES[2:]
+    legacy = root / ".dvc/cache" / DVC_DRIVES[:2] / DVC_DRIVES[2:]  # DVC 2's cache layout
+    legacy.parent.mkdir(parents=True)
+    obj.rename(legacy)
+    (root / "dvc.lock").write_text(yaml.safe_dump({"schema": "2.0", "stages": {"decode@kia": {
+        "cmd": "x", "outs": [{"path": "drives", "hash": "md5", "md5": DVC_DRIVES, "nfiles": 3}]}}}))
+    h = input_hash(DvcRecords(root), "drives/d2")
+    assert (h.md5, h.source) == (dir_md5([DVC_LISTING[2] | {"relpath": "a.log"}]), "dvc:dvc.lock")
+    assert input_hash(DvcRecords(root), "drives/d1/sub/b.csv").md5 == DVC_LISTING[1]["md5"]
+    legacy.unlink()
+    h = input_hash(DvcRecords(root), "drives/d2")
+    assert h.source == "hashed (.dir object not in the DVC cache)" and h.md5 == path_md5(root / "drives/d2")
+
+    (root / "dvc.lock").unlink()  # one .dvc per drive (n2c drive add today): the record names the drive
+    (root / "drives/d1.dvc").write_text(f"outs:\n- md5: {DVC_D1}\n  hash: md5\n  path: d1\n")
+    sub = root / ".dvc/cache/files/md5" / DVC_D1[:2] / DVC_D1[2:]
+    sub.parent.mkdir(parents=True)
+    sub.write_text(json.dumps([DVC_LISTING[0] | {"relpath": "a.log"},
+                               DVC_LISTING[1] | {"relpath": "sub/b.csv"}]))
+    assert input_hash(DvcRecords(root), "drives/d1") == input_hash(DvcRecords(root), root / "drives/d1")
+    assert input_hash(DvcRecords(root), "drives/d1").source == "dvc:drives/d1.dvc"
+    assert input_hash(DvcRecords(root), "drives/d2").source == "hashed (not tracked by DVC)"
