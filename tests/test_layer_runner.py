@@ -134,6 +134,8 @@ def test_removed_drive_loses_its_output_added_one_is_the_only_one_computed(tmp_p
         (out / debris).mkdir()
         (out / debris / "part.txt").write_text("partial")
         os.utime(out / debris, ns=(0, 0))
+    (out / ".clock.k1ll3d_x").write_text("")  # and a run killed as it began
+    os.utime(out / ".clock.k1ll3d_x", ns=(0, 0))
     assert layer_status(out, _drives(root), RECIPE, root=root)["b"] == "removed"
     run = _run(root)
     assert run.removed == ["b"] and run.computed == [] and not (out / "drive=b").exists()

@@ -152,9 +152,10 @@ def _sweep_debris(out_dir: Path, before_ns: int) -> None:
     for name in os.listdir(out_dir):
         if m := _DEBRIS.fullmatch(name):
             remove_debris(out_dir / m.group(1), ".tmp", before_ns=before_ns)
-        elif name.startswith(".drive=") and name.endswith(".old"):
-            if (out_dir / name).lstat().st_mtime_ns < before_ns:
-                shutil.rmtree(out_dir / name, ignore_errors=True)
+        elif (name.startswith(".drive=") and name.endswith(".old")) or name.startswith(".clock."):
+            entry = out_dir / name
+            if entry.lstat().st_mtime_ns < before_ns:
+                shutil.rmtree(entry, ignore_errors=True) if entry.is_dir() else entry.unlink(missing_ok=True)
 
 
 def run_layer(out_dir: str | Path, drives: Mapping[str, Sequence[str | Path]], recipe: Recipe,
