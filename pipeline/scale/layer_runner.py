@@ -154,8 +154,12 @@ def _sweep_debris(out_dir: Path, before_ns: int) -> None:
             remove_debris(out_dir / m.group(1), ".tmp", before_ns=before_ns)
         elif (name.startswith(".drive=") and name.endswith(".old")) or name.startswith(".clock."):
             entry = out_dir / name
-            if entry.lstat().st_mtime_ns < before_ns:
-                shutil.rmtree(entry, ignore_errors=True) if entry.is_dir() else entry.unlink(missing_ok=True)
+            if entry.lstat().st_mtime_ns >= before_ns:
+                continue
+            if entry.is_dir():
+                shutil.rmtree(entry, ignore_errors=True)
+            else:
+                entry.unlink(missing_ok=True)
 
 
 def run_layer(out_dir: str | Path, drives: Mapping[str, Sequence[str | Path]], recipe: Recipe,
