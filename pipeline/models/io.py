@@ -25,12 +25,12 @@ from pipeline.models.conv_lstm import ConvLSTM
 from pipeline.models.lstm5 import LSTM5
 from pipeline.models.pilotnet import PilotNet
 from pipeline.models.ridge import RidgeWindow
-from pipeline.models.vision import VisionNet
+from pipeline.models.vision import VisionNet, VisionNet2
 
 FORMAT = "n2c-model"
 FORMAT_VERSION = 1
 CONTROLLER_NETS = ("lstm5", "conv_lstm", "conv")
-IMAGE_NETS = ("vision", "pilotnet")
+IMAGE_NETS = ("vision", "pilotnet")  # one frame [B, 3, H, W]; "vision2" takes two (models.vision)
 BASELINES = ("zero", "mean")
 NETS: dict[str, Callable[..., nn.Module]] = {
     "lstm5": LSTM5,
@@ -41,6 +41,7 @@ NETS: dict[str, Callable[..., nn.Module]] = {
     "zero": baselines.zero,
     "mean": baselines.mean,
     "ridge": RidgeWindow,
+    "vision2": VisionNet2,
 }
 
 

@@ -141,15 +141,18 @@ class TanhHead(nn.Module):
 
 class Preprocess(nn.Module):
     """Image input stage: bilinear resize to `input_hw` (identity at that size), then (x - mean) / std
-    per channel. `mean`, `std` are buffers (saved with the weights), set from training frames."""
+    per channel. `mean`, `std` are buffers (saved with the weights), set from training frames; with
+    `frames` > 1 the input stacks that many RGB frames as channels and each takes the same RGB stats."""
 
     def __init__(self, input_hw: Sequence[int] = (66, 200), mean: Sequence[float] = (0.5, 0.5, 0.5),
-                 std: Sequence[float] = (0.25, 0.25, 0.25)):
+                 std: Sequence[float] = (0.25, 0.25, 0.25), frames: int = 1):
         super().__init__()
         hw = tuple(int(v) for v in input_hw)
         if len(hw) != 2 or min(hw) < 1:
             raise ValueError(f"input_hw must be (height, width) > 0, got {list(input_hw)}")
-        self.input_hw = hw
+        if int(frames) < 1:
+            raise ValueError(f"frames must be >= 1, got {frames}")
+        self.input_hw, self.frames = hw, int(frames)
         self.register_buffer("mean", torch.zeros(3))
         self.register_buffer("std", torch.ones(3))
         self.set_stats(mean, std)
@@ -167,8 +170,10 @@ class Preprocess(nn.Module):
         self.std.copy_(s)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        if x.dim() != 4 or x.shape[1] != 3:
-            raise ValueError(f"expected images [B, 3, H, W], got {list(x.shape)}")
+        c = 3 * self.frames
+        if x.dim() != 4 or x.shape[1] != c:
+            raise ValueError(f"expected images [B, {c}, H, W], got {list(x.shape)}")
         if tuple(x.shape[-2:]) != self.input_hw:
             x = F.interpolate(x, size=self.input_hw, mode="bilinear", align_corners=False, antialias=False)
-        return (x - self.mean.view(1, 3, 1, 1)) / self.std.view(1, 3, 1, 1)
+        mean, std = self.mean.repeat(self.frames), self.std.repeat(self.frames)
+        return (x - mean.view(1, c, 1, 1)) / std.view(1, c, 1, 1)
