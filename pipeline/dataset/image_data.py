@@ -68,6 +68,7 @@ class ImageSamples:
     targets: tuple[str, ...]
     shards: dict[str, FrameShards]  # drive -> its frames (drives with a camera only)
     counts: dict[str, DriveCounts] = field(default_factory=dict)
+    frame_lag: int = 0  # > 0: each sample is frame t and frame t - frame_lag (two-frame nets)
 
     def __len__(self) -> int:
         return len(self.frame)
@@ -119,12 +120,14 @@ def image_samples(
     targets: Sequence[str] = ("speed_mps", "steer_rad"),
     *,
     frame_stride: int = 1,
+    frame_lag: int = 0,
 ) -> ImageSamples:
     """Samples (one per camera frame with finite targets) of `drives` (sorted), every `frame_stride`-th
-    frame per drive kept. Raises naming the path: missing timeline / frames dir / target columns, or
-    timeline frame ids that the shards do not hold."""
-    if frame_stride < 1:
-        raise ValueError(f"frame_stride must be >= 1, got {frame_stride}")
+    frame per drive kept. With `frame_lag` > 0 a sample is frame t with frame t - frame_lag (the
+    two-frame nets), and frames without that earlier frame in the shards are left out. Raises naming the
+    path: missing timeline / frames dir / target columns, or timeline frame ids the shards do not hold."""
+    if frame_stride < 1 or frame_lag < 0:
+        raise ValueError(f"frame_stride must be >= 1 and frame_lag >= 0, got {frame_stride}, {frame_lag}")
     targets = tuple(targets)
     if not targets:
         raise ValueError("targets must name at least one timeline column")
@@ -165,6 +168,8 @@ def image_samples(
                              f"{bad[:5].tolist()}{' ...' if len(bad) > 5 else ''}")
         finite = pl.all_horizontal([pl.col(c).cast(pl.Float64).is_finite().fill_null(False) for c in targets])
         ok = has_frame.filter(finite)
+        if frame_lag:
+            ok = ok.filter((pl.col("frame") - frame_lag).is_in(sh.frames.tolist()))
         frame = ok["frame"].to_numpy().astype(np.int64)
         t_ns = ok["t_ns"].to_numpy().astype(np.int64)
         pos = _dedupe_nearest(frame, t_ns, sh.t_ns(frame) if len(frame) else frame)
@@ -183,31 +188,49 @@ def image_samples(
         out = {"frame": np.zeros(0, np.int64), "t_ns": np.zeros(0, np.int64),
                "segment": np.zeros(0, np.int32), "Y": np.zeros((0, len(targets)), np.float32)}
         drive = np.zeros(0, dtype=str)
-    return ImageSamples(drive, out["frame"], out["t_ns"], out["segment"], out["Y"], targets, shards, counts)
+    return ImageSamples(drive, out["frame"], out["t_ns"], out["segment"], out["Y"], targets, shards, counts,
+                        frame_lag=int(frame_lag))
+
+
+def earlier_frames(shards: FrameShards, frames: np.ndarray, frame_lag: int) -> np.ndarray:
+    """The frame `frame_lag` before each of `frames` (stored ones), or where that one is not stored (a
+    drive's first frames), the earliest stored frame after it: a two-frame net then sees less motion."""
+    stored = shards.frames
+    return stored[np.searchsorted(stored, np.asarray(frames, dtype=np.int64) - frame_lag)]
+
+
+def _rgb_stack(shards: FrameShards, frames: np.ndarray, frame_lag: int) -> np.ndarray:
+    """uint8 [k, H, W, 3] RGB of `frames` of one drive; with frame_lag > 0, [k, H, W, 6]: each frame's
+    RGB, then that of its earlier frame (earlier_frames)."""
+    frames = np.asarray(frames, dtype=np.int64)
+    ids = np.concatenate([frames, earlier_frames(shards, frames, frame_lag)]) if frame_lag else frames
+    imgs = shards.get(ids)
+    if _is_bgr(shards):
+        imgs = imgs[..., ::-1]
+    return np.concatenate([imgs[:len(frames)], imgs[len(frames):]], axis=3) if frame_lag else imgs
 
 
 def load_rgb(samples: ImageSamples, idx: np.ndarray) -> np.ndarray:
-    """uint8 RGB frames [k, H, W, 3] of samples `idx` (in that order); one shard read per drive."""
+    """uint8 RGB frames [k, H, W, 3] of samples `idx` (in that order; [k, H, W, 6] with a frame lag:
+    frame t's RGB, then frame t - lag's); one shard read per drive."""
     idx = np.asarray(idx, dtype=np.int64)
     h, w = samples.image_hw
-    out = np.empty((len(idx), h, w, 3), dtype=np.uint8)
+    out = np.empty((len(idx), h, w, 6 if samples.frame_lag else 3), dtype=np.uint8)
     drv = samples.drive[idx]
     for d in np.unique(drv).tolist():
         sel = np.flatnonzero(drv == d)
-        sh = samples.shards[d]
-        imgs = sh.get(samples.frame[idx[sel]])
-        out[sel] = imgs[..., ::-1] if _is_bgr(sh) else imgs
+        out[sel] = _rgb_stack(samples.shards[d], samples.frame[idx[sel]], samples.frame_lag)
     return out
 
 
-def frames_input(shards: FrameShards, frames: np.ndarray) -> torch.Tensor:
-    """Stored frames of one drive -> the image nets' input: float32 RGB [k, 3, H, W] in [0, 1]."""
-    imgs = shards.get(frames)
-    return to_tensor(imgs[..., ::-1] if _is_bgr(shards) else imgs)
+def frames_input(shards: FrameShards, frames: np.ndarray, frame_lag: int = 0) -> torch.Tensor:
+    """Stored frames of one drive -> the image nets' input: float32 RGB [k, 3, H, W] in [0, 1] ([k, 6, H,
+    W] with `frame_lag` > 0: frame t, then frame t - frame_lag, see earlier_frames)."""
+    return to_tensor(_rgb_stack(shards, frames, int(frame_lag)))
 
 
 def to_tensor(rgb: np.ndarray) -> torch.Tensor:
-    """uint8 [B, H, W, 3] -> float32 [B, 3, H, W] in [0, 1] (one casting copy, then an in-place divide)."""
+    """uint8 [B, H, W, C] -> float32 [B, C, H, W] in [0, 1] (one casting copy, then an in-place divide)."""
     u8 = torch.from_numpy(np.ascontiguousarray(rgb)).permute(0, 3, 1, 2)
     x = torch.empty(u8.shape, dtype=torch.float32)
     x.copy_(u8)
@@ -433,6 +456,7 @@ __all__ = [
     "ImageSamples",
     "affine_warp",
     "augment_batch",
+    "earlier_frames",
     "frames_input",
     "image_samples",
     "image_stats",

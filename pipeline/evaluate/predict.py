@@ -9,7 +9,9 @@ than one window of inputs), exactly as `N2CController` drives it live; every row
 warm-up if it wants to.
 Image models predict every timeline row that carries a camera frame, from that frame alone (the
 timeline's 50 Hz rows outnumber a 20 Hz camera's frames, so neighbouring rows share a frame and its
-prediction; each frame is run once).
+prediction; each frame is run once). A two-frame net (`frame_lag` > 0) sees frame t and t - frame_lag;
+a drive's first frames, which have no frame that far back, are paired with its first frame
+(`image_data.earlier_frames`).
 
 Columns: t_ns (int64 UTC ns), segment, t_run_s (controllers) or frame (image models), each target as
 recorded and `<target>_pred`, in the timeline's units (throttle, brake [0, 1], torque [-1, 1]; speed_mps
@@ -102,13 +104,14 @@ def predict_image(model, timeline: pl.DataFrame, shards, *, batch: int = 256,
 
     targets = list(model.meta["targets"])
     _timeline_columns(timeline, ["frame", *targets], where)
+    module = model.module
+    lag = int(getattr(module, "frame_lag", 0))
     have = timeline.filter(pl.col("frame").is_not_null() & pl.col("frame").is_in(shards.frames.tolist()))
     frames, row_of = np.unique(have["frame"].to_numpy(), return_inverse=True)  # rows share frames
     pred = np.empty((len(frames), len(targets)), np.float32)
-    module = model.module
     with torch.no_grad():
         for s in range(0, len(frames), batch):
-            x = frames_input(shards, frames[s:s + batch])
+            x = frames_input(shards, frames[s:s + batch], lag)
             pred[s:s + batch] = module(x).numpy()
     pred = invert_norm(pred, model.meta["norm"], "targets")[row_of]  # each frame run once
     out = {"t_ns": have["t_ns"].cast(pl.Int64), "segment": have["segment"].cast(pl.Int32),
