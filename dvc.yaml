@@ -448,6 +448,7 @@ stages:
       - train.vision.net.${item.net}
     outs:
       - models/${item.dataset}/${item.net}.pt
+      - data/validation/${item.dataset}/${item.net}.parquet  # its predictions on the validation blocks
     metrics:
       - reports/train/${item.dataset}/${item.net}/metrics.json:
           cache: false
@@ -641,6 +642,7 @@ stages:
       - reports/evaluation
       - data/predictions
       - data/closed_loop
+      - data/validation
       - reports/train
     params:
       - profile

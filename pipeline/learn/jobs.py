@@ -292,9 +292,11 @@ def _save_trained(out: str | Path, module: torch.nn.Module, net: str, config: Ma
 def train_image(timeline_root: str | Path, frames_root: str | Path, out: str | Path, *, dataset: str,
                 net: str, train_drives: Sequence[str], params: Mapping[str, Any],
                 live_dir: str | Path | None, checkpoint: str | Path,
-                timing_log: str | Path | None = None) -> FitResult:
-    """Train image net `net` (vision, pilotnet) on the training drives' frames -> speed and steering
-    (the run's wall time to `timing_log`)."""
+                timing_log: str | Path | None = None,
+                validation_out: str | Path | None = None) -> FitResult:
+    """Train image net `net` (vision, pilotnet, vision2) on the training drives' frames -> speed and
+    steering (the run's wall time to `timing_log`; the best weights' predictions on the validation
+    blocks to `validation_out`, see validation_predictions)."""
     from pipeline.dataset.image_data import (
         AugmentConfig,
         ImageBatches,
@@ -307,8 +309,12 @@ def train_image(timeline_root: str | Path, frames_root: str | Path, out: str | P
     set_determinism(params.get("threads"))
     device = select_device(params.get("device", "auto"))
     targets = list(v.get("targets", ["speed_mps", "steer_rad"]))
+    config = {"n_out": len(targets), **(v.get("net", {}).get(net) or {})}
+    torch.manual_seed(seed)
+    module = models.build(net, **config)
     samples = image_samples(timeline_root, frames_root, train_drives, targets,
-                            frame_stride=int(v.get("frame_stride", 1)))
+                            frame_stride=int(v.get("frame_stride", 1)),
+                            frame_lag=int(getattr(module, "frame_lag", 0)))
     val = v["validation"]
     train_idx, val_idx = time_block_split(samples.t_ns, samples.drive, block_s=float(val["block_s"]),
                                           val_every=int(val["val_every"]), gap_s=float(val["gap_s"]))
@@ -317,9 +323,6 @@ def train_image(timeline_root: str | Path, frames_root: str | Path, out: str | P
                          f"{dataset} (drives {list(train_drives)}); too few camera frames to train {net}")
     mean, std = image_stats(samples, seed=seed)  # pixel statistics of the training drives' frames
     tnorm = target_norm(samples.Y[train_idx], targets)
-    config = {"n_out": len(targets), **(v.get("net", {}).get(net) or {})}
-    torch.manual_seed(seed)
-    module = models.build(net, **config)
     module.set_image_stats(torch.as_tensor(mean, dtype=torch.float32),
                            torch.as_tensor(std, dtype=torch.float32))
     a = v.get("augment") or {}
@@ -344,11 +347,52 @@ def train_image(timeline_root: str | Path, frames_root: str | Path, out: str | P
                  fingerprint=fingerprint(FORMAT_TAG, IMAGE_FORMAT_TAG, net, config, dict(v), pbn, seed,
                                          sorted(train_drives),
                                          *sorted(Path(timeline_root).glob("drive=*/part.parquet"))))
+    if validation_out is not None:
+        write_validation_predictions(validation_out, validation_predictions(module, valb, tnorm, device),
+                                     {"dataset": dataset, "model": net, "validation": dict(val),
+                                      "frame_stride": int(v.get("frame_stride", 1))})
     _save_trained(out, module, net, config, params, result, device, dataset=dataset, model=net, loss="mse",
                   kind="image", targets=targets, norm=tnorm, image_mean=[float(m) for m in mean],
                   image_std=[float(s) for s in std], train_drives=sorted(train_drives),
                   train_frames=len(train_idx), val_frames=len(val_idx), timing_log=timing_log)
     return result
+
+
+VALIDATION_META_KEY = "n2c.validation"
+
+
+def validation_predictions(module: torch.nn.Module, batches, tnorm: Mapping[str, Any],
+                           device: torch.device):
+    """The image net's predictions on its validation frames (an unshuffled, unaugmented ImageBatches),
+    in physical units: drive, t_ns, frame, per target the recorded value, `<target>_pred` and
+    `<target>_train_mean` (the mean predictor: the training frames' mean, `tnorm`'s)."""
+    import polars as pl
+
+    from pipeline.dataset.norm import invert_norm, mean_std
+
+    s, idx, names = batches.samples, batches.indices, list(batches.samples.targets)
+    module.eval()
+    with torch.no_grad():
+        pred = np.concatenate([module(x.to(device)).cpu().numpy() for x, _ in batches.epoch(0)]
+                              or [np.zeros((0, len(names)), np.float32)])
+    pred = invert_norm(pred.astype(np.float32), tnorm, "targets")
+    mu, _ = mean_std(tnorm, "targets")
+    cols: dict[str, Any] = {"drive": s.drive[idx], "t_ns": s.t_ns[idx], "frame": s.frame[idx]}
+    for j, t in enumerate(names):
+        cols[t] = s.Y[idx, j].astype(np.float64)
+        cols[f"{t}_pred"] = pred[:, j].astype(np.float64)
+        cols[f"{t}_train_mean"] = np.full(len(idx), float(mu[j]))
+    return pl.DataFrame(cols)
+
+
+def write_validation_predictions(path: str | Path, df, meta: Mapping[str, Any]) -> Path:
+    """Write validation_predictions' table as Parquet atomically, `meta` in the schema metadata."""
+    from pipeline.core.atomic import write_table_atomic
+
+    table = df.to_arrow()
+    table = table.replace_schema_metadata({VALIDATION_META_KEY: json.dumps(_plain(meta), sort_keys=True)})
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    return write_table_atomic(table, path)
 
 
 def make_baselines(windows_dir: str | Path, out_dir: str | Path, *, dataset: str,

@@ -6,11 +6,13 @@ the reports of the last good one."""
 from __future__ import annotations
 
 import json
+import math
 import shutil
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import polars as pl
 
 from pipeline.core.atomic import replace_dir_atomic
@@ -65,11 +67,42 @@ def _plots(tables: Mapping[str, Mapping[str, float]], predictions_root: Path,
                           out / "figures" / f"series_{name}.png", out / "series", name)
 
 
+IMAGE_TARGETS = ("speed_mps", "steer_rad")
+
+
+def _rmse(y: np.ndarray, p: np.ndarray) -> float:
+    """RMSE over the rows where both are finite (NaN when there is none)."""
+    ok = np.isfinite(y) & np.isfinite(p)
+    return float(np.sqrt(np.mean((p[ok] - y[ok]) ** 2))) if ok.any() else math.nan
+
+
+def image_validation_table(validation_root: Path, datasets: Sequence[str]) -> dict[str, float]:
+    """The image nets on their validation blocks (held-out time blocks of the training drives), from
+    train_image@'s `<root>/<dataset>/<model>.parquet`: per target the net's RMSE, the RMSE of the zero
+    and of the mean predictor (the training frames' mean, the file's `<target>_train_mean`) on the same
+    frames, and the net's over each (`vs_zero`, `vs_mean`): keys `<dataset>.<model>.<column>.<target>`."""
+    out: dict[str, float] = {}
+    for ds in datasets:
+        for f in sorted((validation_root / ds).glob("*.parquet")):
+            df = pl.read_parquet(f)
+            for t in IMAGE_TARGETS:
+                y = df[t].cast(pl.Float64).to_numpy()
+                net = _rmse(y, df[f"{t}_pred"].cast(pl.Float64).to_numpy())
+                out[f"{ds}.{f.stem}.rmse.{t}"] = net
+                for name, p in (("zero", np.zeros_like(y)), ("mean", df[f"{t}_train_mean"].to_numpy())):
+                    base = _rmse(y, p)
+                    out[f"{ds}.{f.stem}.rmse_{name}.{t}"] = base
+                    out[f"{ds}.{f.stem}.vs_{name}.{t}"] = net / base if base > 0 else math.nan
+    return out
+
+
 def build_reports(evaluation_dir: Path, predictions_root: Path, reports_dir: Path, *,
                   datasets: Sequence[str], series: Sequence[Mapping[str, Any]], profile: str,
                   closed_loop_root: Path | None = None, train_root: Path | None = None,
-                  extra_tables: Mapping[str, Mapping[str, float]] | None = None) -> dict[str, int]:
-    """reports/metrics, reports/plots and reports/README.md from the per-dataset evaluation metrics.
+                  extra_tables: Mapping[str, Mapping[str, float]] | None = None,
+                  validation_root: Path | None = None) -> dict[str, int]:
+    """reports/metrics, reports/plots and reports/README.md from the per-dataset evaluation metrics
+    (and, with `validation_root`, the image nets' validation-block predictions: image_validation_table).
 
     Returns {table: number of cells}."""
     from pipeline.report.tables import SPECS, write_reports_readme
@@ -81,6 +114,8 @@ def build_reports(evaluation_dir: Path, predictions_root: Path, reports_dir: Pat
             raise FileNotFoundError(f"{f}: no evaluation metrics for dataset {ds} (run evaluate@{ds})")
         per[ds] = json.loads(f.read_text(encoding="utf-8"))
     tables = build_tables(per) | dict(extra_tables or {})
+    if validation_root is not None and (val := image_validation_table(validation_root, datasets)):
+        tables["image_validation"] = val
     closed, gains = {}, {}
     for f in sorted(evaluation_dir.glob("closed_loop_*.json")):
         ds = f.stem.removeprefix("closed_loop_")

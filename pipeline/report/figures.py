@@ -129,7 +129,7 @@ def training_curves(train_dir: Path, path_png: Path, title: str) -> Path | None:
         if train_dir.is_dir() else []
     if not models:
         return None
-    image = {"vision", "pilotnet"}
+    image = {"vision", "pilotnet", "vision2"}
     groups = [(t, [m for m in models if (m.name in image) == is_img])
               for t, is_img in (("controllers", False), ("image models", True))]
     groups = [(t, ms) for t, ms in groups if ms]

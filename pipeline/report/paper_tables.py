@@ -17,7 +17,7 @@ LOSSES = ("mse", "huber")
 PAIRS = ("pp_nn", "mpc_nn")
 PID_PAIRS = ("pp_pid", "mpc_pid")
 BASELINE_ROWS = ("zero", "mean", "noise_floor", "ridge_raw", "ridge_physics")
-IMAGE_ROWS = ("vision", "pilotnet", "zero", "mean")
+IMAGE_ROWS = ("vision", "pilotnet", "vision2", "zero", "mean")
 
 # the paper's Tables I-III and VI (mean over throttle, brake and torque), IV (speed and steering) and
 # its noise table, keyed like ours
@@ -123,7 +123,7 @@ def build_tables(per_dataset: Mapping[str, Mapping[str, float]], *, controller_d
         for net in NETS:
             for loss in LOSSES:
                 _copy(m, f"{net}.{loss}.noise", f"{ds}.{net}.{loss}", noise)
-                for img in ("vision", "pilotnet"):
+                for img in ("vision", "pilotnet", "vision2"):
                     _copy(m, f"{img}.{net}.{loss}.unified", f"{ds}.{img}.{net}.{loss}", unified)
         for row in IMAGE_ROWS:
             _copy(m, f"{row}.image", f"{ds}.{row}", images)

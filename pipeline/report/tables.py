@@ -369,6 +369,8 @@ _MEAN_NOTE = ("Each cell: the mean over throttle, brake and torque of the per-ta
               "fitted OPEN LOOP to the human's recorded commands (as the paper); they do not drive: the "
               "closed-loop tables use gains tuned in closed loop.")
 _VS_RIDGE = {"vs_ridge.mean": 1.0}
+_IMAGE_LABELS = {"vision2": "vision2 (two frames)", "rmse_mean": "RMSE of mean", "rmse_zero": "RMSE of zero",
+                 "vs_mean": "vs mean", "vs_zero": "vs zero"}
 
 
 def _specs() -> tuple[TableSpec, ...]:
@@ -391,13 +393,27 @@ def _specs() -> tuple[TableSpec, ...]:
                   row_header=("dataset", "network", "loss"),
                   note="The paper's noise table uses sigma = 1 (its column sigma1 here)."),
         TableSpec(name="table4", title="Tables IV-V: image models, speed and steering angle from one frame",
-                  row_depth=2, group_depth=0, rows=("kia", "udacity", "vision", "pilotnet"),
+                  row_depth=2, group_depth=0, rows=("kia", "udacity", "vision", "pilotnet", "vision2"),
                   columns=("rmse.speed_mps", "mae.speed_mps", "rmse.steer_rad", "mae.steer_rad"),
                   row_header=("dataset", "model"), paper=PAPER["table4"],
-                  note="zero and mean: the constant predictors (the mean of the training frames' targets)."),
+                  labels=_IMAGE_LABELS,
+                  note="zero and mean: the constant predictors (the mean of the training frames' targets). "
+                       "vision2: the two-frame variant (frame t and t - 2 camera frames), not the paper's."),
+        TableSpec(name="image_validation", title="Tables IV-V on the validation blocks: image models on the "
+                  "training drives' held-out time blocks, beside the constant predictors on the same frames",
+                  row_depth=2, group_depth=0, rows=("kia", "udacity", "vision", "pilotnet", "vision2"),
+                  columns=("rmse.speed_mps", "rmse_mean.speed_mps", "vs_mean.speed_mps", "rmse.steer_rad",
+                           "rmse_zero.steer_rad", "vs_zero.steer_rad"),
+                  row_header=("dataset", "model"), labels=_IMAGE_LABELS,
+                  note="vs mean, vs zero: the net's RMSE over the constant predictor's (below 1: it beats "
+                       "it). One frame shows where the road goes (steering) and what kind of road it is "
+                       "(urban corners, suburban sweepers, a stop line: the speed one drives there), never "
+                       "how fast the camera moves: a rendered frame has no motion blur. vision2 stacks "
+                       "frame t with frame t - 2 (0.1 s at 20 Hz), so the road texture's motion, i.e. the "
+                       "speed, is in its input."),
         TableSpec(name="table6", title="Table VI: the unified framework (image -> speed, steering -> "
                   "controller; mean over throttle, brake, torque)", row_depth=4, group_depth=0,
-                  rows=("kia", "udacity", "vision", "pilotnet", *_NETS, "huber", "mse"),
+                  rows=("kia", "udacity", "vision", "pilotnet", "vision2", *_NETS, "huber", "mse"),
                   columns=("rmse.mean", "mae.mean"), row_header=("dataset", "image model", "network", "loss"),
                   paper=PAPER["table6"]),
         TableSpec(name="closed_loop", title="Closed loop: each pair drives the test route in the simulator "
