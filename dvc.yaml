@@ -445,6 +445,7 @@ stages:
       - train.vision.precise_bn
       - train.vision.validation
       - train.vision.augment
+      - train.vision.by_dataset
       - train.vision.net.${item.net}
     outs:
       - models/${item.dataset}/${item.net}.pt

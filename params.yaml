@@ -135,31 +135,35 @@ train:                              # the models (stages train@, train_image@, b
       conv_lstm: {}                 # 2 causal convolutions + 4 LSTM layers
       conv: {}                      # 5 causal convolutions
   vision:                           # image -> (speed, steering angle) (stage train_image@)
-    nets: [vision, pilotnet]        # the paper's CNN and NVIDIA's PilotNet
+    nets: [vision, pilotnet, vision2]  # the paper's CNN, NVIDIA's PilotNet, and the two-frame VisionNet (speed)
     targets: [speed_mps, steer_rad] # timeline columns predicted from each frame
-    epochs: 3                       # maximum epochs (the paper: 300)
-    patience: 2                     # early stopping (epochs without a better validation loss)
+    epochs: 8                       # maximum epochs (the paper: 300); early stopping below ends some runs sooner
+    patience: 3                     # early stopping (epochs without a better validation loss)
     batch_size: 12                  # frames per batch (the paper: 12)
     lr: 0.001                       # Adam learning rate (the paper: 0.001)
     decay: 0.0001                   # Keras time-based decay (the paper: 0.0001)
     adam_eps: 1.0e-7                # Adam epsilon (Keras' default)
-    frame_stride: 4                 # use every 4th camera frame (neighbouring frames are near copies)
+    frame_stride: 8                 # use every 8th camera frame (0.4 s apart; neighbouring frames are near copies)
     precise_bn:                     # recompute batch-norm statistics after each epoch (before validation)
       enabled: true                 # over unaugmented training frames, cumulative average (false: training's EMA)
       max_frames: 512               # evenly spaced training frames used
       batch_size: 64                # frames per batch
     validation:                     # time blocks of the training drives, as for the controllers
-      block_s: 20.0                 # block length (s)
+      block_s: 10.0                 # block length (s); 20 s left Udacity one block at near-constant speed
       val_every: 5                  # every 5th block is validation
       gap_s: 1.0                    # training frames within this of a validation frame are dropped (s)
-    augment:                        # training only (the paper's)
+    augment:                        # training only; label-true: nothing that moves the road's apparent heading
       brightness: 0.2               # brightness factor drawn from [1 - b, 1 + b]
-      rotation_deg: 20.0            # rotation drawn from [-r, r] degrees
-      shear: 0.15                   # shear drawn from [-s, s]
-      hflip: true                   # mirror half the frames, negating the steering angle
+      rotation_deg: 0.0             # rotation drawn from [-r, r] degrees (the paper: 20, which turns the road
+                                    # by up to 20 deg without changing the steering label: off)
+      shear: 0.0                    # shear drawn from [-s, s] rad (the paper: 0.15, the same objection: off)
+      hflip: true                   # mirror half the frames, negating the steering angle (label-true)
+    by_dataset:                     # per-dataset overrides of the keys above (a mapping merged key by key)
+      udacity: {frame_stride: 4}    # one 120 s training drive: every 8th frame left ~240 to learn from
     net:                            # constructor overrides per net
-      vision: {input_hw: [66, 200], base_filters: 8, blocks_per_module: 1}  # smoke: small, fast (defaults 32, 2)
+      vision: {input_hw: [33, 100], base_filters: 16, n_modules: 4, blocks_per_module: 1, pool_hw: [1, 6], dropout: 0.3}  # smoke: half-size input, 4 modules, a 1x6 grid (left to right) into the heads (the paper: global average pooling)
       pilotnet: {}                  # NVIDIA's layer sizes at 66 x 200
+      vision2: {input_hw: [33, 100], base_filters: 16, n_modules: 4, blocks_per_module: 1, pool_hw: [1, 6], dropout: 0.3, frame_lag: 4}  # as vision, on frames t and t - 4 (0.2 s at 20 Hz): the speed is in the motion (lag 2 showed too little)
 
 evaluate:                           # the paper's tables from the predictions (stages evaluate@, report)
   noise_sigmas: [0.0, 0.05, 0.1, 0.2, 0.5, 1.0]  # Gaussian input noise, std in standardised units (the paper: 1)

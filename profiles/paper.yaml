@@ -32,5 +32,7 @@ train:
     epochs: 300                     # the paper's epochs (batch 12, lr 0.001, decay 1e-4 as in smoke)
     patience: null
     frame_stride: 1                 # every frame
+    by_dataset: {udacity: {frame_stride: 1}}  # every frame on Udacity too
     net:
-      vision: {input_hw: [400, 400], base_filters: 32, blocks_per_module: 2}  # the paper's 400 x 400 input
+      vision: {input_hw: [400, 400], base_filters: 32, n_modules: 3, blocks_per_module: 2, pool_hw: [1, 1], dropout: 0.0}  # the paper's net at its 400 x 400 input (global average pooling)
+      vision2: {input_hw: [400, 400], base_filters: 32, n_modules: 3, blocks_per_module: 2, pool_hw: [1, 1], dropout: 0.0, frame_lag: 4}  # the same on frames t, t - 4 (not the paper's)

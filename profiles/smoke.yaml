@@ -28,9 +28,11 @@ train:
     patience: 4
     validation: {block_s: 20.0, val_every: 5, gap_windows: 1}
   vision:
-    epochs: 3
-    patience: 2
-    frame_stride: 4
-    validation: {block_s: 20.0, val_every: 5, gap_s: 1.0}
+    epochs: 8
+    patience: 3
+    frame_stride: 8
+    by_dataset: {udacity: {frame_stride: 4}}
+    validation: {block_s: 10.0, val_every: 5, gap_s: 1.0}
     net:
-      vision: {input_hw: [66, 200], base_filters: 8, blocks_per_module: 1}
+      vision: {input_hw: [33, 100], base_filters: 16, n_modules: 4, blocks_per_module: 1, pool_hw: [1, 6], dropout: 0.3}
+      vision2: {input_hw: [33, 100], base_filters: 16, n_modules: 4, blocks_per_module: 1, pool_hw: [1, 6], dropout: 0.3, frame_lag: 4}

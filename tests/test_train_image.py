@@ -32,21 +32,26 @@ def frame(bright: float, col: int) -> np.ndarray:
     return img
 
 
-def make_drive(root, name: str, n: int, seed: int) -> None:
-    rng = np.random.default_rng(seed)
-    bright = rng.uniform(0.15, 0.85, n)
-    col = rng.integers(0, W - BAR + 1, n)
-    speed = 20.0 * bright  # m/s
-    steer = 0.04 * ((col + BAR / 2) - W / 2)  # rad, odd under a left-right mirror
+def write_drive(root, name: str, imgs: np.ndarray, speed: np.ndarray, steer: np.ndarray) -> None:
+    """A drive of BGR frames `imgs` [n, H, W, 3], one timeline row per frame with these targets."""
+    n = len(imgs)
     ids = np.arange(n, dtype=np.int64)
     t = T0 + FRAME_NS * ids
     tl = pl.DataFrame({"t_ns": t, "segment": np.zeros(n, np.int32), "speed_mps": speed, "steer_rad": steer,
                        "frame": ids})
     (root / "timeline" / f"drive={name}").mkdir(parents=True)
     tl.write_parquet(root / "timeline" / f"drive={name}" / "part.parquet")
-    frames = ((int(i), frame(bright[i], int(col[i]))) for i in ids)
-    write_frame_shards(frames, root / "frames" / f"drive={name}", shard_frames=128,
+    write_frame_shards(((int(i), imgs[i]) for i in ids), root / "frames" / f"drive={name}", shard_frames=128,
                        frame_times=pl.DataFrame({"frame": ids, "t_ns": t}))
+
+
+def make_drive(root, name: str, n: int, seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    bright = rng.uniform(0.15, 0.85, n)
+    col = rng.integers(0, W - BAR + 1, n)
+    speed = 20.0 * bright  # m/s
+    steer = 0.04 * ((col + BAR / 2) - W / 2)  # rad, odd under a left-right mirror
+    write_drive(root, name, np.stack([frame(bright[i], int(col[i])) for i in range(n)]), speed, steer)
 
 
 @pytest.fixture(scope="module")

@@ -179,8 +179,8 @@ def controller_split(ds, val: Mapping[str, Any]) -> tuple[np.ndarray, np.ndarray
 
 
 def dataset_params(c: Mapping[str, Any], dataset: str) -> dict[str, Any]:
-    """train.controller with its `by_dataset.<dataset>` overrides merged over it (a mapping value such as
-    `validation` or `augment` merged key by key); `by_dataset` itself is left out."""
+    """train.controller (or train.vision) with its `by_dataset.<dataset>` overrides merged over it (a
+    mapping value such as `validation` or `augment` merged key by key); `by_dataset` itself is left out."""
     out = {k: v for k, v in c.items() if k != "by_dataset"}
     for k, v in ((c.get("by_dataset") or {}).get(dataset) or {}).items():
         out[k] = {**out[k], **v} if isinstance(v, Mapping) and isinstance(out.get(k), Mapping) else v
@@ -305,7 +305,7 @@ def train_image(timeline_root: str | Path, frames_root: str | Path, out: str | P
         target_norm,
     )
 
-    v, seed = params["vision"], int(params["seed"])
+    v, seed = dataset_params(params["vision"], dataset), int(params["seed"])
     set_determinism(params.get("threads"))
     device = select_device(params.get("device", "auto"))
     targets = list(v.get("targets", ["speed_mps", "steer_rad"]))
