@@ -89,6 +89,6 @@ class VisionNet2(VisionNet):
 
     def __init__(self, n_out: int = 2, input_hw: Sequence[int] = (66, 200), base_filters: int = 32,
                  n_modules: int = 3, blocks_per_module: int = 2, head_units: int = 64, dropout: float = 0.0,
-                 pool_hw: Sequence[int] = (1, 1), frame_lag: int = 2):
+                 pool_hw: Sequence[int] = (1, 1), frame_lag: int = 4):
         super().__init__(n_out, input_hw, base_filters, n_modules, blocks_per_module, head_units, dropout,
                          pool_hw, frames=2, frame_lag=frame_lag)

@@ -369,8 +369,9 @@ _MEAN_NOTE = ("Each cell: the mean over throttle, brake and torque of the per-ta
               "fitted OPEN LOOP to the human's recorded commands (as the paper); they do not drive: the "
               "closed-loop tables use gains tuned in closed loop.")
 _VS_RIDGE = {"vs_ridge.mean": 1.0}
-_IMAGE_LABELS = {"vision2": "vision2 (two frames)", "rmse_mean": "RMSE of mean", "rmse_zero": "RMSE of zero",
-                 "vs_mean": "vs mean", "vs_zero": "vs zero"}
+_IMAGE_LABELS = {"vision2": "vision2 (two frames)", "rmse_mean.speed_mps": "RMSE of mean, speed (m/s)",
+                 "vs_mean.speed_mps": "speed vs mean", "rmse_zero.steer_rad": "RMSE of zero, steering (rad)",
+                 "vs_zero.steer_rad": "steering vs zero"}
 
 
 def _specs() -> tuple[TableSpec, ...]:
@@ -398,7 +399,7 @@ def _specs() -> tuple[TableSpec, ...]:
                   row_header=("dataset", "model"), paper=PAPER["table4"],
                   labels=_IMAGE_LABELS,
                   note="zero and mean: the constant predictors (the mean of the training frames' targets). "
-                       "vision2: the two-frame variant (frame t and t - 2 camera frames), not the paper's."),
+                       "vision2: the two-frame variant (frame t and t - 4 camera frames), not the paper's."),
         TableSpec(name="image_validation", title="Tables IV-V on the validation blocks: image models on the "
                   "training drives' held-out time blocks, beside the constant predictors on the same frames",
                   row_depth=2, group_depth=0, rows=("kia", "udacity", "vision", "pilotnet", "vision2"),
@@ -409,7 +410,7 @@ def _specs() -> tuple[TableSpec, ...]:
                        "it). One frame shows where the road goes (steering) and what kind of road it is "
                        "(urban corners, suburban sweepers, a stop line: the speed one drives there), never "
                        "how fast the camera moves: a rendered frame has no motion blur. vision2 stacks "
-                       "frame t with frame t - 2 (0.1 s at 20 Hz), so the road texture's motion, i.e. the "
+                       "frame t with frame t - 4 (0.2 s at 20 Hz), so the road texture's motion, i.e. the "
                        "speed, is in its input."),
         TableSpec(name="table6", title="Table VI: the unified framework (image -> speed, steering -> "
                   "controller; mean over throttle, brake, torque)", row_depth=4, group_depth=0,
