@@ -505,9 +505,11 @@ stages:
       - train.vision.precise_bn
       - train.vision.validation
       - train.vision.augment
+      - train.vision.by_dataset
       - train.vision.net.${item.net}
     outs:
       - models/${item.dataset}/${item.net}.pt
+      - data/validation/${item.dataset}/${item.net}.parquet  # its predictions on the validation blocks
     metrics:
       - reports/train/${item.dataset}/${item.net}/metrics.json:
           cache: false
@@ -701,6 +703,7 @@ stages:
       - reports/evaluation
       - data/predictions
       - data/closed_loop
+      - data/validation
       - reports/train
     params:
       - profile

@@ -19,7 +19,7 @@ LOSSES = ("mse", "huber")
 PAIRS = ("pp_nn", "mpc_nn")
 PID_PAIRS = ("pp_pid", "mpc_pid")
 BASELINE_ROWS = ("zero", "mean", "noise_floor", "ridge_raw", "ridge_physics")
-IMAGE_ROWS = ("vision", "pilotnet", "zero", "mean")
+IMAGE_ROWS = ("vision", "pilotnet", "vision2", "zero", "mean")
 RESULTS_PREFIX = "results_"  # reports/metrics/results_<dataset>.json: every dataset's own table
 VARIANT = re.compile(r"^(plain|seed\d+|seed_spread)$")  # rows of a net besides its own (see _variants)
 
@@ -141,7 +141,7 @@ def build_tables(per_dataset: Mapping[str, Mapping[str, float]], *, controller_d
         for net in NETS:
             for loss in LOSSES:
                 _copy(m, f"{net}.{loss}.noise", f"{ds}.{net}.{loss}", noise)
-                for img in ("vision", "pilotnet"):
+                for img in ("vision", "pilotnet", "vision2"):
                     _copy(m, f"{img}.{net}.{loss}.unified", f"{ds}.{img}.{net}.{loss}", unified)
         for row in IMAGE_ROWS:
             _copy(m, f"{row}.image", f"{ds}.{row}", images)
