@@ -25,6 +25,7 @@ from pipeline.models.conv_lstm import ConvLSTM
 from pipeline.models.lstm5 import LSTM5
 from pipeline.models.pilotnet import PilotNet
 from pipeline.models.ridge import RidgeWindow
+from pipeline.models.tracking import TrackingNet
 from pipeline.models.vision import VisionNet
 
 FORMAT = "n2c-model"
@@ -41,6 +42,7 @@ NETS: dict[str, Callable[..., nn.Module]] = {
     "zero": baselines.zero,
     "mean": baselines.mean,
     "ridge": RidgeWindow,
+    "tracking": TrackingNet,  # the tracking N2C (pipeline/models/tracking.py)
 }
 
 
