@@ -17,7 +17,9 @@ nets were trained on):
    paper's PP+NN); the PIDs (gains tuned IN CLOSED LOOP on the training routes,
    pipeline.evaluate.closed_loop_tune) get setpoints = the commands and measured = the car's speed and
    steering-wheel angle, plus the vehicle model's steady-state column torque as lateral feedforward;
-   N2C + PID adds the PIDs' feedback to the net's command;
+   N2C + PID adds the PIDs' feedback to the net's command; the tracking N2C (PP+TN / MPC+TN,
+   pipeline.control.tracking_pedals, no PID) gets the car's measured speed and steering history, the
+   virtual leader's speed over its next steps (`leader_preview`) and the tracker's steering command;
 4. the normalised commands are scaled to the simulator's physical inputs with the vehicle map's own
    channels (`Channel.denormalise`: brake 0..1 -> 0..150 bar, torque -1..1 -> -8..8 N m on the Kia) and
    applied to `SimVehicle` for `sim_substeps` physics steps (default 2 x 0.01 s, the human drive's rate).
@@ -69,7 +71,8 @@ DEFAULT_TRACKER_PARAMS: dict[str, dict[str, Any]] = {
     "pp": {"k": 1.0, "lfc_m": 4.0},  # the evaluation default (params.yaml evaluate.pairs.trackers.pp)
     "mpc": {"horizon": 20, "dt_s": 0.1, "q_ey": 1.0, "q_epsi": 2.0, "r": 0.5, "r_rate": 20.0},
 }
-PAIRS: tuple[str, ...] = ("pp_nn", "mpc_nn", "pp_pid", "mpc_pid", "pp_nnpid", "mpc_nnpid")
+PAIRS: tuple[str, ...] = ("pp_nn", "mpc_nn", "pp_pid", "mpc_pid", "pp_nnpid", "mpc_nnpid", "pp_tn", "mpc_tn")
+TRACKING_KEY = "tracking"  # the tracking N2C's metric-key name (models/<ds>/tracking.pt), pairs *_tn
 END_MARGIN_M = 2.0  # the least completion margin (arc length before the reference's end)
 LOOKAHEAD_MARGIN_M = 1.0  # ... and the margin beyond the tracker's look-ahead at rest (lfc_m + this)
 STALL_S = 30.0  # a run that has not advanced STALL_PROGRESS_M along the route for this long has stalled
@@ -360,6 +363,15 @@ def default_time_cap_s(route: Route, end_margin_m: float) -> float:
     return TIME_FACTOR * t_done + TIME_SLACK_S
 
 
+def leader_preview(leader: VirtualLeader, t_s: float, s_leader_m: float, s_car_m: float, steps: Any,
+                   dt_s: float) -> np.ndarray:
+    """The desired speed `steps` control steps ahead (a tracking N2C's preview): the leader's speed then
+    plus the gap correction of now (VirtualLeader.command's k_gap term, clipped to dv_max), at least 0."""
+    corr = min(max(leader.k_gap * (float(s_leader_m) - float(s_car_m)), -leader.dv_max), leader.dv_max)
+    tt = float(t_s) + float(leader.t_s[0]) + np.asarray(steps, dtype=np.float64) * float(dt_s)
+    return np.maximum(np.interp(tt, leader.t_s, leader.v_mps) + corr, 0.0)
+
+
 def drive_closed_loop(route: Route, *, tracker: Any, controller: PedalController,
                       vehicle: VehicleParams | None = None, dt_s: float | None = None, seed: int = 0,
                       max_time_s: float | None = None, lane_half_width_m: float | None = None,
@@ -388,7 +400,9 @@ def drive_closed_loop(route: Route, *, tracker: Any, controller: PedalController
     a released pedal), so the meta's noise_floor_rms is the same noise the human drove with. end_margin_m: the
     run is completed this close (arc length) to the human path's end (default completion_margin_m).
     stall_s: a run that has not advanced STALL_PROGRESS_M along the route in that long (not counting
-    steps where the leader stands) fails as "stalled" (None: never)."""
+    steps where the leader stands) fails as "stalled" (None: never). A controller with `preview_steps`
+    (the tracking N2C) gets `preview(leader_preview(...))` before each step: the desired speed that many
+    steps ahead."""
     if reference not in ("time", "arc"):
         raise ValueError(f"reference must be 'time' or 'arc', got {reference!r}")
     dt = float(route.dt_s if dt_s is None else dt_s)
@@ -414,6 +428,7 @@ def drive_closed_loop(route: Route, *, tracker: Any, controller: PedalController
     tracker.reset()
     controller.reset()
     on_hold = getattr(controller, "hold", None)
+    preview_steps = getattr(controller, "preview_steps", None)  # a tracking N2C wants the leader's future
     scale = route.scale
     thr_full = THROTTLE_NOISE_FULL
     brk_full = float(scale.to_normalised(0.0, BRAKE_NOISE_FULL_PA, 0.0)[1])
@@ -452,6 +467,8 @@ def drive_closed_loop(route: Route, *, tracker: Any, controller: PedalController
         if leader is not None:
             lead = leader.command(t, s, v)
             v_cmd, hold = lead.v_cmd_mps, lead.hold
+            if preview_steps is not None:
+                controller.preview(leader_preview(leader, t, lead.s_leader_m, s, preview_steps, dt))
         thr, brk, tq = controller.step(v_cmd, steer_cmd, v, th, dt)
         if hold:
             thr, brk = 0.0, max(brk, float(hold_brake))
@@ -512,8 +529,8 @@ def human_result(route: Route, end_margin_m: float | None = None) -> ClosedLoopR
 @dataclass(frozen=True, eq=False)
 class ClosedLoopRuns:
     """run_all's output: flat metrics {"<model>.<pair>.<metric>", "pid.<pair>.<metric>",
-    "pid.noise<seed>.<pair>.<metric>", "human.reference.<metric>"}, the runs by those keys, the route and
-    the PID gains used per tracker."""
+    "pid.noise<seed>.<pair>.<metric>", "tracking.<pp|mpc>_tn.<metric>", "human.reference.<metric>"}, the
+    runs by those keys, the route and the PID gains used per tracker."""
 
     metrics: dict[str, float | None]
     results: dict[str, ClosedLoopResult]
@@ -544,7 +561,7 @@ def run_all(sim_drive_dir: str | os.PathLike[str] | Route, models: Mapping[str, 
             dt_s: float = 0.02, seed: int = 0, max_time_s: float | None = None,
             fail_offset_m: float | None = None, noise_rms: Mapping[str, float] | None = None,
             noise_seeds: Sequence[int] = (), stall_s: float | None = STALL_S, deadband: float = 0.02,
-            tune: Mapping[str, Any] | None = None,
+            tune: Mapping[str, Any] | None = None, tracking: Any = None,
             progress: Callable[[str, ClosedLoopResult], None] | None = None) -> ClosedLoopRuns:
     """Every pair on the route of a simulated drive (or a Route), plus the human reference.
 
@@ -556,6 +573,8 @@ def run_all(sim_drive_dir: str | os.PathLike[str] | Route, models: Mapping[str, 
     tracker_params: per tracker ("pp", "mpc") constructor overrides (default DEFAULT_TRACKER_PARAMS): what
     the N2C-alone pairs drive with (the paper's); the PID and N2C + PID pairs use the tuned tracker
     parameters (TunedGains.tracker_params: pure pursuit's look-ahead is searched with the gains).
+    tracking: the tracking N2C (a model path / LoadedModel of net "tracking") driving the *_tn pairs with
+    the N2C-alone tracker parameters and no PID (None: those pairs are left out);
     max_time_s bounds each run's simulated time; noise_rms: actuator noise on every run (None: none);
     noise_seeds: each *_pid pair again with noise at the route's noise floor (meta noise_floor_rms, else
     noise_rms) per seed; the other options go to drive_closed_loop. progress(key, result) after each run."""
@@ -588,7 +607,7 @@ def run_all(sim_drive_dir: str | os.PathLike[str] | Route, models: Mapping[str, 
         if progress is not None:
             progress(key, res)
 
-    trackers = sorted({p.split("_")[0] for p in pairs if not p.endswith("_nn")})
+    trackers = sorted({p.split("_")[0] for p in pairs if p.split("_")[1] in ("pid", "nnpid")})
     for trk in trackers:
         if trk not in used_gains:
             if not train_routes:
@@ -607,6 +626,14 @@ def run_all(sim_drive_dir: str | os.PathLike[str] | Route, models: Mapping[str, 
               "noise_rms": noise_rms, "stall_s": stall_s, "end_margin_m": margin}
     for pair in pairs:
         trk, kind = pair.split("_")
+        if kind == "tn":
+            if tracking is not None:
+                from pipeline.control.tracking_pedals import TrackingPedals
+
+                key = f"{TRACKING_KEY}.{pair}"
+                record(key, drive_closed_loop(route, tracker=make_tracker(trk, geo, tparams[trk]),
+                                              controller=TrackingPedals(tracking), name=key, **common))
+            continue
         if kind == "pid":
             key = f"pid.{pair}"
             record(key, drive_closed_loop(route, tracker=make_tracker(trk, geo, pid_tparams[trk]),
@@ -657,7 +684,8 @@ def closed_loop_dataset(sim_root: Path, models_dir: Path, out_dir: Path, *,
                         progress: Callable[[str, ClosedLoopResult], None] | None = None) -> dict[str, float]:
     """What the `closed_loop@<dataset>` stage runs: the PID gains tuned in closed loop on the TRAINING
     drives' routes (settings["tune"]: seed, budget), then every pair and model on every test drive's route
-    (`run_all`; settings["noise_seeds"]: the PID pairs again with actuator noise at the noise floor), the
+    (`run_all`; settings["noise_seeds"]: the PID pairs again with actuator noise at the noise floor;
+    models_dir/tracking.pt, when there, drives PP+TN and MPC+TN), the
     runs written as Parquet (t, pose, speed, commands, pedals) beside paths.png (every run) and route.png
     (the PID pairs and each tracker's best N2C+PID pair) -> metrics as flat keys
     `<drive>.<model>.<pair>.<metric>` (numbers only: a completed run has no fail_s_m) and the tuned gains
@@ -672,6 +700,8 @@ def closed_loop_dataset(sim_root: Path, models_dir: Path, out_dir: Path, *,
     torch.set_num_threads(1)  # a net step is a chain of tiny ops: more threads only synchronise
     dt_s = float(settings["dt_s"])
     models = {p.stem.replace("-", "."): load(p) for p in sorted(models_dir.glob("*-*.pt"))}
+    tracking_file = models_dir / f"{TRACKING_KEY}.pt"  # train_tracking@'s model, where the dataset has one
+    tracking = load(tracking_file) if tracking_file.is_file() else None
     train = [reference_route(sim_root / d, vehicle_map, dt_s=dt_s) for d in sorted(train_drives)]
     tune = dict(settings.get("tune") or {})
     metrics: dict[str, float] = {}
@@ -681,7 +711,7 @@ def closed_loop_dataset(sim_root: Path, models_dir: Path, out_dir: Path, *,
                        tracker_params=tracker_params, dt_s=dt_s, seed=int(settings["seed"]),
                        max_time_s=settings.get("max_time_s"),
                        noise_seeds=[int(s) for s in settings.get("noise_seeds") or ()], tune=tune,
-                       progress=progress)
+                       tracking=tracking, progress=progress)
         gains = runs.gains  # tuned once, on the training drives
         for k, v in runs.metrics.items():
             if _finite(v):

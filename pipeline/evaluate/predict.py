@@ -141,7 +141,8 @@ def write_predictions(df: pl.DataFrame, path: str | Path, meta: Mapping[str, Any
 def predict_dataset(models_dir: str | Path, timeline_root: str | Path, frames_root: str | Path,
                     out_root: str | Path, *, test_drives: list[str],
                     threads: int | None = None) -> list[dict[str, Any]]:
-    """Every model file of models_dir (`<model>.pt` and `baselines/<model>.pt`) on every test drive ->
+    """Every model file of models_dir (`<model>.pt` and `baselines/<model>.pt`; not the tracking N2C's,
+    which needs the desired future a closed loop gives) on every test drive ->
     out_root/<model>/drive=<d>/part.parquet. Returns one row per (model, drive) with the row count."""
     import torch
 
@@ -166,6 +167,8 @@ def predict_dataset(models_dir: str | Path, timeline_root: str | Path, frames_ro
         model = load(mp)
         sha = file_sha256(mp)
         kind = model.meta.get("kind", "controller")
+        if kind == "tracking":  # the tracking N2C needs a desired future: it only drives (closed_loop@)
+            continue
         for d, (tp, tl) in timelines.items():
             if kind == "image":
                 if d not in shards:
