@@ -497,6 +497,31 @@ stages:
       outs:
         - models/${key}/baselines
 
+  train_tracking:                   # the tracking N2C of each closed-loop dataset (hindsight samples of its timelines)
+    foreach: ${dvc_foreach.closed_loop_datasets}
+    do:
+      cmd: python stages/train_tracking.py ${key}
+      deps:
+        - stages/_params.py
+        - stages/train_tracking.py
+        - data/timeline/${key}
+      params:
+        - train.seed
+        - train.device
+        - train.tracking
+        - timeline.rate_hz
+        - datasets.${key}.drives
+        - datasets.${key}.test_drives
+      outs:
+        - models/${key}/tracking.pt
+      metrics:
+        - reports/train/${key}/tracking/metrics.json:
+            cache: false
+      plots:
+        - reports/train/${key}/tracking/plots/metrics:
+            cache: false
+            x: step
+
   predict:
     foreach: ${dvc_foreach.datasets}
     do:

@@ -134,6 +134,37 @@ train:                              # the models (stages train@, train_image@, b
       lstm5: {}                     # LSTM layers of 300, 250, 100, 50, 20 units
       conv_lstm: {}                 # 2 causal convolutions + 4 LSTM layers
       conv: {}                      # 5 causal convolutions
+  tracking:                         # the tracking N2C (stage train_tracking@ over closed_loop.datasets; issue 22, 4c):
+                                    # measured speed / steering history + desired speed / steering ahead -> throttle,
+                                    # brake, torque; trained by hindsight (desired = what the human did next); drives
+                                    # closed_loop@'s PP+TN and MPC+TN with no PID
+    history_steps: 25               # measured history: the last 25 steps (0.5 s at 50 Hz) ...
+    history_stride: 5               # ... every 5th (offsets -20, -15, -10, -5, 0)
+    speed_horizon_steps: 50         # desired speed over the next 50 steps (1 s); closed loop: the virtual leader's
+    speed_stride: 10                # ... every 10th (offsets 10, 20, 30, 40, 50)
+    steer_horizon_steps: 4          # desired steering 4 steps (0.08 s) ahead; closed loop: the tracker's command, held.
+                                    # Further ahead the net learns a weaker steering gain (at 10 m/s: 25 steps 0.8 N m/rad,
+                                    # 10: 3.0, 4: 7.9; the simulated driver's arm: 6) and from 10 on a run left the lane
+    steer_stride: 4                 # ... every 4th (one offset: a held command has one value)
+    threads: 1                      # torch CPU threads for this net (train.threads: 2 took 73 s instead of ~8 s on a
+                                    # loaded 2-core machine: a 64-wide MLP's steps only wait on the other thread)
+    hidden: [64, 64]                # MLP hidden layer widths
+    activation: relu                # relu | tanh
+    epochs: 40                      # maximum epochs (about 0.2 s each on 2 cores)
+    patience: 8                     # stop after 8 epochs without a better validation loss
+    batch_size: 256                 # samples per batch
+    lr: 0.003                       # Adam learning rate
+    decay: 0.0001                   # Keras time-based decay: lr / (1 + decay * iteration)
+    adam_eps: 1.0e-7                # Adam epsilon
+    validation:                     # time blocks of the training drives, as the controllers' (gap: a sample's span)
+      block_s: 20.0                 # block length (s)
+      val_every: 5                  # every 5th block is validation
+    augment:                        # closed-loop robustness, training batches only (measured: both hurt, so off)
+      history_noise_mps: 0.0        # white noise on the measured speed history, std (m/s); 0.05: speed error x2
+      history_noise_rad: 0.0        # ... on the steering history, std (rad)
+      hold_steer: 0.0               # share of samples whose desired steering is one value held over the steer
+                                    # offsets (a no-op with one offset; with offsets 10..50 it left the lane)
+      hold_steer_step: 4            # the offset whose value is held
   vision:                           # image -> (speed, steering angle) (stage train_image@)
     nets: [vision, pilotnet]        # the paper's CNN and NVIDIA's PilotNet
     targets: [speed_mps, steer_rad] # timeline columns predicted from each frame

@@ -28,6 +28,9 @@ train:
   controller:
     epochs: 500                     # the paper's epochs (batch 32, lr 0.008 (Udacity 0.001: by_dataset), decay 1e-4 as in smoke)
     patience: null                  # the paper trains all epochs; the best validation epoch is kept
+  tracking:
+    epochs: 200                     # the tracking N2C on 8 x 21 min of driving (~500,000 samples; early stopping)
+    patience: 20
   vision:
     epochs: 300                     # the paper's epochs (batch 12, lr 0.001, decay 1e-4 as in smoke)
     patience: null

@@ -27,6 +27,10 @@ train:
     epochs: 8
     patience: 4
     validation: {block_s: 20.0, val_every: 5, gap_windows: 1}
+  tracking:
+    epochs: 40
+    patience: 8
+    validation: {block_s: 20.0, val_every: 5}
   vision:
     epochs: 3
     patience: 2

@@ -21,3 +21,6 @@ train:
   controller:
     epochs: 60                      # LSTM-5 converges well before (early stopping below)
     patience: 8                     # stop after 8 epochs without a better validation loss
+  tracking:
+    epochs: 100                     # the tracking N2C on 5 x 10 min of driving (early stopping)
+    patience: 10
