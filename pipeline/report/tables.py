@@ -402,9 +402,10 @@ def _specs() -> tuple[TableSpec, ...]:
                   paper=PAPER["table6"]),
         TableSpec(name="closed_loop", title="Closed loop: each pair drives the test route in the simulator "
                   "(the simulated human is the reference)", row_depth=4, group_depth=0,
-                  rows=("kia", "human", "pid", "pid-noise1", "pid-noise2", "pid-noise3", "lstm5-huber",
-                        "lstm5-mse", "conv_lstm-huber", "conv_lstm-mse", "conv-huber", "conv-mse",
-                        "reference", "pp_pid", "mpc_pid", "pp_nnpid", "mpc_nnpid", "pp_nn", "mpc_nn"),
+                  rows=("kia", "human", "pid", "pid-noise1", "pid-noise2", "pid-noise3", "tracking",
+                        "lstm5-huber", "lstm5-mse", "conv_lstm-huber", "conv_lstm-mse", "conv-huber",
+                        "conv-mse", "reference", "pp_pid", "mpc_pid", "pp_tn", "mpc_tn", "pp_nnpid",
+                        "mpc_nnpid", "pp_nn", "mpc_nn"),
                   columns=("completed", "fail_s_m", "cross_track_rms_m", "cross_track_max_m",
                            "lane_offset_max_m", "speed_error_rms_mps", "jerk_lon_rms_mps3",
                            "jerk_lat_rms_mps3", "pedal_switches_per_min", "both_pedals_share", "comma_cost",
@@ -418,14 +419,18 @@ def _specs() -> tuple[TableSpec, ...]:
                           "jerk_lat_rms_mps3": "jerk lat RMS",
                           "pedal_switches_per_min": "pedal switches/min", "both_pedals_share": "both pedals",
                           "comma_cost": "comma cost", "duration_s": "duration (s)",
-                          "pp_nnpid": "PP+NN+PID", "mpc_nnpid": "MPC+NN+PID"},
+                          "pp_nnpid": "PP+NN+PID", "mpc_nnpid": "MPC+NN+PID", "tracking": "tracking N2C",
+                          "pp_tn": "PP+TN", "mpc_tn": "MPC+TN"},
                   note="completed: 1 if the run reached the route's end (within the look-ahead + 1 m); a run "
                   "that left the lane (or stalled) failed at the arc length given. Speed reference: the "
                   "human's run replayed in time (a virtual leader), the brake held at stops. PID: gains (and "
                   "pure pursuit's look-ahead) tuned in closed loop on the training routes, lateral torque "
                   "feedforward from the vehicle model; pid-noiseN: the same with actuator noise at the "
                   "simulator's noise floor, seed N. NN: the paper's N2C alone (PP k = 1 s, lfc = 4 m); "
-                  "NN+PID: the net's command as feedforward plus the tuned PIDs' feedback. Jerk in m/s^3; "
+                  "NN+PID: the net's command as feedforward plus the tuned PIDs' feedback. TN: the tracking "
+                  "N2C alone, no PID (trained by hindsight: measured speed and steering history plus the "
+                  "desired future -> pedals and torque; desired speed: the virtual leader's over the next "
+                  "second, desired steering: the tracker's command; trackers as NN's). Jerk in m/s^3; "
                   "both pedals: share of steps with throttle and brake above 0.01; comma cost: 50 x "
                   "lateral-acceleration cost + jerk cost at 10 Hz (commaai/controls_challenge)."),
         TableSpec(name="closed_loop_gains", title="Closed loop: the PID gains tuned in closed loop on the "
