@@ -504,6 +504,28 @@ stages:
       deps:
         - stages/_params.py
         - stages/train_tracking.py
+        - pipeline/__init__.py
+        - pipeline/core/__init__.py
+        - pipeline/core/atomic.py
+        - pipeline/core/startup.py
+        - pipeline/dataset/__init__.py
+        - pipeline/dataset/norm.py
+        - pipeline/dataset/splits.py
+        - pipeline/dataset/tracking.py
+        - pipeline/learn/__init__.py
+        - pipeline/learn/jobs.py
+        - pipeline/learn/loop.py
+        - pipeline/learn/parallel.py
+        - pipeline/learn/tracking.py
+        - pipeline/models
+        - pipeline/project/__init__.py
+        - pipeline/project/dataset_config.py
+        - pipeline/timeline/__init__.py
+        - pipeline/timeline/channels.py
+        - pipeline/timeline/resample.py
+        - pipeline/timeline/runs.py
+        - pipeline/vehicle/__init__.py
+        - pipeline/vehicle/signal_map.py
         - data/timeline/${key}
       params:
         - train.seed
