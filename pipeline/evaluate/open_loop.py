@@ -154,7 +154,7 @@ def evaluate_dataset(
     timelines = {d: pl.read_parquet(timeline_root / f"drive={d}" / "part.parquet") for d in drives}
     stems = sorted(p.stem for p in models_dir.glob("*.pt"))
     controllers = [s for s in stems if "-" in s]
-    images = [s for s in stems if "-" not in s]
+    images = [s for s in stems if "-" not in s and s != "tracking"]  # tracking.pt: train_tracking@'s, driven
     for model in [*controllers, *BASELINE_MODELS]:
         pred = read_predictions(predictions_root, model, drives)
         metrics |= flat(f"{row_key(model)}.human", error_metrics(pred, CONTROLLER_TARGETS),
