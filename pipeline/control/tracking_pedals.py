@@ -1,8 +1,8 @@
 """The tracking N2C as a closed-loop controller (issue 22, 4c): no PID; the net closes the loop itself.
 
 Per step the net (pipeline.models.tracking.TrackingNet, trained by hindsight relabelling) gets
-- the MEASURED speed and steering-wheel angle of the car at its history offsets (a ring buffer of the
-  last steps; before a run has that much past, its first sample repeated, as the nets' causal history);
+- the MEASURED speed and steering-wheel angle of the car at its history offsets (a buffer of the last
+  steps; before a run has that much past, its first sample repeated, as the nets' causal history);
 - the DESIRED speed at its speed offsets: what the loop last gave `preview()` (the virtual leader's speed
   over the next steps, pipeline.evaluate.closed_loop), else the tracker's speed command held;
 - the DESIRED steering-wheel angle at its steer offsets: the tracker's command (pure pursuit's or the
@@ -14,7 +14,6 @@ the net's own cross-talk; releasing the smaller pedal changed nothing measurable
 from __future__ import annotations
 
 import math
-import os
 from typing import Any
 
 import numpy as np
@@ -28,7 +27,7 @@ class TrackingPedals:
         from pipeline.models import LoadedModel, load
 
         if not isinstance(model, LoadedModel):
-            model = load(model if isinstance(model, (str, os.PathLike)) else str(model))
+            model = load(model)
         if model.name != "tracking":
             raise ValueError(f"TrackingPedals needs a tracking N2C (net 'tracking'), got {model.name!r}")
         net = model.module
