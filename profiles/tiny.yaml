@@ -23,8 +23,7 @@ train:
     epochs: 8                       # enough to learn more than a constant: test_no_net_predicts_a_constant
                                     # (1 epoch: predicted throttle std 0.14x the recorded; 8: 0.84x for Conv)
     validation: {block_s: 4.0, val_every: 3, gap_windows: 1}
-  tracking:
-    epochs: 10                      # the tracking N2C on ~45 s of driving (train_tracking@kia: a second or two)
+  tracking:                         # the tracking N2C keeps smoke's 40 epochs (0.3 s here; with 10 PP+TN left the lane)
     validation: {block_s: 4.0, val_every: 3}
   vision:
     epochs: 1
