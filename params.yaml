@@ -150,7 +150,7 @@ train:                              # the models (stages train@, train_image@, b
                                     # loaded 2-core machine: a 64-wide MLP's steps only wait on the other thread)
     hidden: [64, 64]                # MLP hidden layer widths
     activation: relu                # relu | tanh
-    epochs: 40                      # maximum epochs (about 0.2 s each on 2 cores)
+    epochs: 40                      # maximum epochs (~0.1 s each: 11,000 samples, one thread)
     patience: 8                     # stop after 8 epochs without a better validation loss
     batch_size: 256                 # samples per batch
     lr: 0.003                       # Adam learning rate
