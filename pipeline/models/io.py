@@ -25,6 +25,7 @@ from pipeline.models.conv_lstm import ConvLSTM
 from pipeline.models.lstm5 import LSTM5
 from pipeline.models.pilotnet import PilotNet
 from pipeline.models.ridge import RidgeWindow
+from pipeline.models.tracking import TrackingNet
 from pipeline.models.vision import VisionNet, VisionNet2
 
 FORMAT = "n2c-model"
@@ -42,6 +43,7 @@ NETS: dict[str, Callable[..., nn.Module]] = {
     "mean": baselines.mean,
     "ridge": RidgeWindow,
     "vision2": VisionNet2,
+    "tracking": TrackingNet,  # the tracking N2C (pipeline/models/tracking.py)
 }
 
 
