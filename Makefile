@@ -18,10 +18,11 @@ TORCH_INDEX ?= $(if $(wildcard $(PIP_FIND_LINKS)/torch-2.13.0+cpu-*.whl),,https:
 
 # INSTALLER=uv (the default: uv installs the lock's wheels in parallel, ~30 s against pip's ~2.5 min on 2 cores,
 # the same files by hash) or INSTALLER=pip (pip alone, e.g. where only pip's config reaches your mirror; uv reads
-# UV_INDEX_URL / UV_EXTRA_INDEX_URL instead of pip.conf)
+# UV_INDEX_URL / UV_EXTRA_INDEX_URL instead of pip.conf). --compile-bytecode, as pip does: where
+# PYTHONDONTWRITEBYTECODE is set, an uncompiled torch costs every stage's process seconds to import
 INSTALLER ?= uv
 INSTALL_LOCK_uv = $(BIN)/python -m pip install --quiet uv==$(UV_VERSION) && $(BIN)/uv pip install --quiet \
-  --python $(BIN)/python --require-hashes --no-deps \
+  --python $(BIN)/python --require-hashes --no-deps --compile-bytecode \
   $(if $(TORCH_INDEX),--extra-index-url $(TORCH_INDEX),--find-links $(PIP_FIND_LINKS)) -r $(LOCK)
 INSTALL_LOCK_pip = $(BIN)/python -m pip install --quiet --require-hashes --no-deps \
   $(if $(TORCH_INDEX),--extra-index-url $(TORCH_INDEX)) -r $(LOCK)
