@@ -251,3 +251,22 @@ def test_a_net_with_features_records_their_scale_from_the_training_windows(windo
     d = (X[:, 5:] - X[:, :-5]).reshape(-1, X.shape[2])
     np.testing.assert_allclose(m.config["features"]["scale"], 1 / d.std(axis=0), rtol=1e-4)
     assert m.config["features"]["lags"] == [5] and m.module.features.out_features == 4
+
+
+def test_set_determinism_turns_on_deterministic_kernels_without_loading_inductor():
+    """set_determinism sets torch's deterministic-algorithms switch (torch reports it on, and an op with no
+    deterministic kernel would raise) without importing torch._inductor, which torch's public setter loads
+    only for torch.compile; checked in a fresh interpreter."""
+    import subprocess
+    import sys
+
+    code = ("import sys, torch\n"
+            "from pipeline.learn.loop import set_determinism\n"
+            "assert not torch.are_deterministic_algorithms_enabled()\n"
+            "set_determinism(1)\n"
+            "print(torch.are_deterministic_algorithms_enabled(),"
+            " torch.is_deterministic_algorithms_warn_only_enabled(),"
+            " 'torch._inductor' in sys.modules, torch.get_num_threads())\n")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    out = proc.stdout.split()
+    assert out == ["True", "False", "False", "1"]

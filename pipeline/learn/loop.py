@@ -74,8 +74,15 @@ def select_device(name: str | None = "auto") -> torch.device:
 
 
 def set_determinism(threads: int | None) -> None:
-    """Bit-identical CPU training for a commit: deterministic kernels, a fixed thread count (params)."""
-    torch.use_deterministic_algorithms(True, warn_only=False)
+    """Bit-identical CPU training for a commit: deterministic kernels, a fixed thread count (params).
+
+    The eager switch is set directly: torch.use_deterministic_algorithms also imports torch._inductor,
+    seconds in every stage process, only to set the flag of torch.compile, which n2c never uses."""
+    setter = getattr(torch._C, "_set_deterministic_algorithms", None)
+    if setter is None or "torch._inductor" in sys.modules:  # another torch, or inductor loaded: public way
+        torch.use_deterministic_algorithms(True, warn_only=False)
+    else:
+        setter(True, warn_only=False)
     os.environ.setdefault("CUBLAS_WORKSPACE_CONFIG", ":4096:8")  # what deterministic cuBLAS needs
     if threads:
         torch.set_num_threads(int(threads))
