@@ -41,3 +41,6 @@ train:
     net:
       vision: {input_hw: [33, 100], base_filters: 16, n_modules: 4, blocks_per_module: 1, pool_hw: [1, 6], dropout: 0.3}
       vision2: {input_hw: [33, 100], base_filters: 16, n_modules: 4, blocks_per_module: 1, pool_hw: [1, 6], dropout: 0.3, frame_lag: 4}
+closed_loop:
+  tune: {seed: 0, budget: 12}
+  noise_seeds: [1, 2, 3]

@@ -32,3 +32,7 @@ train:
     frame_stride: 2
     by_dataset: {udacity: {frame_stride: 2}}
     validation: {block_s: 4.0, val_every: 3, gap_s: 0.5}
+closed_loop:
+  tune: {seed: 0, budget: 4}        # 4 candidates per tracker on the tiny routes (smoke: 12); the e2e checks
+                                    # are about the stage's wiring, not the gains
+  noise_seeds: [1]                  # one noisy run per PID pair (smoke: 3)
