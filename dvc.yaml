@@ -740,6 +740,8 @@ stages:
       - pipeline/core/__init__.py
       - pipeline/core/atomic.py
       - pipeline/core/startup.py
+      - pipeline/evaluate/__init__.py
+      - pipeline/evaluate/metrics.py
       - pipeline/project/__init__.py
       - pipeline/project/dataset_config.py
       - pipeline/report/__init__.py

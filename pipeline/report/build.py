@@ -12,7 +12,6 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import polars as pl
 
 from pipeline.core.atomic import replace_dir_atomic
@@ -69,27 +68,25 @@ def _plots(tables: Mapping[str, Mapping[str, float]], predictions_root: Path,
 IMAGE_TARGETS = ("speed_mps", "steer_rad")
 
 
-def _rmse(y: np.ndarray, p: np.ndarray) -> float:
-    """RMSE over the rows where both are finite (NaN when there is none)."""
-    ok = np.isfinite(y) & np.isfinite(p)
-    return float(np.sqrt(np.mean((p[ok] - y[ok]) ** 2))) if ok.any() else math.nan
-
-
 def image_validation_table(validation_root: Path, datasets: Sequence[str]) -> dict[str, float]:
     """The image nets on their validation blocks (held-out time blocks of the training drives), from
     train_image@'s `<root>/<dataset>/<model>.parquet`: per target the net's RMSE, the RMSE of the zero
     and of the mean predictor (the training frames' mean, the file's `<target>_train_mean`) on the same
     frames, and the net's over each (`vs_zero`, `vs_mean`): keys `<dataset>.<model>.<column>.<target>`."""
+    from pipeline.evaluate.metrics import error_metrics
+
+    def rmse(df: pl.DataFrame, t: str, pred: pl.Expr) -> float:
+        return error_metrics(df.select(pl.col(t), pred.cast(pl.Float64).alias(f"{t}_pred")), [t])[t]["rmse"]
+
     out: dict[str, float] = {}
     for ds in datasets:
         for f in sorted((validation_root / ds).glob("*.parquet")):
             df = pl.read_parquet(f)
             for t in IMAGE_TARGETS:
-                y = df[t].cast(pl.Float64).to_numpy()
-                net = _rmse(y, df[f"{t}_pred"].cast(pl.Float64).to_numpy())
+                net = rmse(df, t, pl.col(f"{t}_pred"))
                 out[f"{ds}.{f.stem}.rmse.{t}"] = net
-                for name, p in (("zero", np.zeros_like(y)), ("mean", df[f"{t}_train_mean"].to_numpy())):
-                    base = _rmse(y, p)
+                for name, p in (("zero", pl.lit(0.0)), ("mean", pl.col(f"{t}_train_mean"))):
+                    base = rmse(df, t, p)
                     out[f"{ds}.{f.stem}.rmse_{name}.{t}"] = base
                     out[f"{ds}.{f.stem}.vs_{name}.{t}"] = net / base if base > 0 else math.nan
     return out
