@@ -701,6 +701,7 @@ stages:
         - pipeline/control
         - pipeline/core/__init__.py
         - pipeline/core/atomic.py
+        - pipeline/core/fork_pool.py
         - pipeline/core/startup.py
         - pipeline/dataset/__init__.py
         - pipeline/dataset/norm.py

@@ -224,7 +224,9 @@ report:                             # reports/metrics, reports/plots, reports/RE
 
 engine:                             # `n2c fleet repro`: who runs the per-drive stages that DVC finds stale
   kind: local                       # local (this machine) | ray (pip install -e '.[ray]')
-  workers: 1                        # drives at a time (ray without an address: the CPUs of a local cluster)
+  workers: null                     # processes at a time: `n2c fleet repro`'s drives and closed_loop@'s runs (null:
+                                    # this machine's CPUs; ray without an address: the CPUs of a local cluster).
+                                    # No stage declares it: it changes when work runs, never what it writes
   address: null                     # ray: an existing cluster (null: $RAY_ADDRESS, else one started for the run)
   stages: [decode, timeline, camera_frames, udacity_timeline, udacity_camera_frames]  # the per-drive stages
 

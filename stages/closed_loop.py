@@ -23,7 +23,8 @@ metrics = closed_loop_dataset(ROOT / spec.raw, ROOT / "models" / spec.name,
                               test_drives=test_drives, settings=p["closed_loop"],
                               tracker_params=p["evaluate"]["pairs"]["trackers"],
                               progress=lambda key, res: print(f"{key}: {res.fail_reason or 'completed'} "
-                                                              f"({res.wall_time_s:.1f} s)", file=sys.stderr))
+                                                              f"({res.wall_time_s:.1f} s)", file=sys.stderr),
+                              workers=p["engine"].get("workers"))  # undeclared: when, not what
 write_text_atomic(json.dumps(metrics, indent=1) + "\n",
                   ROOT / "reports/evaluation" / f"closed_loop_{spec.name}.json")
 done = sum(v for k, v in metrics.items() if k.endswith(".completed") and not k.startswith("gains."))

@@ -346,3 +346,25 @@ def test_torque_feedforward_is_the_simulated_columns_steady_state_balance():
             1.0 + car.assist_gain(car.vx))
         assert ff(v, theta) * 8.0 == pytest.approx(need, rel=0.05)
         assert np.sign(ff(v, theta)) == np.sign(theta)
+
+
+def test_runs_and_tuning_in_parallel_equal_the_serial_ones(route):
+    """Forked workers change when runs are driven, never their metrics: run_all and the gain search with
+    2 workers give exactly the serial results (each run is a pure function of its pair and seed)."""
+    from pipeline.evaluate.closed_loop_tune import tune_closed_loop, tune_closed_loop_many
+
+    kw = {"gains": {"pp": STIFF, "mpc": STIFF}, "pairs": ("pp_pid", "mpc_pid"), "max_time_s": 30.0,
+          "noise_seeds": (1, 2), "noise_rms": {"throttle": 0.01, "brake": 0.01, "torque": 0.01}}
+    serial = run_all(route, workers=1, **kw)
+    parallel = run_all(route, workers=2, **kw)
+    assert list(parallel.metrics) == list(serial.metrics)  # the same runs, recorded in the same order
+    assert parallel.metrics == serial.metrics
+    m = serial.metrics
+    assert m["pid.noise1.pp_pid.cross_track_rms_m"] != m["pid.pp_pid.cross_track_rms_m"]  # seeds matter
+    both = tune_closed_loop_many([route], trackers={t: DEFAULT_TRACKER_PARAMS[t] for t in ("pp", "mpc")},
+                                 drive=drive_closed_loop, seed=0, budget=3, workers=2)
+    for trk in ("pp", "mpc"):
+        alone = tune_closed_loop([route], tracker=trk, tracker_params=DEFAULT_TRACKER_PARAMS[trk],
+                                 drive=drive_closed_loop, seed=0, budget=3)
+        assert both[trk].history == alone.history and both[trk].cost == alone.cost
+        assert both[trk].gains == alone.gains and both[trk].tracker_params == alone.tracker_params

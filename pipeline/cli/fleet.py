@@ -73,6 +73,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
 
 
 def cmd_repro(args: argparse.Namespace) -> int:
+    from pipeline.core.fork_pool import resolve_workers
     from pipeline.scale.engine import ENGINES
     from pipeline.scale.fleet import PER_DRIVE_STAGES, fleet_repro
 
@@ -80,7 +81,7 @@ def cmd_repro(args: argparse.Namespace) -> int:
     engine = args.engine or p.get("kind", "local")
     if engine not in ENGINES:
         raise CliError(f"params.yaml engine.kind {engine!r}: expected one of {', '.join(ENGINES)}")
-    workers = args.workers or int(p.get("workers") or 1)
+    workers = args.workers or resolve_workers(p.get("workers"))
     try:
         run = fleet_repro(args.root, engine=engine, workers=workers,
                           address=args.address or p.get("address"),

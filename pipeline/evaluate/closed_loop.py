@@ -48,6 +48,7 @@ import os
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -562,7 +563,8 @@ def run_all(sim_drive_dir: str | os.PathLike[str] | Route, models: Mapping[str, 
             fail_offset_m: float | None = None, noise_rms: Mapping[str, float] | None = None,
             noise_seeds: Sequence[int] = (), stall_s: float | None = STALL_S, deadband: float = 0.02,
             tune: Mapping[str, Any] | None = None, tracking: Any = None,
-            progress: Callable[[str, ClosedLoopResult], None] | None = None) -> ClosedLoopRuns:
+            progress: Callable[[str, ClosedLoopResult], None] | None = None,
+            workers: int | None = 1) -> ClosedLoopRuns:
     """Every pair on the route of a simulated drive (or a Route), plus the human reference.
 
     vehicle_map: the dataset's vehicle folder (needed for a drive folder; a Route carries its vehicle).
@@ -577,9 +579,12 @@ def run_all(sim_drive_dir: str | os.PathLike[str] | Route, models: Mapping[str, 
     the N2C-alone tracker parameters and no PID (None: those pairs are left out);
     max_time_s bounds each run's simulated time; noise_rms: actuator noise on every run (None: none);
     noise_seeds: each *_pid pair again with noise at the route's noise floor (meta noise_floor_rms, else
-    noise_rms) per seed; the other options go to drive_closed_loop. progress(key, result) after each run."""
+    noise_rms) per seed; the other options go to drive_closed_loop. progress(key, result) after each run.
+    workers: runs (and tuning candidates) driven at a time in forked processes (None: every CPU); each run
+    is a pure function of its pair, model and seed, so the metrics do not depend on it."""
     from pipeline.control.pairs import make_tracker
-    from pipeline.evaluate.closed_loop_tune import tune_closed_loop
+    from pipeline.core.fork_pool import fork_map
+    from pipeline.evaluate.closed_loop_tune import tune_closed_loop_many
 
     if isinstance(sim_drive_dir, Route):
         route = sim_drive_dir
@@ -608,14 +613,15 @@ def run_all(sim_drive_dir: str | os.PathLike[str] | Route, models: Mapping[str, 
             progress(key, res)
 
     trackers = sorted({p.split("_")[0] for p in pairs if p.split("_")[1] in ("pid", "nnpid")})
-    for trk in trackers:
-        if trk not in used_gains:
-            if not train_routes:
-                raise ValueError(f"tracker {trk} needs gains[{trk!r}] or train_routes to tune them on")
-            t = dict(tune or {})
-            used_gains[trk] = tune_closed_loop(train_routes, tracker=trk, tracker_params=tparams[trk],
-                                               drive=drive_closed_loop, seed=int(t.get("seed", 0)),
-                                               budget=int(t.get("budget", 12)), deadband=deadband)
+    untuned = [trk for trk in trackers if trk not in used_gains]
+    if untuned:
+        if not train_routes:
+            raise ValueError(f"trackers {untuned} need gains or train_routes to tune them on")
+        t = dict(tune or {})
+        used_gains |= tune_closed_loop_many(train_routes, trackers={trk: tparams[trk] for trk in untuned},
+                                            drive=drive_closed_loop, seed=int(t.get("seed", 0)),
+                                            budget=int(t.get("budget", 12)), deadband=deadband,
+                                            workers=workers)
     # the PID pairs and N2C + PID drive with the tuned tracker parameters; N2C alone with the paper's
     pid_tparams = {trk: dict(getattr(used_gains.get(trk), "tracker_params", None) or tparams[trk])
                    for trk in tparams}
@@ -624,37 +630,38 @@ def run_all(sim_drive_dir: str | os.PathLike[str] | Route, models: Mapping[str, 
     record("human.reference", human_result(route, margin))
     common = {"dt_s": dt_s, "seed": seed, "max_time_s": max_time_s, "fail_offset_m": fail_offset_m,
               "noise_rms": noise_rms, "stall_s": stall_s, "end_margin_m": margin}
+    # every run as (key, tracker, its parameters, the controller's factory, drive options)
+    runs: list[tuple[str, str, Mapping[str, Any], Callable[[], PedalController], dict[str, Any]]] = []
     for pair in pairs:
         trk, kind = pair.split("_")
         if kind == "tn":
             if tracking is not None:
                 from pipeline.control.tracking_pedals import TrackingPedals
 
-                key = f"{TRACKING_KEY}.{pair}"
-                record(key, drive_closed_loop(route, tracker=make_tracker(trk, geo, tparams[trk]),
-                                              controller=TrackingPedals(tracking), name=key, **common))
+                runs.append((f"{TRACKING_KEY}.{pair}", trk, tparams[trk], partial(TrackingPedals, tracking),
+                             common))
             continue
         if kind == "pid":
-            key = f"pid.{pair}"
-            record(key, drive_closed_loop(route, tracker=make_tracker(trk, geo, pid_tparams[trk]),
-                                          controller=pid_pedals(route, used_gains[trk], deadband), name=key,
-                                          **common))
+            pid = partial(pid_pedals, route, used_gains[trk], deadband)
+            runs.append((f"pid.{pair}", trk, pid_tparams[trk], pid, common))
             floor = route.meta.get("noise_floor_rms") or noise_rms
-            for ns in noise_seeds:
-                key = f"pid.noise{int(ns)}.{pair}"
-                record(key, drive_closed_loop(route, tracker=make_tracker(trk, geo, pid_tparams[trk]),
-                                              controller=pid_pedals(route, used_gains[trk], deadband),
-                                              name=key, **{**common, "seed": int(ns), "noise_rms": floor}))
+            runs += [(f"pid.noise{int(ns)}.{pair}", trk, pid_tparams[trk], pid,
+                      {**common, "seed": int(ns), "noise_rms": floor}) for ns in noise_seeds]
             continue
         for mkey, model in model_map.items():
             if kind == "nn":
-                ctrl: PedalController = NNPedals(model)
-                trk_params = tparams[trk]
+                runs.append((f"{mkey}.{pair}", trk, tparams[trk], partial(NNPedals, model), common))
             else:
-                ctrl, trk_params = N2CPIDPedals(model, used_gains[trk], deadband=deadband), pid_tparams[trk]
-            key = f"{mkey}.{pair}"
-            record(key, drive_closed_loop(route, tracker=make_tracker(trk, geo, trk_params),
-                                          controller=ctrl, name=key, **common))
+                runs.append((f"{mkey}.{pair}", trk, pid_tparams[trk],
+                             partial(N2CPIDPedals, model, used_gains[trk], deadband=deadband), common))
+
+    def drive(run: tuple[str, str, Mapping[str, Any], Callable[[], PedalController], dict[str, Any]],
+              ) -> ClosedLoopResult:
+        key, trk, trk_params, controller, opts = run
+        return drive_closed_loop(route, tracker=make_tracker(trk, geo, trk_params), controller=controller(),
+                                 name=key, **opts)
+
+    fork_map(drive, runs, workers, on_result=lambda run, res: record(run[0], res))
     return ClosedLoopRuns(metrics=metrics, results=results, route=route, gains=used_gains)
 
 
@@ -681,7 +688,8 @@ def _finite(v: Any) -> bool:
 def closed_loop_dataset(sim_root: Path, models_dir: Path, out_dir: Path, *,
                         vehicle_map: Path, train_drives: Sequence[str], test_drives: Sequence[str],
                         settings: Mapping[str, Any], tracker_params: Mapping[str, Mapping[str, Any]],
-                        progress: Callable[[str, ClosedLoopResult], None] | None = None) -> dict[str, float]:
+                        progress: Callable[[str, ClosedLoopResult], None] | None = None,
+                        workers: int | None = 1) -> dict[str, float]:
     """What the `closed_loop@<dataset>` stage runs: the PID gains tuned in closed loop on the TRAINING
     drives' routes (settings["tune"]: seed, budget), then every pair and model on every test drive's route
     (`run_all`; settings["noise_seeds"]: the PID pairs again with actuator noise at the noise floor;
@@ -711,7 +719,7 @@ def closed_loop_dataset(sim_root: Path, models_dir: Path, out_dir: Path, *,
                        tracker_params=tracker_params, dt_s=dt_s, seed=int(settings["seed"]),
                        max_time_s=settings.get("max_time_s"),
                        noise_seeds=[int(s) for s in settings.get("noise_seeds") or ()], tune=tune,
-                       tracking=tracking, progress=progress)
+                       tracking=tracking, progress=progress, workers=workers)
         gains = runs.gains  # tuned once, on the training drives
         for k, v in runs.metrics.items():
             if _finite(v):

@@ -108,23 +108,108 @@ class TunedGains:
         return out
 
 
-def _candidates(seed: int, budget: int, box: Sequence[tuple[str, float, float]]):
-    """The search's candidate generator: send() it each candidate's cost, it yields the next vector."""
-    rng = np.random.default_rng([int(seed), 0x7E5E])
-    lo = np.log([b[1] for b in box])
-    hi = np.log([b[2] for b in box])
-    best_x, best_c = 0.5 * (lo + hi), math.inf
-    n_random = max(budget // 2, 1)
-    for i in range(budget):
+class _Search:
+    """One tracker's seeded search (module docstring), asked for candidates in batches: first the centre
+    and the random half together (they do not depend on any cost), then one local step at a time (each
+    perturbs the best so far). The same candidates, in the same order, as asking one at a time."""
+
+    def __init__(self, seed: int, budget: int, box: Sequence[tuple[str, float, float]]):
+        self._rng = np.random.default_rng([int(seed), 0x7E5E])
+        self._lo = np.log([b[1] for b in box])
+        self._hi = np.log([b[2] for b in box])
+        self._budget = int(budget)
+        self._n_random = max(self._budget // 2, 1)
+        self.best_x, self.best_cost = 0.5 * (self._lo + self._hi), math.inf
+        self.history: list[float] = []
+        self.xs: list[np.ndarray] = []  # every candidate asked for, log space
+
+    def ask(self) -> list[np.ndarray]:
+        """The next batch of candidates (gain space), [] when the budget is spent."""
+        i = len(self.xs)
+        if i >= self._budget:
+            return []
         if i == 0:
-            x = 0.5 * (lo + hi)
-        elif i < n_random:
-            x = rng.uniform(lo, hi)
+            batch = [0.5 * (self._lo + self._hi)]
+            batch += [self._rng.uniform(self._lo, self._hi) for _ in range(1, self._n_random)]
         else:
-            x = np.clip(best_x + rng.normal(0.0, LOCAL_SIGMA, len(lo)), lo, hi)
-        c = yield np.exp(x)
-        if c < best_c:
-            best_x, best_c = x, c
+            batch = [np.clip(self.best_x + self._rng.normal(0.0, LOCAL_SIGMA, len(self._lo)),
+                             self._lo, self._hi)]
+        self.xs += batch
+        return [np.exp(x) for x in batch]
+
+    def tell(self, costs: Sequence[float]) -> None:
+        """The costs of the last batch, in its order (lowest wins; ties: the earlier candidate)."""
+        start = len(self.history)
+        for x, c in zip(self.xs[start:], costs, strict=True):
+            self.history.append(float(c))
+            if c < self.best_cost:
+                self.best_x, self.best_cost = x, float(c)
+
+
+def _cost_on_routes(train_routes: Sequence[Any], tracker: str, x: np.ndarray, *,
+                    tracker_params: Mapping[str, Any], drive: Callable[..., Any], deadband: float,
+                    max_time_s: float | None) -> float:
+    """One candidate's summed run_cost over the training routes (a failure ends it: the other routes
+    cannot make it a winner, so each counts as two failures)."""
+    from pipeline.control.pairs import make_tracker
+    from pipeline.control.pedals import PIDPedals, column_torque_feedforward
+    from pipeline.evaluate.closed_loop_metrics import closed_loop_metrics
+
+    gains = gains_from_vector(x)
+    tparams = tracker_params_from_vector(tracker, x, tracker_params)
+    cost = 0.0
+    for route in train_routes:
+        ff = column_torque_feedforward(route.vehicle, route.scale.to_physical(0.0, 0.0, 1.0)[2])
+        res = drive(route, tracker=make_tracker(tracker, route.geometry, tparams),
+                    controller=PIDPedals(gains, deadband=deadband, feedforward=ff),
+                    max_time_s=max_time_s, name=f"tune.{tracker}")
+        c = run_cost(closed_loop_metrics(res, route), route.length_m)
+        cost += c
+        if c >= FAIL_COST:
+            cost += FAIL_COST * 2.0 * (len(train_routes) - 1)
+            break
+    return cost
+
+
+def tune_closed_loop_many(train_routes: Sequence[Any], *, trackers: Mapping[str, Mapping[str, Any]],
+                          drive: Callable[..., Any], seed: int = 0, budget: int = 12,
+                          deadband: float = 0.02, max_time_s: float | None = None,
+                          workers: int | None = 1) -> dict[str, TunedGains]:
+    """tune_closed_loop for several trackers ({tracker: its base parameters}) at once: each round's
+    candidates of every tracker (the first round: the centre and the random half of each) are driven
+    `workers` processes at a time (pipeline.core.fork_pool; None: every CPU). Each tracker's result equals
+    its own tune_closed_loop, for any worker count."""
+    from pipeline.core.fork_pool import fork_map
+
+    if not train_routes:
+        raise ValueError("tune_closed_loop needs at least one training route")
+    if budget < 1:
+        raise ValueError(f"budget must be >= 1, got {budget}")
+    t0 = time.perf_counter()
+    searches = {trk: _Search(seed, budget, SEARCH_BOX + TRACKER_BOX.get(trk, ())) for trk in trackers}
+
+    def cost(job: tuple[str, np.ndarray]) -> float:
+        trk, x = job
+        return _cost_on_routes(train_routes, trk, x, tracker_params=trackers[trk], drive=drive,
+                               deadband=deadband, max_time_s=max_time_s)
+
+    while True:
+        batches = {trk: s.ask() for trk, s in searches.items()}
+        jobs = [(trk, x) for trk, xs in batches.items() for x in xs]
+        if not jobs:
+            break
+        costs = iter(fork_map(cost, jobs, workers))
+        for trk, xs in batches.items():
+            searches[trk].tell([next(costs) for _ in xs])
+    wall = time.perf_counter() - t0
+    out = {}
+    for trk, s in searches.items():
+        best = np.exp(s.best_x)
+        out[trk] = TunedGains(gains=gains_from_vector(best),
+                              tracker_params=tracker_params_from_vector(trk, best, trackers[trk]),
+                              cost=float(s.best_cost), tracker=trk, seed=int(seed), budget=int(budget),
+                              n_evaluated=len(s.history), wall_s=wall, history=list(s.history))
+    return out
 
 
 def tune_closed_loop(train_routes: Sequence[Any], *, tracker: str, tracker_params: Mapping[str, Any],
@@ -136,43 +221,5 @@ def tune_closed_loop(train_routes: Sequence[Any], *, tracker: str, tracker_param
     drive_closed_loop's default, 1.25 x the human's time to the completion point + 10 s). `drive`: the
     closed loop itself (pipeline.evaluate.closed_loop.drive_closed_loop, passed in: that module calls this
     one, so importing it back would be a cycle)."""
-    from pipeline.control.pairs import make_tracker
-    from pipeline.control.pedals import PIDPedals, column_torque_feedforward
-    from pipeline.evaluate.closed_loop_metrics import closed_loop_metrics
-
-    if not train_routes:
-        raise ValueError("tune_closed_loop needs at least one training route")
-    if budget < 1:
-        raise ValueError(f"budget must be >= 1, got {budget}")
-    t0 = time.perf_counter()
-    gen = _candidates(seed, budget, SEARCH_BOX + TRACKER_BOX.get(tracker, ()))
-    x = next(gen)
-    best: tuple[float, np.ndarray] = (math.inf, x)
-    history: list[float] = []
-    while True:
-        gains = gains_from_vector(x)
-        tparams = tracker_params_from_vector(tracker, x, tracker_params)
-        cost = 0.0
-        for route in train_routes:
-            ff = column_torque_feedforward(route.vehicle, route.scale.to_physical(0.0, 0.0, 1.0)[2])
-            trk = make_tracker(tracker, route.geometry, tparams)
-            res = drive(route, tracker=trk,
-                                    controller=PIDPedals(gains, deadband=deadband, feedforward=ff),
-                                    max_time_s=max_time_s, name=f"tune.{tracker}")
-            c = run_cost(closed_loop_metrics(res, route), route.length_m)
-            cost += c
-            if c >= FAIL_COST:  # a failure: the other routes cannot make it a winner
-                cost += FAIL_COST * 2.0 * (len(train_routes) - 1)
-                break
-        history.append(cost)
-        if cost < best[0]:
-            best = (cost, x)
-        try:
-            x = gen.send(cost)
-        except StopIteration:
-            break
-    return TunedGains(gains=gains_from_vector(best[1]),
-                      tracker_params=tracker_params_from_vector(tracker, best[1], tracker_params),
-                      cost=float(best[0]), tracker=tracker, seed=int(seed),
-                      budget=int(budget), n_evaluated=len(history), wall_s=time.perf_counter() - t0,
-                      history=history)
+    return tune_closed_loop_many(train_routes, trackers={tracker: tracker_params}, drive=drive, seed=seed,
+                                 budget=budget, deadband=deadband, max_time_s=max_time_s)[tracker]
