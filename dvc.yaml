@@ -658,7 +658,6 @@ stages:
         - pipeline/core/atomic.py
         - pipeline/core/startup.py
         - pipeline/dataset/__init__.py
-        - pipeline/dataset/image_data.py
         - pipeline/dataset/norm.py
         - pipeline/dataset/splits.py
         - pipeline/evaluate/__init__.py
@@ -674,12 +673,9 @@ stages:
         - pipeline/timeline/runs.py
         - pipeline/vehicle/__init__.py
         - pipeline/vehicle/signal_map.py
-        - pipeline/video/__init__.py
-        - pipeline/video/frame_store.py
         - models/${key}
         - data/predictions/${key}
         - data/timeline/${key}
-        - data/frames/${key}
         - ${item.raw}
       params:
         - datasets.${key}.drives

@@ -25,7 +25,7 @@ if spec.name in e["pairs"]["datasets"]:  # the path trackers need the GNSS pose 
 metrics = evaluate_dataset(
     dataset=spec.name, models_dir=ROOT / "models" / spec.name,
     predictions_root=ROOT / "data/predictions" / spec.name, timeline_root=ROOT / "data/timeline" / spec.name,
-    frames_root=ROOT / "data/frames" / spec.name, out_root=ROOT / "data/evaluation" / spec.name,
+    out_root=ROOT / "data/evaluation" / spec.name,
     test_drives=test_drives, sigmas=e["noise_sigmas"], noise_seed=e["noise_seed"],
     unified_controllers=e["unified_controllers"], sim_root=ROOT / spec.raw if spec.simulated else None,
     pairs=pairs) | gains

@@ -165,7 +165,6 @@ def evaluate_dataset(
     models_dir: Path,
     predictions_root: Path,
     timeline_root: Path,
-    frames_root: Path,
     out_root: Path,
     test_drives: Sequence[str],
     sigmas: Sequence[float],
@@ -178,9 +177,8 @@ def evaluate_dataset(
     written here under out_root/{noise,unified}/<model>/.../drive=<d>/part.parquet.
 
     `pairs(model_or_None, timeline, drive) -> {pair: DataFrame}` adds the path-tracker pairs (None: none)."""
-    from pipeline.evaluate.predict import controller_frame, predict_image, run_controller
+    from pipeline.evaluate.predict import controller_frame, run_controller
     from pipeline.models import load
-    from pipeline.video.frame_store import open_frame_shards
 
     metrics: dict[str, float] = {}
     drives = sorted(test_drives)
@@ -220,17 +218,15 @@ def evaluate_dataset(
         for sigma in sigmas:
             m = error_metrics(pl.concat(parts[sigma]), CONTROLLER_TARGETS)
             metrics |= flat(f"{row_key(model)}.noise.{sigma_key(sigma)}", m, CONTROLLER_TARGETS)
-    for image in images:  # the unified framework: image -> speed, steering -> N2C
-        shards = {d: open_frame_shards(frames_root / f"drive={d}") for d in drives}
-        img = load(models_dir / f"{image}.pt")
+    for image in images:  # the unified framework: image -> speed, steering (predict@'s files) -> N2C
+        image_pred = {d: read_predictions(predictions_root, image, [d]).drop("drive") for d in drives}
         for model in unified_controllers:
             if model not in loaded:
                 continue
             lm, parts = loaded[model], []
             for d in drives:
                 tl = timelines[d]
-                ip = predict_image(img, tl, shards[d])
-                X = held_image_inputs(tl, ip, lm.meta["inputs"])
+                X = held_image_inputs(tl, image_pred[d], lm.meta["inputs"])
                 df = _predict(lm, tl, X)
                 _write(df, out_root / "unified" / f"{image}+{model}" / f"drive={d}" / "part.parquet",
                        {"image_model": image, "model": model, "dataset": dataset})
