@@ -506,6 +506,7 @@ stages:
       - train.vision.validation
       - train.vision.augment
       - train.vision.by_dataset
+      - train.vision.by_net.${item.net}
       - train.vision.net.${item.net}
     outs:
       - models/${item.dataset}/${item.net}.pt

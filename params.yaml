@@ -172,10 +172,11 @@ train:                              # the models (stages train@, train_image@, b
   vision:                           # image -> (speed, steering angle) (stage train_image@)
     nets: [vision, pilotnet, vision2]  # the paper's CNN, NVIDIA's PilotNet, and the two-frame VisionNet (speed)
     targets: [speed_mps, steer_rad] # timeline columns predicted from each frame
-    epochs: 8                       # maximum epochs (the paper: 300); early stopping below ends some runs sooner
-    patience: 3                     # early stopping (epochs without a better validation loss)
+    epochs: 12                      # maximum epochs (the paper: 300); early stopping below ends some runs sooner
+    patience: 4                     # early stopping (epochs without a better validation loss)
     batch_size: 12                  # frames per batch (the paper: 12)
-    lr: 0.001                       # Adam learning rate (the paper: 0.001)
+    lr: 0.003                       # Adam learning rate (the paper: 0.001, which in 8 smoke epochs left Udacity's
+                                    # VisionNet at 0.67x the zero predictor's steering RMSE; 0.003: 0.42x)
     decay: 0.0001                   # Keras time-based decay (the paper: 0.0001)
     adam_eps: 1.0e-7                # Adam epsilon (Keras' default)
     frame_stride: 8                 # use every 8th camera frame (0.4 s apart; neighbouring frames are near copies)
@@ -195,6 +196,11 @@ train:                              # the models (stages train@, train_image@, b
       hflip: true                   # mirror half the frames, negating the steering angle (label-true)
     by_dataset:                     # per-dataset overrides of the keys above (a mapping merged key by key)
       udacity: {frame_stride: 4}    # one 120 s training drive: every 8th frame left ~240 to learn from
+    by_net:                         # per-net overrides, merged after by_dataset (every net of `nets` listed)
+      vision: {}
+      pilotnet: {lr: 0.0015, epochs: 16, patience: 5}  # at 0.003 PilotNet collapsed to a constant (Udacity);
+                                    # at 0.001 its speed stayed at 0.61x the mean predictor's (KIA validation)
+      vision2: {}
     net:                            # constructor overrides per net
       vision: {input_hw: [33, 100], base_filters: 16, n_modules: 4, blocks_per_module: 1, pool_hw: [1, 6], dropout: 0.3}  # smoke: half-size input, 4 modules, a 1x6 grid (left to right) into the heads (the paper: global average pooling)
       pilotnet: {}                  # NVIDIA's layer sizes at 66 x 200

@@ -34,6 +34,8 @@ train:
   vision:
     epochs: 300                     # the paper's epochs (batch 12, lr 0.001, decay 1e-4 as in smoke)
     patience: null
+    lr: 0.001                       # the paper's (smoke: 0.003 for its 12 epochs)
+    by_net: {pilotnet: {lr: 0.001, epochs: 300, patience: null}}  # every net as the paper trains it
     frame_stride: 1                 # every frame
     by_dataset: {udacity: {frame_stride: 1}}  # every frame on Udacity too
     net:

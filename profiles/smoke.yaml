@@ -33,10 +33,12 @@ train:
     patience: 8
     validation: {block_s: 20.0, val_every: 5}
   vision:
-    epochs: 8
-    patience: 3
+    epochs: 12
+    patience: 4
+    lr: 0.003
     frame_stride: 8
     by_dataset: {udacity: {frame_stride: 4}}
+    by_net: {pilotnet: {lr: 0.0015, epochs: 16, patience: 5}}
     validation: {block_s: 10.0, val_every: 5, gap_s: 1.0}
     net:
       vision: {input_hw: [33, 100], base_filters: 16, n_modules: 4, blocks_per_module: 1, pool_hw: [1, 6], dropout: 0.3}

@@ -29,6 +29,7 @@ train:
     validation: {block_s: 4.0, val_every: 3}
   vision:
     epochs: 1
+    by_net: {pilotnet: {epochs: 1}}
     frame_stride: 2
     by_dataset: {udacity: {frame_stride: 2}}
     validation: {block_s: 4.0, val_every: 3, gap_s: 0.5}

@@ -231,6 +231,13 @@ def test_by_dataset_overrides_merge_key_by_key():
     assert dataset_params(c, "u") == {"lr": 0.001, "epochs": 8, "augment": {"mirror": 0.5, "noise_std": 0.0}}
     assert dataset_params(c, "k") == {"lr": 0.008, "epochs": 8, "augment": {"mirror": 0.5, "noise_std": 0.02}}
     assert "by_dataset" not in dataset_params({"lr": 1.0, "by_dataset": None}, "u")
+    # by_net after by_dataset: the net's own keys win, the other nets keep the dataset's
+    v = {"lr": 0.003, "epochs": 12, "by_dataset": {"u": {"lr": 0.002, "frame_stride": 4}},
+         "by_net": {"pilotnet": {"lr": 0.0015, "epochs": 16}, "vision": {}}}
+    assert dataset_params(v, "u", "pilotnet") == {"lr": 0.0015, "epochs": 16, "frame_stride": 4}
+    assert dataset_params(v, "u", "vision") == {"lr": 0.002, "epochs": 12, "frame_stride": 4}
+    assert dataset_params(v, "k", "pilotnet") == {"lr": 0.0015, "epochs": 16}
+    assert "by_net" not in dataset_params(v, "k")
 
 
 def test_a_net_with_features_records_their_scale_from_the_training_windows(windows_dir, tmp_path):

@@ -178,12 +178,15 @@ def controller_split(ds, val: Mapping[str, Any]) -> tuple[np.ndarray, np.ndarray
                             val_every=int(val["val_every"]), gap_s=gap_s)
 
 
-def dataset_params(c: Mapping[str, Any], dataset: str) -> dict[str, Any]:
-    """train.controller (or train.vision) with its `by_dataset.<dataset>` overrides merged over it (a
-    mapping value such as `validation` or `augment` merged key by key); `by_dataset` itself is left out."""
-    out = {k: v for k, v in c.items() if k != "by_dataset"}
-    for k, v in ((c.get("by_dataset") or {}).get(dataset) or {}).items():
-        out[k] = {**out[k], **v} if isinstance(v, Mapping) and isinstance(out.get(k), Mapping) else v
+def dataset_params(c: Mapping[str, Any], dataset: str, net: str | None = None) -> dict[str, Any]:
+    """train.controller (or train.vision) with its `by_dataset.<dataset>` overrides merged over it, then
+    (given `net`) its `by_net.<net>` ones (a mapping value such as `validation` or `augment` merged key by
+    key); `by_dataset` and `by_net` themselves are left out."""
+    out = {k: v for k, v in c.items() if k not in ("by_dataset", "by_net")}
+    layers = [(c.get("by_dataset") or {}).get(dataset)] + ([(c.get("by_net") or {}).get(net)] if net else [])
+    for layer in layers:
+        for k, v in (layer or {}).items():
+            out[k] = {**out[k], **v} if isinstance(v, Mapping) and isinstance(out.get(k), Mapping) else v
     return out
 
 
@@ -305,7 +308,7 @@ def train_image(timeline_root: str | Path, frames_root: str | Path, out: str | P
         target_norm,
     )
 
-    v, seed = dataset_params(params["vision"], dataset), int(params["seed"])
+    v, seed = dataset_params(params["vision"], dataset, net), int(params["seed"])
     set_determinism(params.get("threads"))
     device = select_device(params.get("device", "auto"))
     targets = list(v.get("targets", ["speed_mps", "steer_rad"]))
