@@ -298,6 +298,7 @@ stages:
       - pipeline/dataset/windows.py
       - pipeline/learn/__init__.py
       - pipeline/learn/jobs.py
+      - pipeline/learn/curves.py
       - pipeline/learn/loop.py
       - pipeline/learn/parallel.py
       - pipeline/models
@@ -358,6 +359,7 @@ stages:
       - pipeline/dataset/windows.py
       - pipeline/learn/__init__.py
       - pipeline/learn/jobs.py
+      - pipeline/learn/curves.py
       - pipeline/learn/loop.py
       - pipeline/learn/parallel.py
       - pipeline/models
@@ -418,6 +420,7 @@ stages:
       - pipeline/dataset/windows.py
       - pipeline/learn/__init__.py
       - pipeline/learn/jobs.py
+      - pipeline/learn/curves.py
       - pipeline/learn/loop.py
       - pipeline/learn/parallel.py
       - pipeline/models
@@ -475,6 +478,7 @@ stages:
       - pipeline/dataset/splits.py
       - pipeline/learn/__init__.py
       - pipeline/learn/jobs.py
+      - pipeline/learn/curves.py
       - pipeline/learn/loop.py
       - pipeline/learn/parallel.py
       - pipeline/models
@@ -577,7 +581,8 @@ stages:
         - pipeline/dataset/tracking.py
         - pipeline/learn/__init__.py
         - pipeline/learn/jobs.py
-        - pipeline/learn/loop.py
+        - pipeline/learn/curves.py
+      - pipeline/learn/loop.py
         - pipeline/learn/parallel.py
         - pipeline/learn/tracking.py
         - pipeline/models

@@ -1,5 +1,6 @@
 """The training loop every n2c model uses: Adam with Keras' time-based decay, per-epoch validation,
-early stopping on the best validation loss, an atomic checkpoint per epoch, dvclive logs, a progress bar.
+early stopping on the best validation loss, an atomic checkpoint per epoch, training curves in dvclive's
+layout (pipeline.learn.curves), a progress bar.
 
 Resuming: a killed run leaves `<checkpoint>` (the last finished epoch: weights, Adam state, iteration
 count, best weights so far, history). `fit` started again with the same `fingerprint` (a hash of the
@@ -202,7 +203,7 @@ def fit(
     shard: Shard | None = None,
 ) -> FitResult:
     """Train `module` for `optim.epochs` epochs (or until `optim.patience` epochs bring no better
-    validation loss), keep the best-validation weights in `module`, log to dvclive in `live_dir`.
+    validation loss), keep the best-validation weights in `module`, log the curves to `live_dir`.
 
     `after_epoch(module, epoch)`, when given, runs after an epoch's last optimiser step and before its
     validation (e.g. recomputing batch-norm statistics); what it leaves in `module` is validated, kept
@@ -290,7 +291,7 @@ def fit(
         log(f"{desc} epoch {epoch + 1}/{optim.epochs}: loss {train_loss:.5g}, val_loss {val_loss:.5g}"
             f"{' (best)' if improved else ''}, {seen / dt:,.0f} windows/s")
         if live is not None:
-            _log_live(live, row)
+            live.log(row)
         if main:
             _save_checkpoint(ckpt_path, {
                 "format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION, "fingerprint": fingerprint,
@@ -303,9 +304,7 @@ def fit(
         raise ValueError(f"{desc}: no epoch was trained (train.epochs = {optim.epochs})")
     module.load_state_dict(best_state)
     if live is not None:
-        live.summary.update({"best_val_loss": best_val, "best_epoch": best_epoch + 1,
-                             "epochs_run": len(history)})
-        live.end()
+        live.end(best_val_loss=best_val, best_epoch=best_epoch + 1, epochs_run=len(history))
     if main:
         ckpt_path.unlink(missing_ok=True)
     return FitResult(history=history, best_epoch=best_epoch + 1, best_val_loss=best_val,
@@ -314,26 +313,13 @@ def fit(
 
 
 def _open_live(live_dir: str | Path | None, history: list[Mapping[str, float]]):
-    """A fresh dvclive log (no DVC experiment, no dvc.yaml of its own), with a resumed run's history
-    replayed so the curves are whole."""
+    """A fresh curve log (pipeline.learn.curves: dvclive's files), with a resumed run's history replayed
+    so the curves are whole."""
     if live_dir is None:
         return None
-    from dvclive import Live
+    from pipeline.learn.curves import CurveLog
 
-    class StageLive(Live):
-        """dvclive's files (metrics.json, plots/metrics/*.tsv) without its experiment tracking: our
-        stages are DVC's own, and dvclive 3.49's repository probe fails in a git repo with no commit."""
-
-        def _init_dvc(self) -> None:
-            self._dvc_file = self._init_dvc_file()
-
-    live = StageLive(dir=str(live_dir), save_dvc_exp=False, dvcyaml=None, report=None, resume=False)
+    live = CurveLog(live_dir)
     for row in history:
-        _log_live(live, row)
+        live.log(row)
     return live
-
-
-def _log_live(live, row: Mapping[str, float]) -> None:
-    for key in ("loss", "val_loss", "lr"):
-        live.log_metric(key, row[key])
-    live.next_step()
