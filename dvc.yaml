@@ -582,7 +582,7 @@ stages:
         - pipeline/learn/__init__.py
         - pipeline/learn/jobs.py
         - pipeline/learn/curves.py
-      - pipeline/learn/loop.py
+        - pipeline/learn/loop.py
         - pipeline/learn/parallel.py
         - pipeline/learn/tracking.py
         - pipeline/models
