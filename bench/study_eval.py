@@ -7,7 +7,8 @@ beside the mean and zero predictors and the simulator's noise floor, RMSE per ta
   with the bounded context of the training window (two staggered states, pipeline.control), which is what
   the predict stage writes to data/predictions/ and the tables report.
 
-`python -m bench.study_eval [--dataset kia] [--model lstm5-huber]` (after `dvc repro train@kia-lstm5-huber`)
+`python -m bench.study_eval [--dataset kia] [--model lstm5-huber]` (after `dvc repro train@kia-lstm5-huber`;
+with `baselines@kia` too, the ridge baselines run over the same drives are printed beside it)
 """
 
 from __future__ import annotations
@@ -52,6 +53,13 @@ def evaluate(root: Path, dataset: str, model_name: str) -> dict:
         causal = error_metrics(pl.concat(runs, how="diagonal_relaxed"), targets)
         out[key] = np.array([causal[t]["rmse"] for t in targets])
     out["context_steps"] = context
+    for name in ("ridge_raw", "ridge_physics"):  # baselines@'s linear floors, where that stage ran
+        f = root / "models" / dataset / "baselines" / f"{name}.pt"
+        if f.is_file():
+            b = models.load(f)
+            runs = [predict_controller(b, tl, where=d) for d, tl in timelines.items()]
+            fit = error_metrics(pl.concat(runs, how="diagonal_relaxed"), targets)
+            out[name] = np.array([fit[t]["rmse"] for t in targets])
     floor = noise_floor(root / "data/sim" / dataset, drives, targets)
     out["noise_floor"] = np.array([floor[f"noise_floor.human.rmse.{t}"] for t in targets]) if floor else None
     return out
@@ -72,9 +80,11 @@ def main(argv: list[str] | None = None) -> dict:
             ("model, run over each drive, one state", "causal_run"),
             ("model, run over each drive, bounded", "bounded_run"),
             ("mean predictor (training targets)", "mean_predictor"),
-            ("zero predictor", "zero_predictor"), ("simulator noise floor", "noise_floor")]
+            ("zero predictor", "zero_predictor"), ("simulator noise floor", "noise_floor"),
+            ("ridge, raw window, run over each drive", "ridge_raw"),
+            ("ridge, physics features, run over each", "ridge_physics")]
     for label, key in rows:
-        v = r[key]
+        v = r.get(key)
         if v is not None:
             print(f"  {label:38s}" + "".join(f"{x:10.4f}" for x in v) + f"{np.mean(v):10.4f}")
     return r
