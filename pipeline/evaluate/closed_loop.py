@@ -702,6 +702,10 @@ def closed_loop_dataset(sim_root: Path, models_dir: Path, out_dir: Path, *,
     import torch
 
     from pipeline.core.atomic import write_table_atomic
+
+    # every N2C controller imports the norm helpers (and polars): once here, before the runs fork, not
+    # once in every worker
+    from pipeline.dataset import norm  # noqa: F401
     from pipeline.evaluate.closed_loop_plots import plot_paths, plot_route
     from pipeline.models import load
 
