@@ -692,6 +692,43 @@ stages:
         - reports/evaluation/${key}.json:
             cache: false
 
+  closed_loop_gains:                 # the PID gains searched in closed loop on the training routes (no net involved)
+    foreach: ${dvc_foreach.closed_loop_datasets}
+    do:
+      cmd: python stages/closed_loop_gains.py ${key}
+      deps:
+        - stages/_params.py
+        - stages/closed_loop_gains.py
+        - pipeline/__init__.py
+        - pipeline/control
+        - pipeline/core/__init__.py
+        - pipeline/core/atomic.py
+        - pipeline/core/fork_pool.py
+        - pipeline/core/startup.py
+        - pipeline/dataset/__init__.py
+        - pipeline/dataset/splits.py
+        - pipeline/evaluate/__init__.py
+        - pipeline/evaluate/closed_loop.py
+        - pipeline/evaluate/closed_loop_metrics.py
+        - pipeline/evaluate/closed_loop_plots.py
+        - pipeline/evaluate/closed_loop_tune.py
+        - pipeline/models
+        - pipeline/project/__init__.py
+        - pipeline/project/dataset_config.py
+        - pipeline/sim
+        - pipeline/vehicle/__init__.py
+        - pipeline/vehicle/signal_map.py
+        - ${item.vehicle}
+        - data/sim/${key}
+      params:
+        - datasets.${key}.drives
+        - datasets.${key}.test_drives
+        - closed_loop.dt_s
+        - closed_loop.tune
+        - evaluate.pairs.trackers
+      outs:
+        - data/pid_gains/${key}.json
+
   closed_loop:
     foreach: ${dvc_foreach.closed_loop_datasets}
     do:
@@ -724,6 +761,7 @@ stages:
         - ${item.vehicle}
         - models/${key}
         - data/sim/${key}
+        - data/pid_gains/${key}.json
       params:
         - datasets.${key}.drives
         - datasets.${key}.test_drives

@@ -368,3 +368,21 @@ def test_runs_and_tuning_in_parallel_equal_the_serial_ones(route):
                                  drive=drive_closed_loop, seed=0, budget=3)
         assert both[trk].history == alone.history and both[trk].cost == alone.cost
         assert both[trk].gains == alone.gains and both[trk].tracker_params == alone.tracker_params
+
+
+def test_the_gains_file_round_trips_exactly_and_drives_the_same(route):
+    """closed_loop_gains@'s file (gains_to_json) read back gives the same gains, search record and tracker
+    parameters to the last bit, so closed_loop@ driving with the file equals driving with the search."""
+    from pipeline.evaluate.closed_loop_tune import gains_from_json, gains_to_json, tune_closed_loop_many
+
+    tuned = tune_closed_loop_many([route], trackers={"pp": DEFAULT_TRACKER_PARAMS["pp"]},
+                                  drive=drive_closed_loop, seed=1, budget=2)
+    text = gains_to_json(tuned)
+    back = gains_from_json(text)
+    assert gains_to_json(back) == text and '"wall_s"' not in text  # same search, same bytes
+    g, h = tuned["pp"], back["pp"]
+    assert (h.gains, h.tracker_params, h.cost, h.history) == (g.gains, g.tracker_params, g.cost, g.history)
+    kw = {"pairs": ("pp_pid",), "max_time_s": 20.0}
+    assert run_all(route, gains=back, **kw).metrics == run_all(route, gains=tuned, **kw).metrics
+    with pytest.raises(ValueError, match="gains.json: not a PID gains file"):
+        gains_from_json('{"pp": {"gains": 1}}', "data/pid_gains/gains.json")

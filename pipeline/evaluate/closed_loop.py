@@ -555,6 +555,38 @@ def pid_pedals(route: Route, gains: Mapping[str, Any], deadband: float = 0.02) -
                      feedforward=column_torque_feedforward(route.vehicle, _torque_full_nm(route)))
 
 
+def base_tracker_params(tracker_params: Mapping[str, Mapping[str, Any]] | None, dt_s: float
+                        ) -> dict[str, dict[str, Any]]:
+    """Per tracker, DEFAULT_TRACKER_PARAMS with `tracker_params` (params.yaml evaluate.pairs.trackers)
+    over it, MPC's control period defaulting to the loop's: what N2C alone drives with and what the gain
+    search starts from."""
+    tparams = {k: dict(v) for k, v in DEFAULT_TRACKER_PARAMS.items()}
+    for k, v in (tracker_params or {}).items():
+        tparams[k] = dict(v)
+    tparams["mpc"].setdefault("control_dt_s", dt_s)
+    return tparams
+
+
+def tune_dataset_gains(sim_root: Path, *, vehicle_map: Path, train_drives: Sequence[str],
+                       settings: Mapping[str, Any], tracker_params: Mapping[str, Mapping[str, Any]],
+                       workers: int | None = 1) -> dict[str, Any]:
+    """What the `closed_loop_gains@<dataset>` stage runs: the PID gains (and pure pursuit's look-ahead)
+    of both trackers searched in closed loop on the TRAINING drives' routes (settings: closed_loop's dt_s
+    and tune {seed, budget}) -> {tracker: TunedGains}. A stage of its own, so that a retrained net does not
+    search the gains again: they depend on the routes and the car, never on a net."""
+    from pipeline.evaluate.closed_loop_tune import tune_closed_loop_many
+
+    if not train_drives:
+        raise ValueError(f"{sim_root}: no training drives to tune the PID gains on")
+    dt_s = float(settings["dt_s"])
+    train = [reference_route(Path(sim_root) / d, vehicle_map, dt_s=dt_s) for d in sorted(train_drives)]
+    tparams = base_tracker_params(tracker_params, dt_s)
+    t = dict(settings.get("tune") or {})
+    return tune_closed_loop_many(train, trackers={trk: tparams[trk] for trk in ("mpc", "pp")},
+                                 drive=drive_closed_loop, seed=int(t.get("seed", 0)),
+                                 budget=int(t.get("budget", 12)), workers=workers)
+
+
 def run_all(sim_drive_dir: str | os.PathLike[str] | Route, models: Mapping[str, Any] | Sequence[Any] = (),
             train_routes: Sequence[Route] = (), *, vehicle_map: str | os.PathLike[str] | None = None,
             gains: Mapping[str, Mapping[str, Any]] | None = None,
@@ -595,10 +627,7 @@ def run_all(sim_drive_dir: str | os.PathLike[str] | Route, models: Mapping[str, 
     unknown = sorted(set(pairs) - set(PAIRS))
     if unknown:
         raise ValueError(f"unknown pairs {unknown}; known: {', '.join(PAIRS)}")
-    tparams = {k: dict(v) for k, v in DEFAULT_TRACKER_PARAMS.items()}
-    for k, v in (tracker_params or {}).items():
-        tparams[k] = dict(v)
-    tparams["mpc"].setdefault("control_dt_s", dt_s)
+    tparams = base_tracker_params(tracker_params, dt_s)
     geo = route.geometry
     model_map = dict(models) if isinstance(models, Mapping) else {model_key(m): m for m in models}
     used_gains: dict[str, Any] = dict(gains or {})
@@ -689,9 +718,11 @@ def closed_loop_dataset(sim_root: Path, models_dir: Path, out_dir: Path, *,
                         vehicle_map: Path, train_drives: Sequence[str], test_drives: Sequence[str],
                         settings: Mapping[str, Any], tracker_params: Mapping[str, Mapping[str, Any]],
                         progress: Callable[[str, ClosedLoopResult], None] | None = None,
-                        workers: int | None = 1) -> dict[str, float]:
-    """What the `closed_loop@<dataset>` stage runs: the PID gains tuned in closed loop on the TRAINING
-    drives' routes (settings["tune"]: seed, budget), then every pair and model on every test drive's route
+                        workers: int | None = 1, gains: Mapping[str, Any] | None = None) -> dict[str, float]:
+    """What the `closed_loop@<dataset>` stage runs: with `gains` ({tracker: TunedGains}, the
+    closed_loop_gains@ stage's file) the PIDs drive with those, else they are tuned here in closed loop on
+    the TRAINING drives' routes (settings["tune"]: seed, budget); then every pair and model on every test
+    drive's route
     (`run_all`; settings["noise_seeds"]: the PID pairs again with actuator noise at the noise floor;
     models_dir/tracking.pt, when there, drives PP+TN and MPC+TN), the
     runs written as Parquet (t, pose, speed, commands, pedals) beside paths.png (every run) and route.png
@@ -714,10 +745,11 @@ def closed_loop_dataset(sim_root: Path, models_dir: Path, out_dir: Path, *,
     models = {p.stem.replace("-", "."): load(p) for p in sorted(models_dir.glob("*-*.pt"))}
     tracking_file = models_dir / f"{TRACKING_KEY}.pt"  # train_tracking@'s model, where the dataset has one
     tracking = load(tracking_file) if tracking_file.is_file() else None
-    train = [reference_route(sim_root / d, vehicle_map, dt_s=dt_s) for d in sorted(train_drives)]
+    train = [] if gains else [reference_route(sim_root / d, vehicle_map, dt_s=dt_s)
+                              for d in sorted(train_drives)]
     tune = dict(settings.get("tune") or {})
     metrics: dict[str, float] = {}
-    gains: dict[str, Any] | None = None
+    gains = dict(gains) if gains else None
     for drive in sorted(test_drives):
         runs = run_all(sim_root / drive, models, train, vehicle_map=vehicle_map, gains=gains,
                        tracker_params=tracker_params, dt_s=dt_s, seed=int(settings["seed"]),

@@ -146,6 +146,37 @@ class _Search:
                 self.best_x, self.best_cost = x, float(c)
 
 
+def gains_to_json(tuned: Mapping[str, TunedGains]) -> str:
+    """{tracker: TunedGains} as the gains file closed_loop@ reads (data/pid_gains/<dataset>.json): sorted
+    keys, every float exact (JSON keeps repr), no wall time, so the same search gives the same bytes."""
+    import json
+
+    def one(g: TunedGains) -> dict[str, Any]:
+        return {"tracker": g.tracker, "seed": g.seed, "budget": g.budget, "n_evaluated": g.n_evaluated,
+                "cost": g.cost, "history": list(g.history),
+                "gains": {loop: {"kp": pg.kp, "ki": pg.ki, "kd": pg.kd} for loop, pg in g.gains.items()},
+                "tracker_params": dict(g.tracker_params)}
+
+    return json.dumps({trk: one(g) for trk, g in tuned.items()}, indent=1, sort_keys=True) + "\n"
+
+
+def gains_from_json(text: str, where: str = "gains file") -> dict[str, TunedGains]:
+    """gains_to_json's text back as {tracker: TunedGains} (wall_s 0: the file does not keep it)."""
+    import json
+
+    try:
+        doc = json.loads(text)
+        return {trk: TunedGains(gains={loop: PIDGains(float(v["kp"]), float(v["ki"]), float(v["kd"]))
+                                       for loop, v in g["gains"].items()},
+                                tracker_params=dict(g["tracker_params"]), cost=float(g["cost"]),
+                                tracker=str(g["tracker"]), seed=int(g["seed"]), budget=int(g["budget"]),
+                                n_evaluated=int(g["n_evaluated"]), wall_s=0.0,
+                                history=[float(c) for c in g["history"]])
+                for trk, g in doc.items()}
+    except (ValueError, KeyError, TypeError, AttributeError) as exc:
+        raise ValueError(f"{where}: not a PID gains file of closed_loop_gains@ ({exc!r})") from exc
+
+
 def _cost_on_routes(train_routes: Sequence[Any], tracker: str, x: np.ndarray, *,
                     tracker_params: Mapping[str, Any], drive: Callable[..., Any], deadband: float,
                     max_time_s: float | None) -> float:
