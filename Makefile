@@ -44,7 +44,7 @@ repro: $(STAMP)
 
 # two workers, one test file each at a time, in the order tests/conftest.py gives (the e2e files share one build)
 test: $(STAMP)
-	$(BIN)/python -m pytest -q -n 2 --dist loadfile --no-loadscope-reorder
+	$(BIN)/python -m pytest -q -n 2 --dist loadfile --no-loadscope-reorder --durations=10
 
 # byte-compile first: the decode bench times whole processes, as an installed n2c runs them
 bench: $(STAMP)
