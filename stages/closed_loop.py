@@ -17,11 +17,10 @@ spec, p = dataset(sys.argv[1]), params()
 if not spec.simulated:
     raise ValueError(f"closed_loop.datasets lists {spec.name}, which is not simulated: the closed loop "
                      "drives the simulator on a simulated drive's route (its truth.parquet is the reference)")
-train_drives, test_drives = split_by_drive(list(spec.drives), test_drives=list(spec.test_drives))
+_, test_drives = split_by_drive(list(spec.drives), test_drives=list(spec.test_drives))
 gains_file = ROOT / "data/pid_gains" / f"{spec.name}.json"  # closed_loop_gains@'s search
 metrics = closed_loop_dataset(ROOT / spec.raw, ROOT / "models" / spec.name,
                               ROOT / "data/closed_loop" / spec.name, vehicle_map=ROOT / spec.vehicle,
-                              train_drives=train_drives,
                               test_drives=test_drives, settings=p["closed_loop"],
                               tracker_params=p["evaluate"]["pairs"]["trackers"],
                               progress=lambda key, res: print(f"{key}: {res.fail_reason or 'completed'} "

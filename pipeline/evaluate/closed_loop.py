@@ -567,24 +567,32 @@ def base_tracker_params(tracker_params: Mapping[str, Mapping[str, Any]] | None, 
     return tparams
 
 
+def tune_gains(train_routes: Sequence[Route], trackers: Sequence[str],
+               tparams: Mapping[str, Mapping[str, Any]], tune: Mapping[str, Any] | None = None, *,
+               deadband: float = 0.02,
+               workers: int | None = 1) -> dict[str, Any]:
+    """{tracker: TunedGains}: each tracker's PID gains (and pure pursuit's look-ahead) searched in closed
+    loop on `train_routes` from its parameters `tparams[tracker]` (tune: {seed, budget})."""
+    from pipeline.evaluate.closed_loop_tune import tune_closed_loop_many
+
+    if not train_routes:
+        raise ValueError(f"trackers {list(trackers)} need gains or train_routes to tune them on")
+    t = dict(tune or {})
+    return tune_closed_loop_many(train_routes, trackers={trk: tparams[trk] for trk in trackers},
+                                 drive=drive_closed_loop, seed=int(t.get("seed", 0)),
+                                 budget=int(t.get("budget", 12)), deadband=deadband, workers=workers)
+
+
 def tune_dataset_gains(sim_root: Path, *, vehicle_map: Path, train_drives: Sequence[str],
                        settings: Mapping[str, Any], tracker_params: Mapping[str, Mapping[str, Any]],
                        workers: int | None = 1) -> dict[str, Any]:
-    """What the `closed_loop_gains@<dataset>` stage runs: the PID gains (and pure pursuit's look-ahead)
-    of both trackers searched in closed loop on the TRAINING drives' routes (settings: closed_loop's dt_s
-    and tune {seed, budget}) -> {tracker: TunedGains}. A stage of its own, so that a retrained net does not
-    search the gains again: they depend on the routes and the car, never on a net."""
-    from pipeline.evaluate.closed_loop_tune import tune_closed_loop_many
-
-    if not train_drives:
-        raise ValueError(f"{sim_root}: no training drives to tune the PID gains on")
+    """What the `closed_loop_gains@<dataset>` stage runs: tune_gains for both trackers on the TRAINING
+    drives' routes (settings: closed_loop's dt_s and tune) -> {tracker: TunedGains}. A stage of its own, so
+    that a retrained net does not search the gains again: they depend on the routes and the car only."""
     dt_s = float(settings["dt_s"])
     train = [reference_route(Path(sim_root) / d, vehicle_map, dt_s=dt_s) for d in sorted(train_drives)]
-    tparams = base_tracker_params(tracker_params, dt_s)
-    t = dict(settings.get("tune") or {})
-    return tune_closed_loop_many(train, trackers={trk: tparams[trk] for trk in ("mpc", "pp")},
-                                 drive=drive_closed_loop, seed=int(t.get("seed", 0)),
-                                 budget=int(t.get("budget", 12)), workers=workers)
+    return tune_gains(train, ("mpc", "pp"), base_tracker_params(tracker_params, dt_s), settings.get("tune"),
+                      workers=workers)
 
 
 def run_all(sim_drive_dir: str | os.PathLike[str] | Route, models: Mapping[str, Any] | Sequence[Any] = (),
@@ -616,7 +624,6 @@ def run_all(sim_drive_dir: str | os.PathLike[str] | Route, models: Mapping[str, 
     is a pure function of its pair, model and seed, so the metrics do not depend on it."""
     from pipeline.control.pairs import make_tracker
     from pipeline.core.fork_pool import fork_map
-    from pipeline.evaluate.closed_loop_tune import tune_closed_loop_many
 
     if isinstance(sim_drive_dir, Route):
         route = sim_drive_dir
@@ -644,13 +651,7 @@ def run_all(sim_drive_dir: str | os.PathLike[str] | Route, models: Mapping[str, 
     trackers = sorted({p.split("_")[0] for p in pairs if p.split("_")[1] in ("pid", "nnpid")})
     untuned = [trk for trk in trackers if trk not in used_gains]
     if untuned:
-        if not train_routes:
-            raise ValueError(f"trackers {untuned} need gains or train_routes to tune them on")
-        t = dict(tune or {})
-        used_gains |= tune_closed_loop_many(train_routes, trackers={trk: tparams[trk] for trk in untuned},
-                                            drive=drive_closed_loop, seed=int(t.get("seed", 0)),
-                                            budget=int(t.get("budget", 12)), deadband=deadband,
-                                            workers=workers)
+        used_gains |= tune_gains(train_routes, untuned, tparams, tune, deadband=deadband, workers=workers)
     # the PID pairs and N2C + PID drive with the tuned tracker parameters; N2C alone with the paper's
     pid_tparams = {trk: dict(getattr(used_gains.get(trk), "tracker_params", None) or tparams[trk])
                    for trk in tparams}
@@ -715,14 +716,12 @@ def _finite(v: Any) -> bool:
 
 
 def closed_loop_dataset(sim_root: Path, models_dir: Path, out_dir: Path, *,
-                        vehicle_map: Path, train_drives: Sequence[str], test_drives: Sequence[str],
+                        vehicle_map: Path, test_drives: Sequence[str], gains: Mapping[str, Any],
                         settings: Mapping[str, Any], tracker_params: Mapping[str, Mapping[str, Any]],
                         progress: Callable[[str, ClosedLoopResult], None] | None = None,
-                        workers: int | None = 1, gains: Mapping[str, Any] | None = None) -> dict[str, float]:
-    """What the `closed_loop@<dataset>` stage runs: with `gains` ({tracker: TunedGains}, the
-    closed_loop_gains@ stage's file) the PIDs drive with those, else they are tuned here in closed loop on
-    the TRAINING drives' routes (settings["tune"]: seed, budget); then every pair and model on every test
-    drive's route
+                        workers: int | None = 1) -> dict[str, float]:
+    """What the `closed_loop@<dataset>` stage runs: the PIDs with `gains` ({tracker: TunedGains}, the
+    closed_loop_gains@ stage's file), every pair and model on every test drive's route
     (`run_all`; settings["noise_seeds"]: the PID pairs again with actuator noise at the noise floor;
     models_dir/tracking.pt, when there, drives PP+TN and MPC+TN), the
     runs written as Parquet (t, pose, speed, commands, pedals) beside paths.png (every run) and route.png
@@ -745,18 +744,13 @@ def closed_loop_dataset(sim_root: Path, models_dir: Path, out_dir: Path, *,
     models = {p.stem.replace("-", "."): load(p) for p in sorted(models_dir.glob("*-*.pt"))}
     tracking_file = models_dir / f"{TRACKING_KEY}.pt"  # train_tracking@'s model, where the dataset has one
     tracking = load(tracking_file) if tracking_file.is_file() else None
-    train = [] if gains else [reference_route(sim_root / d, vehicle_map, dt_s=dt_s)
-                              for d in sorted(train_drives)]
-    tune = dict(settings.get("tune") or {})
     metrics: dict[str, float] = {}
-    gains = dict(gains) if gains else None
     for drive in sorted(test_drives):
-        runs = run_all(sim_root / drive, models, train, vehicle_map=vehicle_map, gains=gains,
+        runs = run_all(sim_root / drive, models, vehicle_map=vehicle_map, gains=gains,
                        tracker_params=tracker_params, dt_s=dt_s, seed=int(settings["seed"]),
                        max_time_s=settings.get("max_time_s"),
-                       noise_seeds=[int(s) for s in settings.get("noise_seeds") or ()], tune=tune,
+                       noise_seeds=[int(s) for s in settings.get("noise_seeds") or ()],
                        tracking=tracking, progress=progress, workers=workers)
-        gains = runs.gains  # tuned once, on the training drives
         for k, v in runs.metrics.items():
             if _finite(v):
                 run_key, metric = k.rsplit(".", 1)
@@ -774,7 +768,7 @@ def closed_loop_dataset(sim_root: Path, models_dir: Path, out_dir: Path, *,
                 best = min(done)[1]
                 chosen[best] = runs.results[best]
         plot_route(chosen, runs.route, out_dir / drive / "route.png")
-    for trk, g in (gains or {}).items():
+    for trk, g in gains.items():
         if hasattr(g, "as_metrics"):
             metrics |= g.as_metrics(f"gains.{trk}")
     return dict(sorted(metrics.items()))
